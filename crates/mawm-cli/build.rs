@@ -1,0 +1,1 @@
+fn main() { mawm_build::link_libtorch(); }

@@ -1,0 +1,272 @@
+//! Distributions of the world model and the actor (spec §3.2, §3.6, §5.5):
+//! one-hot categoricals with unimix and straight-through samples, the bounded Normal of the
+//! continuous actor, and the Bernoulli of the continue head.
+
+use tch::{Kind, Tensor};
+
+/// Independent categoricals over the last dimension, with `unimix` of a uniform mixed in:
+/// p = (1 − u)·softmax(logits) + u/K. Leading dimensions index the variables (for the latent
+/// state, (…, 64, 32) is 64 categoricals of 32 classes).
+#[derive(Debug)]
+pub struct OneHotCategorical {
+    /// ln p after unimix, (…, K).
+    log_probs: Tensor,
+    /// p after unimix, (…, K).
+    probs: Tensor,
+}
+
+impl OneHotCategorical {
+    /// Builds p = (1 − unimix)·softmax(logits) + unimix/K from raw logits (…, K).
+    pub fn new(logits: &Tensor, unimix: f64) -> Self {
+        let k = *logits.size().last().expect("categorical logits need a class dimension") as f64;
+        let mut probs = logits.softmax(-1, Kind::Float);
+        if unimix > 0.0 {
+            probs = probs * (1.0 - unimix) + unimix / k;
+        }
+        let log_probs = probs.log();
+        Self { log_probs, probs }
+    }
+
+    /// Probabilities after unimix, (…, K).
+    pub fn probs(&self) -> &Tensor {
+        &self.probs
+    }
+
+    /// ln p after unimix, (…, K): the distribution's own logits.
+    pub fn log_probs(&self) -> &Tensor {
+        &self.log_probs
+    }
+
+    /// One-hot sample with straight-through gradient: onehot + p − sg(p), (…, K).
+    /// Uses torch's generator (seed with `tch::manual_seed`).
+    pub fn sample(&self) -> Tensor {
+        let size = self.probs.size();
+        let k = *size.last().unwrap_or(&1);
+        let idx = self.probs.detach().reshape([-1, k]).multinomial(1, true).reshape(&size[..size.len() - 1]);
+        self.straight_through(&idx)
+    }
+
+    /// One-hot of the most likely class with straight-through gradient, (…, K).
+    pub fn mode(&self) -> Tensor {
+        self.straight_through(&self.probs.argmax(-1, false))
+    }
+
+    fn straight_through(&self, idx: &Tensor) -> Tensor {
+        let k = *self.probs.size().last().unwrap_or(&1);
+        let onehot = idx.one_hot(k).to_kind(Kind::Float);
+        // p − sg(p) is exactly 0 in the forward pass, so the value stays exactly one-hot.
+        onehot + (&self.probs - self.probs.detach())
+    }
+
+    /// ln p of the class that a one-hot `x` selects (its argmax; no gradient through `x`),
+    /// per categorical: (…, K) → (…).
+    pub fn log_prob(&self, x: &Tensor) -> Tensor {
+        let idx = x.detach().argmax(-1, true);
+        self.log_probs.gather(-1, &idx, false).squeeze_dim(-1)
+    }
+
+    /// Entropy −Σ p ln p per categorical, (…).
+    pub fn entropy(&self) -> Tensor {
+        -(&self.probs * &self.log_probs).sum_dim_intlist(-1, false, Kind::Float)
+    }
+
+    /// KL(self ‖ other) = Σ_k q_k (ln q_k − ln p_k) per categorical, (…). Sum over the variable
+    /// dimension for the KL between two vectors of categoricals (see [`kl_latent`]).
+    pub fn kl(&self, other: &OneHotCategorical) -> Tensor {
+        (&self.probs * (&self.log_probs - &other.log_probs)).sum_dim_intlist(-1, false, Kind::Float)
+    }
+
+    /// The same distribution with gradients stopped (the sg(·) of KL balancing, eq. 3).
+    pub fn detach(&self) -> Self {
+        Self { log_probs: self.log_probs.detach(), probs: self.probs.detach() }
+    }
+}
+
+/// KL between two vectors of categoricals, summed over the variables: (…, V, K) → (…).
+pub fn kl_latent(q: &OneHotCategorical, p: &OneHotCategorical) -> Tensor {
+    q.kl(p).sum_dim_intlist(-1, false, Kind::Float)
+}
+
+/// Settings of the continuous actor's Normal (spec §5.5): std in [min_std, max_std].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoundedNormalConfig {
+    pub min_std: f64,
+    pub max_std: f64,
+}
+
+impl Default for BoundedNormalConfig {
+    fn default() -> Self {
+        Self { min_std: 0.1, max_std: 1.0 }
+    }
+}
+
+/// The continuous action distribution (spec §5.5): μ = tanh(mean head), σ = (max − min)·σ(std head
+/// + 2) + min, independent per dimension; samples are reparameterised and then soft-clipped to
+/// [−1, 1] with a ← a · sg(1 / max(1, |a|)).
+#[derive(Debug)]
+pub struct BoundedNormal {
+    mean: Tensor,
+    std: Tensor,
+}
+
+impl BoundedNormal {
+    /// From the raw outputs of the mean and std layers, both (…, A).
+    pub fn new(mean_raw: &Tensor, std_raw: &Tensor, cfg: BoundedNormalConfig) -> Self {
+        let mean = mean_raw.tanh();
+        let std = (std_raw + 2.0).sigmoid() * (cfg.max_std - cfg.min_std) + cfg.min_std;
+        Self { mean, std }
+    }
+
+    pub fn mean(&self) -> &Tensor {
+        &self.mean
+    }
+
+    pub fn std(&self) -> &Tensor {
+        &self.std
+    }
+
+    /// Reparameterised sample, soft-clipped into [−1, 1], (…, A).
+    pub fn sample(&self) -> Tensor {
+        let eps = self.mean.randn_like();
+        soft_clip(&(&self.mean + &self.std * eps))
+    }
+
+    /// The mode (μ), (…, A).
+    pub fn mode(&self) -> Tensor {
+        self.mean.shallow_clone()
+    }
+
+    /// Σ_dims ln N(a; μ, σ), (…, A) → (…).
+    pub fn log_prob(&self, a: &Tensor) -> Tensor {
+        let z = (a - &self.mean) / &self.std;
+        let per = z.square() * -0.5 - self.std.log() - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        per.sum_dim_intlist(-1, false, Kind::Float)
+    }
+
+    /// Σ_dims ½ ln(2πe σ²), (…).
+    pub fn entropy(&self) -> Tensor {
+        let c = 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln();
+        (self.std.log() + c).sum_dim_intlist(-1, false, Kind::Float)
+    }
+}
+
+/// a · sg(1 / max(1, |a|)): bounds to [−1, 1] while keeping the gradient direction.
+pub fn soft_clip(a: &Tensor) -> Tensor {
+    a * (a.abs().clamp_min(1.0).reciprocal()).detach()
+}
+
+/// Bernoulli log-likelihood from a logit ℓ: c·(−softplus(−ℓ)) + (1 − c)·(−softplus(ℓ)).
+pub fn bernoulli_log_prob(logit: &Tensor, target: &Tensor) -> Tensor {
+    let pos = -(-logit).softplus();
+    let neg = -logit.softplus();
+    target * pos + (-target + 1.0) * neg
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    fn close(a: f64, b: f64, tol: f64) {
+        assert!((a - b).abs() < tol, "{a} vs {b}");
+    }
+
+    fn f(t: &Tensor) -> f64 {
+        t.double_value(&[])
+    }
+
+    #[test]
+    fn unimix_floor_and_entropy() {
+        // Very peaked logits: the smallest class keeps 0.01/32 = 0.0003125 (spec §11.4).
+        let mut logits = vec![-1e4f32; 32];
+        logits[5] = 1e4;
+        let d = OneHotCategorical::new(&Tensor::from_slice(&logits), 0.01);
+        let p: Vec<f32> = Vec::try_from(d.probs()).unwrap();
+        close(p[0] as f64, 0.0003125, 1e-9);
+        close(p[5] as f64, 0.99 + 0.0003125, 1e-6);
+        // Uniform logits: entropy ln 32 whatever the unimix.
+        let u = OneHotCategorical::new(&Tensor::zeros([4, 32], (Kind::Float, Device::Cpu)), 0.01);
+        let e: Vec<f32> = Vec::try_from(u.entropy()).unwrap();
+        e.iter().for_each(|v| close(*v as f64, (32f64).ln(), 1e-5));
+    }
+
+    #[test]
+    fn kl_by_hand() {
+        // Two classes, no unimix: q = (0.5, 0.5), p = softmax(0, ln 3) = (0.25, 0.75).
+        // KL = 0.5 ln 2 + 0.5 ln(2/3) = 0.5 ln(4/3) = 0.143841.
+        let q = OneHotCategorical::new(&Tensor::from_slice(&[0.0f32, 0.0]), 0.0);
+        let p = OneHotCategorical::new(&Tensor::from_slice(&[0.0f32, 3f32.ln()]), 0.0);
+        close(f(&q.kl(&p)), 0.143841, 1e-6);
+        // A vector of 3 such variables sums: 3 × 0.143841.
+        let qv = OneHotCategorical::new(&Tensor::zeros([3, 2], (Kind::Float, Device::Cpu)), 0.0);
+        let pv = OneHotCategorical::new(&Tensor::from_slice(&[0.0f32, 3f32.ln()]).repeat([3, 1]), 0.0);
+        close(f(&kl_latent(&qv, &pv)), 3.0 * 0.143841, 1e-5);
+        // Identical distributions: 0.
+        close(f(&kl_latent(&pv, &pv)), 0.0, 1e-7);
+    }
+
+    #[test]
+    fn straight_through_sample_and_log_prob() {
+        tch::manual_seed(0);
+        let logits = Tensor::from_slice(&[0.0f32, 1.0, 2.0, 3.0]).repeat([500, 1]).set_requires_grad(true);
+        let d = OneHotCategorical::new(&logits, 0.0);
+        let s = d.sample();
+        // Forward value is exactly one-hot.
+        let sums: Vec<f32> = Vec::try_from(s.sum_dim_intlist(-1, false, Kind::Float)).unwrap();
+        sums.iter().for_each(|v| close(*v as f64, 1.0, 1e-6));
+        let maxes: Vec<f32> = Vec::try_from(s.max_dim(-1, false).0).unwrap();
+        maxes.iter().for_each(|v| close(*v as f64, 1.0, 1e-6));
+        // Empirical frequencies follow softmax (p_3 = e³/Σ = 0.643914).
+        let freq = f(&s.detach().select(-1, 3).mean(Kind::Float));
+        close(freq, 0.643914, 0.07);
+        // Gradient reaches the logits through p (straight-through).
+        (s * Tensor::from_slice(&[0.0f32, 0.0, 0.0, 1.0])).sum(Kind::Float).backward();
+        assert!(f(&logits.grad().abs().sum(Kind::Float)) > 0.0);
+        // log_prob picks the sampled index: for class 1 it is ln softmax_1 = 1 − ln Σe^k.
+        let one = Tensor::from_slice(&[0.0f32, 1.0, 0.0, 0.0]);
+        let d1 = OneHotCategorical::new(&Tensor::from_slice(&[0.0f32, 1.0, 2.0, 3.0]), 0.0);
+        let lse = (1f64 + 1f64.exp() + 2f64.exp() + 3f64.exp()).ln();
+        close(f(&d1.log_prob(&one)), 1.0 - lse, 1e-6);
+        // Mode = argmax.
+        let m: Vec<f32> = Vec::try_from(d1.mode()).unwrap();
+        assert_eq!(m, vec![0.0, 0.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn bounded_normal_by_hand() {
+        let z = Tensor::zeros([2, 3], (Kind::Float, Device::Cpu));
+        let d = BoundedNormal::new(&z, &z, BoundedNormalConfig::default());
+        // 0.9·σ(2) + 0.1 = 0.892717 (spec §11.4).
+        close(f(&d.std().get(0).get(0)), 0.892717, 1e-6);
+        close(f(&d.mode().abs().sum(Kind::Float)), 0.0, 1e-7);
+        // Entropy: 3 × (ln σ + ½ ln 2πe).
+        let expect = 3.0 * (0.892717f64.ln() + 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln());
+        close(f(&d.entropy().get(0)), expect, 1e-5);
+        // log N(0; 0, σ) per dim = −ln σ − ½ ln 2π.
+        let lp = 3.0 * (-(0.892717f64.ln()) - 0.5 * (2.0 * std::f64::consts::PI).ln());
+        close(f(&d.log_prob(&z).get(1)), lp, 1e-5);
+        // Soft clip: 3 → 1 forward, gradient 1/3 (the detached factor).
+        let a = Tensor::from_slice(&[3.0f32, -0.5]).set_requires_grad(true);
+        let c = soft_clip(&a);
+        let v: Vec<f32> = Vec::try_from(&c).unwrap();
+        assert_eq!(v, vec![1.0, -0.5]);
+        c.sum(Kind::Float).backward();
+        let g: Vec<f32> = Vec::try_from(a.grad()).unwrap();
+        close(g[0] as f64, 1.0 / 3.0, 1e-6);
+        close(g[1] as f64, 1.0, 1e-6);
+        tch::manual_seed(1);
+        let s = d.sample();
+        assert!(f(&s.abs().max()) <= 1.0);
+    }
+
+    #[test]
+    fn bernoulli_by_hand() {
+        // ℓ = 0: ln ½ either way; ℓ = 2, c = 1: ln σ(2) = −0.126928; c = 0: ln(1 − σ(2)) = −2.126928.
+        let l = Tensor::from_slice(&[0.0f32, 2.0, 2.0]);
+        let c = Tensor::from_slice(&[1.0f32, 1.0, 0.0]);
+        let v: Vec<f32> = Vec::try_from(bernoulli_log_prob(&l, &c)).unwrap();
+        close(v[0] as f64, -(2f64.ln()), 1e-6);
+        close(v[1] as f64, -0.126928, 1e-6);
+        close(v[2] as f64, -2.126928, 1e-6);
+    }
+}

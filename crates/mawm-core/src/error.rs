@@ -1,0 +1,32 @@
+//! The core's error type, grouped by concern.
+
+use std::path::PathBuf;
+
+/// Every fallible operation of `mawm-core` returns this error.
+#[derive(Debug, thiserror::Error)]
+pub enum MawmError {
+    /// A configuration value or device string is invalid; the message names the key.
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    /// An environment misbehaved or was asked for something it cannot do.
+    #[error("environment error: {0}")]
+    Env(String),
+    /// A checkpoint could not be written or read back.
+    #[error("checkpoint {path}: {reason}")]
+    Checkpoint { path: PathBuf, reason: String },
+    /// A tensor had an unexpected shape or dtype where user data enters.
+    #[error("shape mismatch: {0}")]
+    Shape(String),
+    /// An error raised inside libtorch.
+    #[error(transparent)]
+    Torch(#[from] tch::TchError),
+    /// File-system errors.
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    /// JSON (manifests, configs) that could not be (de)serialised.
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+}
+
+/// Shorthand used throughout the crate.
+pub type Result<T, E = MawmError> = std::result::Result<T, E>;

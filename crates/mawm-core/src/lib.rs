@@ -1,0 +1,36 @@
+//! # mawm-core
+//!
+//! MAWM, the Motion-Aware World Model (DreamerV3 with a CBAM encoder, next-frame video
+//! prediction, a motion predictor trained with focal loss on GMM motion masks, AMAS and loss
+//! harmonizers), on `tch` tensors. This crate has no Python dependency: any Rust program can
+//! embed it with its own environment.
+//!
+//! Building blocks in this version:
+//! - [`twohot`]: symlog / symexp and the 255-bin two-hot distribution (reward head, critic);
+//! - [`dist`]: one-hot categoricals with unimix and straight-through samples (latents, discrete
+//!   actor), the bounded Normal of the continuous actor, the Bernoulli continue head;
+//! - [`returns`]: λ-returns and the percentile return normaliser;
+//! - [`optim`]: AdamW with global-norm clipping and a savable state;
+//! - [`device`]: CUDA-when-available device selection;
+//! - [`checkpoint`]: atomic safetensors + JSON checkpoints.
+//!
+//! ```
+//! use mawm_core::twohot::{symlog, TwoHot, TwoHotConfig};
+//! use tch::{Device, Tensor};
+//!
+//! let th = TwoHot::new(TwoHotConfig::default(), Device::Cpu);
+//! let target = th.encode(&Tensor::from_slice(&[1.0f32]));
+//! assert_eq!(target.size(), vec![1, 255]);
+//! assert!((symlog(&Tensor::from_slice(&[1.0f32])).double_value(&[0]) - 2f64.ln()).abs() < 1e-6);
+//! ```
+
+pub mod checkpoint;
+pub mod device;
+pub mod dist;
+pub mod error;
+pub mod optim;
+pub mod returns;
+pub mod twohot;
+
+pub use device::DeviceSpec;
+pub use error::{MawmError, Result};

@@ -1,0 +1,4 @@
+fn main() {
+    mawm_build::link_libtorch();
+    mawm_build::link_libpython();
+}
