@@ -12,6 +12,7 @@ train: setup
 
 test: setup
 	cargo test --workspace --all-targets
+	cargo test --workspace --doc
 
 bench: setup
 	cargo bench --workspace
