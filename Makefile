@@ -11,8 +11,7 @@ train: setup
 	cargo run --release -p mawm-cli -- train $(ARGS)
 
 test: setup
-	cargo test --workspace --all-targets
-	cargo test --workspace --doc
+	cargo test --workspace
 
 bench: setup
 	cargo bench --workspace

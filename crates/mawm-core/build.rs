@@ -1,1 +1,3 @@
-fn main() { mawm_build::link_libtorch(); }
+fn main() {
+    mawm_build::link_libtorch();
+}

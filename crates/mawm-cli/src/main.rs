@@ -7,7 +7,11 @@ use clap::{Parser, Subcommand};
 use mawm_core::DeviceSpec;
 
 #[derive(Parser, Debug)]
-#[command(name = "mawm", version, about = "MAWM — the Motion-Aware World Model (DreamerV3 + motion prediction)")]
+#[command(
+    name = "mawm",
+    version,
+    about = "MAWM — the Motion-Aware World Model (DreamerV3 + motion prediction)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -34,7 +38,8 @@ enum Command {
 
 fn resolve_device(s: &str) -> Result<tch::Device> {
     let spec: DeviceSpec = s.parse().context("parsing --device")?;
-    spec.resolve().with_context(|| format!("selecting device `{spec}`"))
+    spec.resolve()
+        .with_context(|| format!("selecting device `{spec}`"))
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -58,7 +63,11 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{info}");
             } else {
                 println!("mawm {}", env!("CARGO_PKG_VERSION"));
-                println!("device: {dev:?} (CUDA available: {}, devices: {})", tch::Cuda::is_available(), tch::Cuda::device_count());
+                println!(
+                    "device: {dev:?} (CUDA available: {}, devices: {})",
+                    tch::Cuda::is_available(),
+                    tch::Cuda::device_count()
+                );
             }
             Ok(())
         }

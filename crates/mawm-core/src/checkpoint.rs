@@ -42,8 +42,10 @@ pub struct Manifest {
 impl Manifest {
     /// A manifest for `config`, stamped with this crate's version and the current time.
     pub fn new(config: serde_json::Value) -> Self {
-        let created_unix =
-            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+        let created_unix = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
         Self {
             format: FORMAT_VERSION,
             mawm_version: env!("CARGO_PKG_VERSION").to_string(),
@@ -57,12 +59,21 @@ impl Manifest {
 }
 
 fn ck_err(path: &Path, reason: impl Into<String>) -> MawmError {
-    MawmError::Checkpoint { path: path.to_path_buf(), reason: reason.into() }
+    MawmError::Checkpoint {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
 }
 
 fn sibling(dir: &Path, tag: &str) -> Result<PathBuf> {
-    let name = dir.file_name().ok_or_else(|| ck_err(dir, "checkpoint path has no final component"))?;
-    Ok(dir.with_file_name(format!(".{}.{tag}-{}", name.to_string_lossy(), std::process::id())))
+    let name = dir
+        .file_name()
+        .ok_or_else(|| ck_err(dir, "checkpoint path has no final component"))?;
+    Ok(dir.with_file_name(format!(
+        ".{}.{tag}-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    )))
 }
 
 fn sync_dir(dir: &Path) -> Result<()> {
@@ -72,12 +83,17 @@ fn sync_dir(dir: &Path) -> Result<()> {
 
 /// Writes `tensors` and `manifest` as the checkpoint directory `dir`, atomically replacing
 /// any checkpoint already there. Tensors are copied to the CPU first; names must be unique.
-pub fn write_checkpoint(dir: &Path, tensors: &[(String, Tensor)], manifest: &Manifest) -> Result<()> {
+pub fn write_checkpoint(
+    dir: &Path,
+    tensors: &[(String, Tensor)],
+    manifest: &Manifest,
+) -> Result<()> {
     let parent = match dir.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    fs::create_dir_all(&parent).map_err(|e| ck_err(dir, format!("cannot create parent directory: {e}")))?;
+    fs::create_dir_all(&parent)
+        .map_err(|e| ck_err(dir, format!("cannot create parent directory: {e}")))?;
     let mut names: Vec<String> = tensors.iter().map(|(n, _)| n.clone()).collect();
     names.sort();
     if let Some(w) = names.windows(2).find(|w| w[0] == w[1]) {
@@ -90,10 +106,13 @@ pub fn write_checkpoint(dir: &Path, tensors: &[(String, Tensor)], manifest: &Man
     }
     fs::create_dir(&tmp)?;
 
-    let cpu: Vec<(String, Tensor)> =
-        tensors.iter().map(|(n, t)| (n.clone(), t.detach().to_device(Device::Cpu).contiguous())).collect();
+    let cpu: Vec<(String, Tensor)> = tensors
+        .iter()
+        .map(|(n, t)| (n.clone(), t.detach().to_device(Device::Cpu).contiguous()))
+        .collect();
     let tensor_path = tmp.join(TENSORS);
-    Tensor::write_safetensors(&cpu, &tensor_path).map_err(|e| ck_err(dir, format!("writing tensors: {e}")))?;
+    Tensor::write_safetensors(&cpu, &tensor_path)
+        .map_err(|e| ck_err(dir, format!("writing tensors: {e}")))?;
     File::open(&tensor_path)?.sync_all()?;
 
     let mut manifest = manifest.clone();
@@ -123,9 +142,10 @@ pub fn write_checkpoint(dir: &Path, tensors: &[(String, Tensor)], manifest: &Man
 /// Reads only the manifest of the checkpoint in `dir`.
 pub fn read_manifest(dir: &Path) -> Result<Manifest> {
     let path = dir.join(MANIFEST);
-    let text = fs::read_to_string(&path).map_err(|e| ck_err(dir, format!("cannot read {MANIFEST}: {e}")))?;
-    let manifest: Manifest =
-        serde_json::from_str(&text).map_err(|e| ck_err(dir, format!("{MANIFEST} is not a mawm manifest: {e}")))?;
+    let text = fs::read_to_string(&path)
+        .map_err(|e| ck_err(dir, format!("cannot read {MANIFEST}: {e}")))?;
+    let manifest: Manifest = serde_json::from_str(&text)
+        .map_err(|e| ck_err(dir, format!("{MANIFEST} is not a mawm manifest: {e}")))?;
     if manifest.format > FORMAT_VERSION {
         return Err(ck_err(
             dir,
@@ -142,11 +162,19 @@ pub fn read_checkpoint(dir: &Path, device: Device) -> Result<(Manifest, HashMap<
     let manifest = read_manifest(dir)?;
     let list = Tensor::read_safetensors(dir.join(TENSORS))
         .map_err(|e| ck_err(dir, format!("cannot read {TENSORS}: {e}")))?;
-    let tensors: HashMap<String, Tensor> = list.into_iter().map(|(n, t)| (n, t.to_device(device))).collect();
+    let tensors: HashMap<String, Tensor> = list
+        .into_iter()
+        .map(|(n, t)| (n, t.to_device(device)))
+        .collect();
     let mut found: Vec<&String> = tensors.keys().collect();
     found.sort();
-    if found.len() != manifest.tensors.len() || found.iter().zip(&manifest.tensors).any(|(a, b)| *a != b) {
-        return Err(ck_err(dir, "tensor file does not match the manifest's tensor list"));
+    if found.len() != manifest.tensors.len()
+        || found.iter().zip(&manifest.tensors).any(|(a, b)| *a != b)
+    {
+        return Err(ck_err(
+            dir,
+            "tensor file does not match the manifest's tensor list",
+        ));
     }
     Ok((manifest, tensors))
 }
@@ -158,7 +186,10 @@ mod tests {
 
     fn sample() -> Vec<(String, Tensor)> {
         vec![
-            ("wm/encoder/conv1/weight".into(), Tensor::arange(24, (Kind::Float, Device::Cpu)).view([2, 3, 4])),
+            (
+                "wm/encoder/conv1/weight".into(),
+                Tensor::arange(24, (Kind::Float, Device::Cpu)).view([2, 3, 4]),
+            ),
             ("opt/step".into(), Tensor::from_slice(&[7i64])),
             ("replay/frames".into(), Tensor::from_slice(&[1u8, 2, 255])),
         ]
@@ -184,7 +215,10 @@ mod tests {
             assert!(got.equal(&orig), "{name}");
         }
         // Nothing but the two files; no temporary left behind.
-        let mut files: Vec<_> = fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let mut files: Vec<_> = fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         files.sort();
         assert_eq!(files, vec!["manifest.json", "tensors.safetensors"]);
         assert_eq!(fs::read_dir(tmp.path()).unwrap().count(), 1);
@@ -209,19 +243,40 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().join("nope");
         let err = read_checkpoint(&dir, Device::Cpu).unwrap_err().to_string();
-        assert!(err.contains("nope") && err.contains("manifest.json"), "{err}");
-        let dup = vec![("a".to_string(), Tensor::from_slice(&[1.0f32])), ("a".to_string(), Tensor::from_slice(&[2.0f32]))];
+        assert!(
+            err.contains("nope") && err.contains("manifest.json"),
+            "{err}"
+        );
+        let dup = vec![
+            ("a".to_string(), Tensor::from_slice(&[1.0f32])),
+            ("a".to_string(), Tensor::from_slice(&[2.0f32])),
+        ];
         assert!(write_checkpoint(&dir, &dup, &Manifest::new(serde_json::Value::Null)).is_err());
         // A manifest from the future is refused.
         let mut m = Manifest::new(serde_json::Value::Null);
         write_checkpoint(&dir, &sample(), &m).unwrap();
         m.format = FORMAT_VERSION + 1;
-        fs::write(dir.join("manifest.json"), serde_json::to_string(&m).unwrap()).unwrap();
-        assert!(read_manifest(&dir).unwrap_err().to_string().contains("format"));
+        fs::write(
+            dir.join("manifest.json"),
+            serde_json::to_string(&m).unwrap(),
+        )
+        .unwrap();
+        assert!(read_manifest(&dir)
+            .unwrap_err()
+            .to_string()
+            .contains("format"));
         // A corrupted tensor file is an error, not a panic.
         m.format = FORMAT_VERSION;
-        m.tensors = vec!["opt/step".into(), "replay/frames".into(), "wm/encoder/conv1/weight".into()];
-        fs::write(dir.join("manifest.json"), serde_json::to_string(&m).unwrap()).unwrap();
+        m.tensors = vec![
+            "opt/step".into(),
+            "replay/frames".into(),
+            "wm/encoder/conv1/weight".into(),
+        ];
+        fs::write(
+            dir.join("manifest.json"),
+            serde_json::to_string(&m).unwrap(),
+        )
+        .unwrap();
         fs::write(dir.join("tensors.safetensors"), b"garbage").unwrap();
         assert!(read_checkpoint(&dir, Device::Cpu).is_err());
     }

@@ -33,7 +33,9 @@ impl DeviceSpec {
                         "device cuda:{i} requested but no CUDA device is usable here (use --device cpu or auto)"
                     )))
                 } else if i as i64 >= n {
-                    Err(MawmError::Config(format!("device cuda:{i} requested but only {n} CUDA device(s) exist")))
+                    Err(MawmError::Config(format!(
+                        "device cuda:{i} requested but only {n} CUDA device(s) exist"
+                    )))
                 } else {
                     Ok(Device::Cuda(i))
                 }
@@ -51,10 +53,9 @@ impl FromStr for DeviceSpec {
             "cpu" => Ok(DeviceSpec::Cpu),
             "cuda" | "gpu" => Ok(DeviceSpec::Cuda(0)),
             _ => match t.strip_prefix("cuda:") {
-                Some(n) => n
-                    .parse()
-                    .map(DeviceSpec::Cuda)
-                    .map_err(|_| MawmError::Config(format!("device `{s}`: expected cuda:N with N a number"))),
+                Some(n) => n.parse().map(DeviceSpec::Cuda).map_err(|_| {
+                    MawmError::Config(format!("device `{s}`: expected cuda:N with N a number"))
+                }),
                 None => Err(MawmError::Config(format!(
                     "device `{s}`: expected one of auto, cpu, cuda, cuda:N"
                 ))),

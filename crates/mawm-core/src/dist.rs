@@ -4,6 +4,8 @@
 
 use tch::{Kind, Tensor};
 
+use crate::rng::Rng;
+
 /// Independent categoricals over the last dimension, with `unimix` of a uniform mixed in:
 /// p = (1 − u)·softmax(logits) + u/K. Leading dimensions index the variables (for the latent
 /// state, (…, 64, 32) is 64 categoricals of 32 classes).
@@ -18,7 +20,10 @@ pub struct OneHotCategorical {
 impl OneHotCategorical {
     /// Builds p = (1 − unimix)·softmax(logits) + unimix/K from raw logits (…, K).
     pub fn new(logits: &Tensor, unimix: f64) -> Self {
-        let k = *logits.size().last().expect("categorical logits need a class dimension") as f64;
+        let k = *logits
+            .size()
+            .last()
+            .expect("categorical logits need a class dimension") as f64;
         let mut probs = logits.softmax(-1, Kind::Float);
         if unimix > 0.0 {
             probs = probs * (1.0 - unimix) + unimix / k;
@@ -38,11 +43,18 @@ impl OneHotCategorical {
     }
 
     /// One-hot sample with straight-through gradient: onehot + p − sg(p), (…, K).
-    /// Uses torch's generator (seed with `tch::manual_seed`).
-    pub fn sample(&self) -> Tensor {
+    /// Inverse-CDF draw: the class is the number of cumulative probabilities below u ~ U(0, 1).
+    pub fn sample(&self, rng: &mut Rng) -> Tensor {
         let size = self.probs.size();
         let k = *size.last().unwrap_or(&1);
-        let idx = self.probs.detach().reshape([-1, k]).multinomial(1, true).reshape(&size[..size.len() - 1]);
+        let u = rng
+            .uniform(&size[..size.len() - 1], self.probs.device())
+            .unsqueeze(-1);
+        let cdf = self.probs.detach().cumsum(-1, Kind::Float);
+        let idx = cdf
+            .lt_tensor(&u)
+            .sum_dim_intlist(-1, false, Kind::Int64)
+            .clamp_max(k - 1);
         self.straight_through(&idx)
     }
 
@@ -78,7 +90,10 @@ impl OneHotCategorical {
 
     /// The same distribution with gradients stopped (the sg(·) of KL balancing, eq. 3).
     pub fn detach(&self) -> Self {
-        Self { log_probs: self.log_probs.detach(), probs: self.probs.detach() }
+        Self {
+            log_probs: self.log_probs.detach(),
+            probs: self.probs.detach(),
+        }
     }
 }
 
@@ -96,7 +111,10 @@ pub struct BoundedNormalConfig {
 
 impl Default for BoundedNormalConfig {
     fn default() -> Self {
-        Self { min_std: 0.1, max_std: 1.0 }
+        Self {
+            min_std: 0.1,
+            max_std: 1.0,
+        }
     }
 }
 
@@ -126,8 +144,8 @@ impl BoundedNormal {
     }
 
     /// Reparameterised sample, soft-clipped into [−1, 1], (…, A).
-    pub fn sample(&self) -> Tensor {
-        let eps = self.mean.randn_like();
+    pub fn sample(&self, rng: &mut Rng) -> Tensor {
+        let eps = rng.normal(&self.mean.size(), self.mean.device());
         soft_clip(&(&self.mean + &self.std * eps))
     }
 
@@ -199,7 +217,10 @@ mod tests {
         close(f(&q.kl(&p)), 0.143841, 1e-6);
         // A vector of 3 such variables sums: 3 × 0.143841.
         let qv = OneHotCategorical::new(&Tensor::zeros([3, 2], (Kind::Float, Device::Cpu)), 0.0);
-        let pv = OneHotCategorical::new(&Tensor::from_slice(&[0.0f32, 3f32.ln()]).repeat([3, 1]), 0.0);
+        let pv = OneHotCategorical::new(
+            &Tensor::from_slice(&[0.0f32, 3f32.ln()]).repeat([3, 1]),
+            0.0,
+        );
         close(f(&kl_latent(&qv, &pv)), 3.0 * 0.143841, 1e-5);
         // Identical distributions: 0.
         close(f(&kl_latent(&pv, &pv)), 0.0, 1e-7);
@@ -207,10 +228,11 @@ mod tests {
 
     #[test]
     fn straight_through_sample_and_log_prob() {
-        tch::manual_seed(0);
-        let logits = Tensor::from_slice(&[0.0f32, 1.0, 2.0, 3.0]).repeat([500, 1]).set_requires_grad(true);
+        let logits = Tensor::from_slice(&[0.0f32, 1.0, 2.0, 3.0])
+            .repeat([500, 1])
+            .set_requires_grad(true);
         let d = OneHotCategorical::new(&logits, 0.0);
-        let s = d.sample();
+        let s = d.sample(&mut Rng::new(0));
         // Forward value is exactly one-hot.
         let sums: Vec<f32> = Vec::try_from(s.sum_dim_intlist(-1, false, Kind::Float)).unwrap();
         sums.iter().for_each(|v| close(*v as f64, 1.0, 1e-6));
@@ -220,7 +242,9 @@ mod tests {
         let freq = f(&s.detach().select(-1, 3).mean(Kind::Float));
         close(freq, 0.643914, 0.07);
         // Gradient reaches the logits through p (straight-through).
-        (s * Tensor::from_slice(&[0.0f32, 0.0, 0.0, 1.0])).sum(Kind::Float).backward();
+        (s * Tensor::from_slice(&[0.0f32, 0.0, 0.0, 1.0]))
+            .sum(Kind::Float)
+            .backward();
         assert!(f(&logits.grad().abs().sum(Kind::Float)) > 0.0);
         // log_prob picks the sampled index: for class 1 it is ln softmax_1 = 1 − ln Σe^k.
         let one = Tensor::from_slice(&[0.0f32, 1.0, 0.0, 0.0]);
@@ -240,7 +264,8 @@ mod tests {
         close(f(&d.std().get(0).get(0)), 0.892717, 1e-6);
         close(f(&d.mode().abs().sum(Kind::Float)), 0.0, 1e-7);
         // Entropy: 3 × (ln σ + ½ ln 2πe).
-        let expect = 3.0 * (0.892717f64.ln() + 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln());
+        let expect = 3.0
+            * (0.892717f64.ln() + 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln());
         close(f(&d.entropy().get(0)), expect, 1e-5);
         // log N(0; 0, σ) per dim = −ln σ − ½ ln 2π.
         let lp = 3.0 * (-(0.892717f64.ln()) - 0.5 * (2.0 * std::f64::consts::PI).ln());
@@ -254,8 +279,7 @@ mod tests {
         let g: Vec<f32> = Vec::try_from(a.grad()).unwrap();
         close(g[0] as f64, 1.0 / 3.0, 1e-6);
         close(g[1] as f64, 1.0, 1e-6);
-        tch::manual_seed(1);
-        let s = d.sample();
+        let s = d.sample(&mut Rng::new(1));
         assert!(f(&s.abs().max()) <= 1.0);
     }
 

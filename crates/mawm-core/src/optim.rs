@@ -28,14 +28,27 @@ pub struct OptimConfig {
 
 impl Default for OptimConfig {
     fn default() -> Self {
-        Self { lr: 1e-4, eps: 1e-8, beta1: 0.9, beta2: 0.999, weight_decay: 0.01, clip: Some(1000.0) }
+        Self {
+            lr: 1e-4,
+            eps: 1e-8,
+            beta1: 0.9,
+            beta2: 0.999,
+            weight_decay: 0.01,
+            clip: Some(1000.0),
+        }
     }
 }
 
 impl OptimConfig {
     /// Actor and critic (spec §5.7): Adam lr 3e-5, ε 1e-5, clipping 100, no weight decay.
     pub fn actor_critic() -> Self {
-        Self { lr: 3e-5, eps: 1e-5, weight_decay: 0.0, clip: Some(100.0), ..Self::default() }
+        Self {
+            lr: 3e-5,
+            eps: 1e-5,
+            weight_decay: 0.0,
+            clip: Some(100.0),
+            ..Self::default()
+        }
     }
 }
 
@@ -63,8 +76,11 @@ pub struct AdamW {
 impl AdamW {
     /// Over every trainable variable of `vs`, named as in the var store.
     pub fn new(vs: &VarStore, cfg: OptimConfig) -> Self {
-        let mut vars: Vec<(String, Tensor)> =
-            vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+        let mut vars: Vec<(String, Tensor)> = vs
+            .variables()
+            .into_iter()
+            .filter(|(_, t)| t.requires_grad())
+            .collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
         Self::from_vars(vars, cfg)
     }
@@ -79,7 +95,11 @@ impl AdamW {
                 Slot { name, param, m, v }
             })
             .collect();
-        Self { cfg, slots, step: 0 }
+        Self {
+            cfg,
+            slots,
+            step: 0,
+        }
     }
 
     /// Number of steps taken.
@@ -132,7 +152,14 @@ impl AdamW {
             None => self.grad_norm(),
         };
         self.step += 1;
-        let OptimConfig { lr, eps, beta1, beta2, weight_decay, .. } = self.cfg;
+        let OptimConfig {
+            lr,
+            eps,
+            beta1,
+            beta2,
+            weight_decay,
+            ..
+        } = self.cfg;
         let bc1 = 1.0 - beta1.powi(self.step as i32);
         let bc2 = 1.0 - beta2.powi(self.step as i32);
         tch::no_grad(|| {
@@ -178,7 +205,9 @@ impl AdamW {
     /// with the same shape.
     pub fn load_state(&mut self, state: &HashMap<String, Tensor>) -> Result<()> {
         let get = |key: &str| -> Result<&Tensor> {
-            state.get(key).ok_or_else(|| MawmError::Shape(format!("optimiser state lacks `{key}`")))
+            state
+                .get(key)
+                .ok_or_else(|| MawmError::Shape(format!("optimiser state lacks `{key}`")))
         };
         for s in &mut self.slots {
             for (which, dst) in [("m", &mut s.m), ("v", &mut s.v)] {
@@ -220,9 +249,16 @@ mod tests {
     #[test]
     fn two_steps_by_hand() {
         let vs = nn::VarStore::new(Device::Cpu);
-        let w = vs.root().var_copy("w", &Tensor::from_slice(&[1.0f32, -2.0]));
+        let w = vs
+            .root()
+            .var_copy("w", &Tensor::from_slice(&[1.0f32, -2.0]));
         let c = Tensor::from_slice(&[1.0f32, 3.0]);
-        let cfg = OptimConfig { lr: 0.1, weight_decay: 0.1, clip: None, ..OptimConfig::default() };
+        let cfg = OptimConfig {
+            lr: 0.1,
+            weight_decay: 0.1,
+            clip: None,
+            ..OptimConfig::default()
+        };
         let mut opt = AdamW::new(&vs, cfg);
         for _ in 0..2 {
             let loss = (&c * w.square()).sum(Kind::Float) * 0.5;
@@ -238,9 +274,16 @@ mod tests {
         let vs = nn::VarStore::new(Device::Cpu);
         let a = vs.root().var_copy("a", &Tensor::from_slice(&[0.0f32, 0.0]));
         let b = vs.root().var_copy("b", &Tensor::from_slice(&[0.0f32]));
-        let mut opt = AdamW::new(&vs, OptimConfig { clip: Some(1.0), ..OptimConfig::default() });
+        let mut opt = AdamW::new(
+            &vs,
+            OptimConfig {
+                clip: Some(1.0),
+                ..OptimConfig::default()
+            },
+        );
         // Gradients (3, 0) and (4): global norm 5.
-        let loss = (&a * Tensor::from_slice(&[3.0f32, 0.0])).sum(Kind::Float) + (&b * 4.0).sum(Kind::Float);
+        let loss = (&a * Tensor::from_slice(&[3.0f32, 0.0])).sum(Kind::Float)
+            + (&b * 4.0).sum(Kind::Float);
         opt.zero_grad();
         loss.backward();
         let norm = opt.clip_grad_norm(1.0);
@@ -254,9 +297,19 @@ mod tests {
     fn state_round_trip_continues_identically() {
         let run = |split: bool| -> Vec<f32> {
             let vs = nn::VarStore::new(Device::Cpu);
-            let w = vs.root().var_copy("w", &Tensor::from_slice(&[1.0f32, -2.0, 0.5]));
-            let mut opt = AdamW::new(&vs, OptimConfig { lr: 0.05, ..OptimConfig::default() });
-            let loss_of = |w: &Tensor| (w.square() * Tensor::from_slice(&[1.0f32, 2.0, 3.0])).sum(Kind::Float);
+            let w = vs
+                .root()
+                .var_copy("w", &Tensor::from_slice(&[1.0f32, -2.0, 0.5]));
+            let mut opt = AdamW::new(
+                &vs,
+                OptimConfig {
+                    lr: 0.05,
+                    ..OptimConfig::default()
+                },
+            );
+            let loss_of = |w: &Tensor| {
+                (w.square() * Tensor::from_slice(&[1.0f32, 2.0, 3.0])).sum(Kind::Float)
+            };
             for _ in 0..3 {
                 opt.backward_step(&loss_of(&w));
             }
@@ -266,13 +319,22 @@ mod tests {
                 }
                 return Vec::try_from(&w).unwrap();
             }
-            let state: HashMap<String, Tensor> =
-                opt.state_tensors().into_iter().map(|(k, t)| (k, t.copy())).collect();
+            let state: HashMap<String, Tensor> = opt
+                .state_tensors()
+                .into_iter()
+                .map(|(k, t)| (k, t.copy()))
+                .collect();
             let saved_w = w.detach().copy();
             // A fresh parameter and optimiser, restored from the saved state.
             let vs2 = nn::VarStore::new(Device::Cpu);
             let w2 = vs2.root().var_copy("w", &saved_w);
-            let mut opt2 = AdamW::new(&vs2, OptimConfig { lr: 0.05, ..OptimConfig::default() });
+            let mut opt2 = AdamW::new(
+                &vs2,
+                OptimConfig {
+                    lr: 0.05,
+                    ..OptimConfig::default()
+                },
+            );
             opt2.load_state(&state).unwrap();
             assert_eq!(opt2.steps(), 3);
             for _ in 0..3 {

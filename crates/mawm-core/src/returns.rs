@@ -13,7 +13,10 @@ use tch::{Kind, Tensor};
 /// R_k = r_{k+1} + d_{k+1}·((1 − λ)·v_{k+1} + λ·R_{k+1}).
 pub fn lambda_returns(reward: &Tensor, value: &Tensor, discount: &Tensor, lambda: f64) -> Tensor {
     let h = reward.size()[0];
-    assert!(h >= 2, "λ-returns need at least two imagined states, got {h}");
+    assert!(
+        h >= 2,
+        "λ-returns need at least two imagined states, got {h}"
+    );
     let mut next = value.get(h - 1);
     let mut out = Vec::with_capacity((h - 1) as usize);
     for k in (0..h - 1).rev() {
@@ -43,7 +46,12 @@ pub struct ReturnNormConfig {
 
 impl Default for ReturnNormConfig {
     fn default() -> Self {
-        Self { low: 0.05, high: 0.95, rate: 0.01, limit: 1.0 }
+        Self {
+            low: 0.05,
+            high: 0.95,
+            rate: 0.01,
+            limit: 1.0,
+        }
     }
 }
 
@@ -58,14 +66,22 @@ pub struct ReturnNormalizer {
 
 impl ReturnNormalizer {
     pub fn new(cfg: ReturnNormConfig) -> Self {
-        Self { cfg, lo: 0.0, hi: 0.0 }
+        Self {
+            cfg,
+            lo: 0.0,
+            hi: 0.0,
+        }
     }
 
     /// Folds a batch of returns (any shape) into the EMA and returns (offset, scale) = (lo, S).
     pub fn update(&mut self, returns: &Tensor) -> (f64, f64) {
         let flat = returns.detach().to_kind(Kind::Float).flatten(0, -1);
-        let p_lo = flat.quantile_scalar(self.cfg.low, None::<i64>, false, "linear").double_value(&[]);
-        let p_hi = flat.quantile_scalar(self.cfg.high, None::<i64>, false, "linear").double_value(&[]);
+        let p_lo = flat
+            .quantile_scalar(self.cfg.low, None::<i64>, false, "linear")
+            .double_value(&[]);
+        let p_hi = flat
+            .quantile_scalar(self.cfg.high, None::<i64>, false, "linear")
+            .double_value(&[]);
         let r = self.cfg.rate;
         self.lo = r * p_lo + (1.0 - r) * self.lo;
         self.hi = r * p_hi + (1.0 - r) * self.hi;

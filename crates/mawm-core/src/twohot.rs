@@ -25,7 +25,11 @@ pub struct TwoHotConfig {
 
 impl Default for TwoHotConfig {
     fn default() -> Self {
-        Self { bins: 255, low: -20.0, high: 20.0 }
+        Self {
+            bins: 255,
+            low: -20.0,
+            high: 20.0,
+        }
     }
 }
 
@@ -42,7 +46,8 @@ impl TwoHot {
     pub fn new(cfg: TwoHotConfig, device: Device) -> Self {
         // Computed in f64 so that the centre bin is exactly 0.
         let step = (cfg.high - cfg.low) / (cfg.bins - 1) as f64;
-        let bins = (Tensor::arange(cfg.bins, (Kind::Double, device)) * step + cfg.low).to_kind(Kind::Float);
+        let bins = (Tensor::arange(cfg.bins, (Kind::Double, device)) * step + cfg.low)
+            .to_kind(Kind::Float);
         Self { bins, n: cfg.bins }
     }
 
@@ -119,17 +124,23 @@ mod tests {
         let bins: Vec<f32> = Vec::try_from(th.bins()).unwrap();
         close(bins[127] as f64, 0.0, 1e-6);
         close(bins[131] as f64, 0.629921, 1e-6); // 4·40/254
-        // (target, lower bin, upper bin, lower weight) — spec §11.4, worked from
-        // w = |b_{k+1} − symlog(y)| / spacing with spacing 40/254.
-        let cases = [(1.0f32, 131, 132, 0.598515), (-5.0, 115, 116, 0.377673), (100.0, 156, 157, 0.693985)];
+                                                 // (target, lower bin, upper bin, lower weight) — spec §11.4, worked from
+                                                 // w = |b_{k+1} − symlog(y)| / spacing with spacing 40/254.
+        let cases = [
+            (1.0f32, 131, 132, 0.598515),
+            (-5.0, 115, 116, 0.377673),
+            (100.0, 156, 157, 0.693985),
+        ];
         for (y, lo, hi, w) in cases {
-            let t: Vec<f32> = Vec::try_from(th.encode(&Tensor::from_slice(&[y])).squeeze()).unwrap();
+            let t: Vec<f32> =
+                Vec::try_from(th.encode(&Tensor::from_slice(&[y])).squeeze()).unwrap();
             close(t[lo] as f64, w, 1e-5);
             close(t[hi] as f64, 1.0 - w, 1e-5);
             close(t.iter().sum::<f32>() as f64, 1.0, 1e-5);
             assert_eq!(t.iter().filter(|v| **v != 0.0).count(), 2);
         }
-        let t: Vec<f32> = Vec::try_from(th.encode(&Tensor::from_slice(&[0.0f32])).squeeze()).unwrap();
+        let t: Vec<f32> =
+            Vec::try_from(th.encode(&Tensor::from_slice(&[0.0f32])).squeeze()).unwrap();
         assert_eq!(t[127], 1.0);
         assert_eq!(t.iter().sum::<f32>(), 1.0);
         // Outside the range, and exactly on the last bin: everything on the edge bin.
@@ -155,7 +166,8 @@ mod tests {
         let zero = Tensor::zeros([3, 255], (Kind::Float, Device::Cpu));
         let pred: Vec<f32> = Vec::try_from(th.decode(&zero)).unwrap();
         pred.iter().for_each(|p| close(*p as f64, 0.0, 1e-5));
-        let nll: Vec<f32> = Vec::try_from(th.nll(&zero, &Tensor::from_slice(&[1.0f32, -7.0, 0.0]))).unwrap();
+        let nll: Vec<f32> =
+            Vec::try_from(th.nll(&zero, &Tensor::from_slice(&[1.0f32, -7.0, 0.0]))).unwrap();
         nll.iter().for_each(|v| close(*v as f64, 5.541264, 1e-5));
     }
 }

@@ -16,7 +16,11 @@ pub enum PythonError {
     #[error("no project venv found (looked in {looked}). Run `make setup` in the mawm repository, or set MAWM_VENV=/path/to/venv")]
     NoVenv { looked: String },
     #[error("venv {venv} was made for Python {venv_version}, but the embedded interpreter is {running}. Delete .venv and run `make setup`, then rebuild")]
-    VersionMismatch { venv: PathBuf, venv_version: String, running: String },
+    VersionMismatch {
+        venv: PathBuf,
+        venv_version: String,
+        running: String,
+    },
     #[error("python error: {0}")]
     Python(String),
 }
@@ -55,7 +59,11 @@ impl ProjectPython {
                 return Ok(found);
             }
         }
-        let looked = candidates.iter().map(|c| c.display().to_string()).collect::<Vec<_>>().join(", ");
+        let looked = candidates
+            .iter()
+            .map(|c| c.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ");
         Err(PythonError::NoVenv { looked })
     }
 
@@ -68,8 +76,15 @@ impl ProjectPython {
         })?;
         let mut parts = version.split('.');
         let (major, minor) = (parts.next()?, parts.next()?);
-        let site_packages = venv.join("lib").join(format!("python{major}.{minor}")).join("site-packages");
-        site_packages.is_dir().then(|| Self { venv: venv.to_path_buf(), site_packages, version })
+        let site_packages = venv
+            .join("lib")
+            .join(format!("python{major}.{minor}"))
+            .join("site-packages");
+        site_packages.is_dir().then(|| Self {
+            venv: venv.to_path_buf(),
+            site_packages,
+            version,
+        })
     }
 
     /// Checks the interpreter's version against the venv and adds its site-packages.
@@ -85,7 +100,10 @@ impl ProjectPython {
                 running,
             });
         }
-        py.import("site")?.call_method1("addsitedir", (self.site_packages.to_string_lossy().to_string(),))?;
+        py.import("site")?.call_method1(
+            "addsitedir",
+            (self.site_packages.to_string_lossy().to_string(),),
+        )?;
         Ok(())
     }
 }
@@ -102,7 +120,10 @@ mod tests {
             pp.activate(py).unwrap();
             let np = py.import("numpy").unwrap();
             let file: String = np.getattr("__file__").unwrap().extract().unwrap();
-            assert!(file.starts_with(&*pp.site_packages.to_string_lossy()), "{file}");
+            assert!(
+                file.starts_with(&*pp.site_packages.to_string_lossy()),
+                "{file}"
+            );
         });
     }
 
@@ -110,7 +131,10 @@ mod tests {
     fn missing_venv_names_the_set_up_command() {
         let dir = std::env::temp_dir().join("mawm-no-such-venv");
         assert!(ProjectPython::inspect(&dir).is_none());
-        let err = PythonError::NoVenv { looked: dir.display().to_string() }.to_string();
+        let err = PythonError::NoVenv {
+            looked: dir.display().to_string(),
+        }
+        .to_string();
         assert!(err.contains("make setup"), "{err}");
     }
 }

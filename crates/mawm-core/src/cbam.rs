@@ -1,0 +1,132 @@
+//! CBAM, the convolutional block attention module (eqs. 9–10; spec §3.1): channel attention
+//! with reduction r, then spatial attention with kernel k. No biases (eqs. 9–10 have none).
+
+use tch::{nn, Kind, Tensor};
+
+use crate::layers::{trunc_normal, Conv, WeightInit};
+use crate::rng::init_rng;
+
+/// Channel then spatial attention over a (N, C, H, W) map.
+#[derive(Debug)]
+pub struct Cbam {
+    /// W1 ∈ R^{(C/r)×C}, shared by the average- and max-pooled branches.
+    w1: Tensor,
+    /// W2 ∈ R^{C×(C/r)}.
+    w2: Tensor,
+    /// The 2 → 1 channel k×k convolution of the spatial gate.
+    spatial: Conv,
+}
+
+impl Cbam {
+    /// Variables `p/channel/w1`, `p/channel/w2`, `p/spatial/weight`.
+    pub fn new(p: &nn::Path, channels: i64, reduction: i64, kernel: i64) -> Self {
+        let hidden = channels / reduction;
+        let pc = p / "channel";
+        let w1 = trunc_normal(
+            &[hidden, channels],
+            channels,
+            hidden,
+            &mut init_rng(&pc.path("w1")),
+            p.device(),
+        );
+        let w2 = trunc_normal(
+            &[channels, hidden],
+            hidden,
+            channels,
+            &mut init_rng(&pc.path("w2")),
+            p.device(),
+        );
+        let (w1, w2) = (pc.var_copy("w1", &w1), pc.var_copy("w2", &w2));
+        let spatial = Conv::new(
+            &(p / "spatial"),
+            2,
+            1,
+            kernel,
+            1,
+            (kernel - 1) / 2,
+            false,
+            WeightInit::TruncNormal,
+        );
+        Self { w1, w2, spatial }
+    }
+
+    /// Eq. 9: g = σ(W2·ReLU(W1·AvgPool(F)) + W2·ReLU(W1·MaxPool(F))), F^c = g ⊙ F.
+    /// (N, C, H, W) → (N, C, H, W).
+    pub fn channel_attention(&self, f: &Tensor) -> Tensor {
+        let avg = f.mean_dim([2i64, 3].as_slice(), false, Kind::Float);
+        let max = f.amax([2i64, 3].as_slice(), false);
+        let mlp = |x: &Tensor| {
+            x.linear::<&Tensor>(&self.w1, None)
+                .relu()
+                .linear::<&Tensor>(&self.w2, None)
+        };
+        let g = (mlp(&avg) + mlp(&max)).sigmoid();
+        f * g.unsqueeze(-1).unsqueeze(-1)
+    }
+
+    /// Eq. 10: s = σ(Conv_k([mean_c F^c ; max_c F^c])), F^s = s ⊙ F^c. (N, C, H, W) → same.
+    pub fn spatial_attention(&self, f: &Tensor) -> Tensor {
+        let avg = f.mean_dim([1i64].as_slice(), true, Kind::Float);
+        let max = f.amax([1i64].as_slice(), true);
+        let s = self.spatial.forward(&Tensor::cat(&[avg, max], 1)).sigmoid();
+        f * s
+    }
+
+    /// Channel attention, then spatial attention.
+    pub fn forward(&self, f: &Tensor) -> Tensor {
+        self.spatial_attention(&self.channel_attention(f))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    fn set(t: &Tensor, v: &[f32]) {
+        tch::no_grad(|| {
+            let mut t = t.shallow_clone();
+            t.copy_(&Tensor::from_slice(v).view_as(&t));
+        });
+    }
+
+    /// Hand-worked eq. 9–10 on a 2-channel 1×2 map with r = 1, k = 1.
+    /// F = [[1, 3]], [[−2, 0]] (channel 0, channel 1). W1 = I, W2 = I.
+    /// avg = (2, −1), max = (3, 0); ReLU(W1·avg) = (2, 0), ReLU(W1·max) = (3, 0);
+    /// g = σ(5, 0) = (0.993307, 0.5); F^c = [[0.993307, 2.979921]], [[−1, 0]].
+    /// Spatial with w = (1, −1): per pixel mean_c − max_c:
+    ///   pixel 0: mean = −0.003346, max = 0.993307 → σ(−0.996654) = 0.269600;
+    ///   pixel 1: mean = 1.489960, max = 2.979921 → σ(−1.489960) = 0.183928.
+    /// F^s = F^c·s: [[0.267795, 0.548090]], [[−0.269600, 0]].
+    #[test]
+    fn cbam_by_hand() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let c = Cbam::new(&vs.root(), 2, 1, 1);
+        set(&c.w1, &[1.0, 0.0, 0.0, 1.0]);
+        set(&c.w2, &[1.0, 0.0, 0.0, 1.0]);
+        set(&c.spatial.weight, &[1.0, -1.0]);
+        let f = Tensor::from_slice(&[1.0f32, 3.0, -2.0, 0.0]).view([1, 2, 1, 2]);
+        let fc = c.channel_attention(&f);
+        let v: Vec<f32> = Vec::try_from(fc.flatten(0, -1)).unwrap();
+        let want = [0.993307, 2.979921, -1.0, 0.0];
+        for (a, b) in v.iter().zip(want) {
+            assert!((*a as f64 - b).abs() < 1e-5, "{v:?}");
+        }
+        let fs = c.forward(&f);
+        let v: Vec<f32> = Vec::try_from(fs.flatten(0, -1)).unwrap();
+        let want = [0.267795, 0.548090, -0.269600, 0.0];
+        for (a, b) in v.iter().zip(want) {
+            assert!((*a as f64 - b).abs() < 1e-5, "{v:?}");
+        }
+    }
+
+    #[test]
+    fn parameter_counts_match_the_paper_shapes() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _ = Cbam::new(&(vs.root() / "in"), 3, 1, 3);
+        let _ = Cbam::new(&(vs.root() / "out"), 256, 2, 1);
+        // Spec §11.1: CBAM-in 18 + 18, CBAM-out 65,536 + 2.
+        assert_eq!(crate::layers::count_params(&vs, "in"), 36);
+        assert_eq!(crate::layers::count_params(&vs, "out"), 65_538);
+    }
+}

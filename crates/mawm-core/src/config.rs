@@ -1,0 +1,486 @@
+//! Configuration: every number of the paper's Table 8 is a named field with that default, every
+//! ablation of §4.3 / App. F is a switch, and presets are documented overrides of `paper`.
+//!
+//! `Default` of every struct is the paper's value; [`Preset`] gives the CPU-sized variants.
+
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{MawmError, Result};
+use crate::optim::OptimConfig;
+use crate::twohot::TwoHotConfig;
+
+/// The CBAM image encoder (Table 3, eqs. 9–10).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EncoderConfig {
+    /// Filters of the first conv; doubled at each of the four stages (32 → 256).
+    pub depth: i64,
+    /// Both CBAM stages on (Table 9 "− CBAM" is `false`).
+    pub cbam: bool,
+    /// Channel-attention reduction r of the input CBAM (1).
+    pub cbam_in_reduction: i64,
+    /// Spatial-attention kernel k of the input CBAM (3).
+    pub cbam_in_kernel: i64,
+    /// Channel-attention reduction r of the output CBAM (2).
+    pub cbam_out_reduction: i64,
+    /// Spatial-attention kernel k of the output CBAM (1).
+    pub cbam_out_kernel: i64,
+}
+
+impl Default for EncoderConfig {
+    fn default() -> Self {
+        Self {
+            depth: 32,
+            cbam: true,
+            cbam_in_reduction: 1,
+            cbam_in_kernel: 3,
+            cbam_out_reduction: 2,
+            cbam_out_kernel: 1,
+        }
+    }
+}
+
+impl EncoderConfig {
+    /// Channels after the last conv stage (8·depth).
+    pub fn out_channels(&self) -> i64 {
+        8 * self.depth
+    }
+    /// Size of the flattened embedding e_t for a square image of side `image` (4 stride-2 stages).
+    pub fn embed_dim(&self, image: i64) -> i64 {
+        self.out_channels() * (image / 16) * (image / 16)
+    }
+}
+
+/// The RSSM (eq. 1, Table 4, Table 8).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RssmConfig {
+    /// Number of stochastic variables Z_num (64).
+    pub z_num: i64,
+    /// Classes per stochastic variable Z_class (32).
+    pub z_class: i64,
+    /// Deterministic units N_deter (512).
+    pub deter: i64,
+    /// RSSM hidden units N_hid (512).
+    pub hidden: i64,
+    /// Uniform mixed into every latent categorical (0.01).
+    pub unimix: f64,
+}
+
+impl Default for RssmConfig {
+    fn default() -> Self {
+        Self {
+            z_num: 64,
+            z_class: 32,
+            deter: 512,
+            hidden: 512,
+            unimix: 0.01,
+        }
+    }
+}
+
+impl RssmConfig {
+    /// N_stoch = Z_num·Z_class (2048).
+    pub fn stoch_dim(&self) -> i64 {
+        self.z_num * self.z_class
+    }
+    /// Width of s_t = [z_t ; h_t] (2560).
+    pub fn feat_dim(&self) -> i64 {
+        self.stoch_dim() + self.deter
+    }
+}
+
+/// The video and motion predictors' transposed-conv stack (Tables 5–6).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DecoderConfig {
+    /// Filters before the last deconv (32); the stack runs 8·depth → 4·depth → 2·depth → depth.
+    pub depth: i64,
+}
+
+impl Default for DecoderConfig {
+    fn default() -> Self {
+        Self { depth: 32 }
+    }
+}
+
+/// Reward and continue heads (Table 7).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HeadConfig {
+    /// MLP units N_unit (512).
+    pub units: i64,
+    /// Hidden layers (2).
+    pub layers: i64,
+    pub two_hot: TwoHotConfig,
+}
+
+impl Default for HeadConfig {
+    fn default() -> Self {
+        Self {
+            units: 512,
+            layers: 2,
+            two_hot: TwoHotConfig::default(),
+        }
+    }
+}
+
+/// The six weights β_x of eq. 2 (Table 8); field names match [`crate::losses::Losses`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LossScales {
+    /// Video prediction β_o (1.0).
+    pub o: f64,
+    /// Motion prediction β_m (0.5).
+    pub m: f64,
+    /// Reward β_r (1.0).
+    pub r: f64,
+    /// Continuation flag β_c (1.0).
+    pub c: f64,
+    /// Dynamics β_dyn (0.5).
+    #[serde(rename = "dyn")]
+    pub dyn_: f64,
+    /// Representation β_rep (0.1).
+    pub rep: f64,
+}
+
+impl Default for LossScales {
+    fn default() -> Self {
+        Self {
+            o: 1.0,
+            m: 0.5,
+            r: 1.0,
+            c: 1.0,
+            dyn_: 0.5,
+            rep: 0.1,
+        }
+    }
+}
+
+/// Which direction the AMAS indicator of eq. 5 takes (spec §4.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AmasRule {
+    /// 1[n ≤ r_dizzy·h·w]: motion focus on while the moving area is small (default).
+    AtMost,
+    /// 1[n > r_dizzy·h·w], as eq. 5 is printed.
+    Above,
+}
+
+/// Which losses get a learnable harmonizer (spec §4.6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HarmonizerSet {
+    /// One per term of eq. 2: o, m, r, c, dyn, rep (default).
+    Mawm6,
+    /// HarmonyDream's three: video, reward, and one shared by dyn and rep; motion and continue
+    /// keep their fixed scales.
+    Harmonydream3,
+}
+
+/// What the video predictor predicts (§4.3 "With image reconstruction").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VideoTarget {
+    /// o_t from the prior [ẑ_t ; h_t], before seeing o_t (RSSM-VP, eq. 7; default).
+    NextFrame,
+    /// o_t from the posterior [z_t ; h_t] (DreamerV3's reconstruction; ablation).
+    Reconstruction,
+}
+
+/// World-model loss settings (eqs. 2–8, Table 8).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LossConfig {
+    pub scales: LossScales,
+    /// Free bits of KL balancing, on the KL summed over the latents (1 nat).
+    pub free_bits: f64,
+    /// Focal loss α (0.15).
+    pub focal_alpha: f64,
+    /// Focal loss γ (4).
+    pub focal_gamma: f64,
+    /// Motion-aware weight ω of eq. 8 (0.5).
+    pub motion_weight: f64,
+    /// Ratio of the motion-aware region r_dizzy (0.05).
+    pub r_dizzy: f64,
+    /// AMAS on; `false` is the "No AMAS" ablation (AMAS ≡ 1).
+    pub amas: bool,
+    pub amas_rule: AmasRule,
+    /// Include is_first steps in the video loss (Table 8: false).
+    pub first_frame_prediction: bool,
+    /// Keep the KL terms at is_first steps (DreamerV3 behaviour; spec §4.5).
+    pub kl_on_first_step: bool,
+    /// Learnable harmonizers on (Table 8: true).
+    pub harmonizers: bool,
+    pub harmonizer_set: HarmonizerSet,
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        Self {
+            scales: LossScales::default(),
+            free_bits: 1.0,
+            focal_alpha: 0.15,
+            focal_gamma: 4.0,
+            motion_weight: 0.5,
+            r_dizzy: 0.05,
+            amas: true,
+            amas_rule: AmasRule::AtMost,
+            first_frame_prediction: false,
+            kl_on_first_step: true,
+            harmonizers: true,
+            harmonizer_set: HarmonizerSet::Mawm6,
+        }
+    }
+}
+
+/// The world model (§3, App. B, Table 8).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WorldModelConfig {
+    /// Image side (64; frames are 64×64×3).
+    pub image_size: i64,
+    pub image_channels: i64,
+    pub encoder: EncoderConfig,
+    pub rssm: RssmConfig,
+    pub decoder: DecoderConfig,
+    pub heads: HeadConfig,
+    pub loss: LossConfig,
+    /// Motion prediction (Table 8: true); `false` removes the motion head, L_m and its harmonizer.
+    pub motion_predictor: bool,
+    pub video_target: VideoTarget,
+    /// AdamW, lr 1e-4, ε 1e-8, betas (0.9, 0.999), gradient clipping 1000 (Table 8).
+    pub optim: OptimConfig,
+}
+
+impl Default for WorldModelConfig {
+    fn default() -> Self {
+        Self {
+            image_size: 64,
+            image_channels: 3,
+            encoder: EncoderConfig::default(),
+            rssm: RssmConfig::default(),
+            decoder: DecoderConfig::default(),
+            heads: HeadConfig::default(),
+            loss: LossConfig::default(),
+            motion_predictor: true,
+            video_target: VideoTarget::NextFrame,
+            optim: OptimConfig::default(),
+        }
+    }
+}
+
+impl WorldModelConfig {
+    /// Checks the values a user can get wrong; the message names the key.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |k: &str, why: &str| Err(MawmError::Config(format!("wm.{k}: {why}")));
+        if self.image_size < 16 || self.image_size % 16 != 0 {
+            return bad(
+                "image_size",
+                "must be a positive multiple of 16 (four stride-2 stages)",
+            );
+        }
+        if self.image_channels <= 0 {
+            return bad("image_channels", "must be positive");
+        }
+        for (k, v) in [
+            ("encoder.depth", self.encoder.depth),
+            ("rssm.z_num", self.rssm.z_num),
+            ("rssm.z_class", self.rssm.z_class),
+            ("rssm.deter", self.rssm.deter),
+            ("rssm.hidden", self.rssm.hidden),
+            ("decoder.depth", self.decoder.depth),
+            ("heads.units", self.heads.units),
+            ("heads.layers", self.heads.layers),
+            ("encoder.cbam_in_kernel", self.encoder.cbam_in_kernel),
+            ("encoder.cbam_out_kernel", self.encoder.cbam_out_kernel),
+        ] {
+            if v <= 0 {
+                return bad(k, "must be positive");
+            }
+        }
+        for (k, kernel) in [
+            ("encoder.cbam_in_kernel", self.encoder.cbam_in_kernel),
+            ("encoder.cbam_out_kernel", self.encoder.cbam_out_kernel),
+        ] {
+            if kernel % 2 == 0 {
+                return bad(k, "must be odd (same-size spatial attention)");
+            }
+        }
+        if self.encoder.cbam_in_reduction <= 0
+            || self.image_channels % self.encoder.cbam_in_reduction != 0
+        {
+            return bad(
+                "encoder.cbam_in_reduction",
+                "must divide the image channels",
+            );
+        }
+        if self.encoder.cbam_out_reduction <= 0
+            || self.encoder.out_channels() % self.encoder.cbam_out_reduction != 0
+        {
+            return bad("encoder.cbam_out_reduction", "must divide 8·encoder.depth");
+        }
+        if !(0.0..1.0).contains(&self.rssm.unimix) {
+            return bad("rssm.unimix", "must be in [0, 1)");
+        }
+        if !(0.0..=1.0).contains(&self.loss.focal_alpha) {
+            return bad("loss.focal_alpha", "must be in [0, 1]");
+        }
+        if self.loss.focal_gamma < 0.0 {
+            return bad("loss.focal_gamma", "must be ≥ 0");
+        }
+        if !(0.0..=1.0).contains(&self.loss.motion_weight) {
+            return bad("loss.motion_weight", "must be in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.loss.r_dizzy) {
+            return bad("loss.r_dizzy", "must be in [0, 1]");
+        }
+        if self.loss.free_bits < 0.0 {
+            return bad("loss.free_bits", "must be ≥ 0");
+        }
+        if self.optim.lr <= 0.0 || self.optim.eps <= 0.0 {
+            return bad("optim", "lr and eps must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// Named configurations. `paper` is Table 8 exactly; the others override only sizes, so every
+/// loss weight, switch and optimiser setting stays the paper's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Preset {
+    /// Table 8 (≈42M world-model parameters; GPU-sized).
+    Paper,
+    /// CPU demos: encoder/decoder depth 16, 16×16 latents, 256 deter/hidden/units (≈5M).
+    Small,
+    /// Tests: depth 8, 8×8 latents, 64 deter/hidden/units (≈0.3M).
+    Tiny,
+}
+
+impl Preset {
+    pub const ALL: [Preset; 3] = [Preset::Paper, Preset::Small, Preset::Tiny];
+
+    /// The world-model configuration of this preset.
+    pub fn world_model(self) -> WorldModelConfig {
+        let mut c = WorldModelConfig::default();
+        let (depth, z, width) = match self {
+            Preset::Paper => return c,
+            Preset::Small => (16, 16, 256),
+            Preset::Tiny => (8, 8, 64),
+        };
+        c.encoder.depth = depth;
+        c.decoder.depth = depth;
+        c.rssm.z_num = z;
+        c.rssm.z_class = z;
+        c.rssm.deter = width;
+        c.rssm.hidden = width;
+        c.heads.units = width;
+        c
+    }
+}
+
+impl FromStr for Preset {
+    type Err = MawmError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "paper" => Ok(Preset::Paper),
+            "small" => Ok(Preset::Small),
+            "tiny" => Ok(Preset::Tiny),
+            _ => Err(MawmError::Config(format!(
+                "unknown preset `{s}` (expected paper, small or tiny)"
+            ))),
+        }
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Preset::Paper => "paper",
+            Preset::Small => "small",
+            Preset::Tiny => "tiny",
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_defaults_are_table_8() {
+        let c = Preset::Paper.world_model();
+        assert_eq!(c, WorldModelConfig::default());
+        assert_eq!((c.image_size, c.image_channels), (64, 3));
+        assert_eq!(
+            (c.rssm.z_num, c.rssm.z_class, c.rssm.stoch_dim()),
+            (64, 32, 2048)
+        );
+        assert_eq!(
+            (c.rssm.deter, c.rssm.hidden, c.heads.units),
+            (512, 512, 512)
+        );
+        assert!(c.motion_predictor && c.loss.harmonizers && !c.loss.first_frame_prediction);
+        assert_eq!(c.loss.r_dizzy, 0.05);
+        let s = c.loss.scales;
+        assert_eq!(
+            (s.o, s.m, s.r, s.c, s.dyn_, s.rep),
+            (1.0, 0.5, 1.0, 1.0, 0.5, 0.1)
+        );
+        assert_eq!(
+            (c.loss.focal_alpha, c.loss.focal_gamma, c.loss.motion_weight),
+            (0.15, 4.0, 0.5)
+        );
+        let o = c.optim;
+        assert_eq!(
+            (o.lr, o.eps, o.beta1, o.beta2, o.clip),
+            (1e-4, 1e-8, 0.9, 0.999, Some(1000.0))
+        );
+        assert_eq!(c.encoder.embed_dim(64), 4096);
+        assert_eq!(c.rssm.feat_dim(), 2560);
+        for p in Preset::ALL {
+            p.world_model().validate().unwrap();
+            assert_eq!(p.to_string().parse::<Preset>().unwrap(), p);
+        }
+    }
+
+    #[test]
+    fn presets_only_change_sizes() {
+        let (paper, tiny) = (Preset::Paper.world_model(), Preset::Tiny.world_model());
+        assert_eq!(paper.loss, tiny.loss);
+        assert_eq!(paper.optim, tiny.optim);
+        assert_eq!(paper.motion_predictor, tiny.motion_predictor);
+        assert_ne!(paper.rssm, tiny.rssm);
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_name_the_key() {
+        let err = serde_json::from_str::<WorldModelConfig>(r#"{"rssm": {"z_nmu": 3}}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("z_nmu"), "{err}");
+        let mut c = WorldModelConfig::default();
+        c.loss.focal_alpha = 1.5;
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("loss.focal_alpha"));
+        c = WorldModelConfig::default();
+        c.encoder.cbam_out_reduction = 3;
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("cbam_out_reduction"));
+        assert!("huge".parse::<Preset>().is_err());
+        // A partial override keeps the other defaults.
+        let c: WorldModelConfig =
+            serde_json::from_str(r#"{"loss": {"amas": false, "amas_rule": "above"}}"#).unwrap();
+        assert!(!c.loss.amas && c.loss.amas_rule == AmasRule::Above && c.loss.focal_alpha == 0.15);
+    }
+}

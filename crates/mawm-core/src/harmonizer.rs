@@ -1,0 +1,218 @@
+//! Learnable loss harmonizers (eq. 2 in HarmonyDream's form; spec §4.6, §6):
+//! L_WM = Σ_x β_x·(L̄_x·e^{−s_x} + ln(1 + e^{s_x})), σ_x = e^{s_x}, s_x initialised to 0.
+
+use tch::{nn, Tensor};
+
+use crate::config::{HarmonizerSet, LossConfig, LossScales};
+use crate::losses::Terms;
+
+/// The harmonizer logits s_x; `None` where a term keeps its fixed scale.
+#[derive(Debug)]
+pub struct Harmonizers {
+    enabled: bool,
+    set: HarmonizerSet,
+    s: Terms<Option<Tensor>>,
+    /// The dyn + rep harmonizer of the HarmonyDream set.
+    kl: Option<Tensor>,
+}
+
+/// β·(L·e^{−s} + ln(1 + e^{s})), with ln(1 + e^s) = softplus(s).
+pub fn harmonize(loss: &Tensor, s: &Tensor, beta: f64) -> Tensor {
+    (loss * (-s).exp() + s.softplus()) * beta
+}
+
+impl Harmonizers {
+    /// Variables `p/{o,m,r,c,dyn,rep}` (the paper's six) or `p/{o,r,kl}` (HarmonyDream's);
+    /// none when harmonizers are off. `motion` says whether the motion term exists.
+    pub fn new(p: &nn::Path, cfg: &LossConfig, motion: bool) -> Self {
+        let var = |name: &str| Some(p.zeros(name, &[]));
+        let none = Terms {
+            o: None,
+            m: None,
+            r: None,
+            c: None,
+            dyn_: None,
+            rep: None,
+        };
+        let (s, kl) = match (cfg.harmonizers, cfg.harmonizer_set) {
+            (false, _) => (none, None),
+            (true, HarmonizerSet::Mawm6) => (
+                Terms {
+                    o: var("o"),
+                    m: if motion { var("m") } else { None },
+                    r: var("r"),
+                    c: var("c"),
+                    dyn_: var("dyn"),
+                    rep: var("rep"),
+                },
+                None,
+            ),
+            (true, HarmonizerSet::Harmonydream3) => (
+                Terms {
+                    o: var("o"),
+                    r: var("r"),
+                    ..none
+                },
+                var("kl"),
+            ),
+        };
+        Self {
+            enabled: cfg.harmonizers,
+            set: cfg.harmonizer_set,
+            s,
+            kl,
+        }
+    }
+
+    /// Eq. 2 on batch-averaged terms (scalars). Without harmonizers: Σ_x β_x·L̄_x.
+    pub fn total(&self, l: &Terms<Tensor>, beta: &LossScales) -> Tensor {
+        let term = |loss: &Tensor, s: &Option<Tensor>, b: f64| match s {
+            Some(s) => harmonize(loss, s, b),
+            None => loss * b,
+        };
+        let mut total = term(&l.o, &self.s.o, beta.o)
+            + term(&l.m, &self.s.m, beta.m)
+            + term(&l.r, &self.s.r, beta.r)
+            + term(&l.c, &self.s.c, beta.c);
+        match (
+            &self.kl,
+            self.enabled && self.set == HarmonizerSet::Harmonydream3,
+        ) {
+            (Some(s), true) => {
+                // HarmonyDream on DreamerV3: one harmonizer for the KL pair, weights
+                // β_dyn/(β_dyn + β_rep) and β_rep/(β_dyn + β_rep), regulariser once with the first.
+                let sum = beta.dyn_ + beta.rep;
+                let (wd, wr) = (beta.dyn_ / sum, beta.rep / sum);
+                total = total + (&l.dyn_ * wd + &l.rep * wr) * (-s).exp() + s.softplus() * wd;
+            }
+            _ => {
+                total = total
+                    + term(&l.dyn_, &self.s.dyn_, beta.dyn_)
+                    + term(&l.rep, &self.s.rep, beta.rep);
+            }
+        }
+        total
+    }
+
+    /// σ_x = e^{s_x} for logging (1 where a term has no harmonizer; the shared KL σ for both
+    /// dyn and rep in the HarmonyDream set).
+    pub fn sigmas(&self) -> Terms<f64> {
+        let value =
+            |s: &Option<Tensor>| s.as_ref().map(|s| s.exp().double_value(&[])).unwrap_or(1.0);
+        let mut out = self.s.map(value);
+        if let Some(kl) = &self.kl {
+            out.dyn_ = kl.exp().double_value(&[]);
+            out.rep = out.dyn_;
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    fn scalar(v: f64) -> Tensor {
+        Tensor::from(v as f32).set_requires_grad(true)
+    }
+
+    #[test]
+    fn initial_value_and_equilibria() {
+        // s = 0: coefficient 1, regulariser ln 2.
+        let l = scalar(3.0);
+        let s = Tensor::from(0.0f32);
+        assert!((harmonize(&l, &s, 1.0).double_value(&[]) - (3.0 + 2f64.ln())).abs() < 1e-6);
+        // Stationary point in s: L·e^{−s} = σ(s), i.e. L = σ²/(1 + σ), σ = (L + sqrt(L² + 4L))/2.
+        // Spec §11.4: L = 1 → σ = 1.618034; L = 10 → 10.916080; L = 0.01 → 0.105125.
+        for (loss, sigma) in [
+            (1.0, 1.618034),
+            (10.0, 10.916080),
+            (0.01, 0.105125),
+            (100.0, 100.990195),
+        ] {
+            let s = Tensor::from((sigma as f64).ln() as f32).set_requires_grad(true);
+            harmonize(&Tensor::from(loss as f32), &s, 1.0).backward();
+            assert!(s.grad().double_value(&[]).abs() < 1e-5, "L = {loss}");
+        }
+    }
+
+    #[test]
+    fn gradients_of_a_harmonized_term() {
+        // ∂/∂L = β·e^{−s}; ∂/∂s = β·(−L·e^{−s} + σ(s)). At L = 2, s = ln 2, β = 0.5:
+        // ∂/∂L = 0.25; ∂/∂s = 0.5·(−1 + 2/3) = −0.166667.
+        let l = scalar(2.0);
+        let s = Tensor::from(2f32.ln()).set_requires_grad(true);
+        harmonize(&l, &s, 0.5).backward();
+        assert!((l.grad().double_value(&[]) - 0.25).abs() < 1e-6);
+        assert!((s.grad().double_value(&[]) + 1.0 / 6.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn sets_and_switch() {
+        let terms = Terms {
+            o: scalar(1.0),
+            m: scalar(2.0),
+            r: scalar(3.0),
+            c: scalar(4.0),
+            dyn_: scalar(5.0),
+            rep: scalar(6.0),
+        };
+        let beta = LossScales::default();
+        let ln2 = 2f64.ln();
+        let plain = 1.0 + 0.5 * 2.0 + 3.0 + 4.0 + 0.5 * 5.0 + 0.1 * 6.0;
+
+        let vs = nn::VarStore::new(Device::Cpu);
+        let off = Harmonizers::new(
+            &(vs.root() / "off"),
+            &LossConfig {
+                harmonizers: false,
+                ..LossConfig::default()
+            },
+            true,
+        );
+        assert!((off.total(&terms, &beta).double_value(&[]) - plain).abs() < 1e-5);
+        assert_eq!(vs.variables().len(), 0);
+
+        let six = Harmonizers::new(&(vs.root() / "six"), &LossConfig::default(), true);
+        // At s = 0 every term adds β·ln 2: Σβ = 4.1.
+        assert!((six.total(&terms, &beta).double_value(&[]) - (plain + 4.1 * ln2)).abs() < 1e-5);
+        assert_eq!(vs.variables().len(), 6);
+        assert_eq!(
+            six.sigmas(),
+            Terms {
+                o: 1.0,
+                m: 1.0,
+                r: 1.0,
+                c: 1.0,
+                dyn_: 1.0,
+                rep: 1.0
+            }
+        );
+
+        let vs = nn::VarStore::new(Device::Cpu);
+        let no_motion = Harmonizers::new(&vs.root(), &LossConfig::default(), false);
+        assert_eq!(vs.variables().len(), 5);
+        let _ = no_motion;
+
+        let vs = nn::VarStore::new(Device::Cpu);
+        let hd = Harmonizers::new(
+            &vs.root(),
+            &LossConfig {
+                harmonizer_set: HarmonizerSet::Harmonydream3,
+                ..LossConfig::default()
+            },
+            true,
+        );
+        assert_eq!(vs.variables().len(), 3);
+        // o and r harmonized (β = 1 each: +2 ln 2), m and c plain, KL pair (5/6·5 + 1/6·6) + 5/6·ln 2.
+        let want = (1.0 + ln2)
+            + 0.5 * 2.0
+            + (3.0 + ln2)
+            + 4.0
+            + (5.0 * 5.0 / 6.0 + 6.0 / 6.0)
+            + 5.0 / 6.0 * ln2;
+        assert!((hd.total(&terms, &beta).double_value(&[]) - want).abs() < 1e-5);
+        let _ = Kind::Float;
+    }
+}

@@ -1,0 +1,315 @@
+//! Layers with DreamerV3's initialisation (spec §3.7) and LayerNorm with ε = 1e-3.
+//!
+//! Every layer takes a `tch::nn::Path` and creates its variables under it, so names read as a
+//! tree (`wm/encoder/conv1/weight`, `wm/encoder/conv1/norm/weight`).
+
+use tch::{nn, Kind, Tensor};
+
+use crate::rng::{init_rng, Rng};
+
+/// LayerNorm ε everywhere (spec §0.2).
+pub const LN_EPS: f64 = 1e-3;
+
+/// fan_avg = (fan_in + fan_out)/2 with fan = receptive field × channels.
+fn fan_avg(fan_in: i64, fan_out: i64) -> f64 {
+    (fan_in + fan_out) as f64 / 2.0
+}
+
+/// Truncated normal on [−2σ, 2σ] whose realised std is sqrt(1/fan_avg) (spec §3.7), drawn by
+/// inverse CDF: u ~ U[Φ(−2), Φ(2)], x = σ_w·√2·erfinv(2u − 1), σ_w = sqrt(1/fan_avg)/0.87962566.
+pub fn trunc_normal(
+    dims: &[i64],
+    fan_in: i64,
+    fan_out: i64,
+    rng: &mut Rng,
+    device: tch::Device,
+) -> Tensor {
+    const PHI_M2: f64 = 0.022_750_131_948_179_2; // Φ(−2)
+    let std = (1.0 / fan_avg(fan_in, fan_out)).sqrt() / 0.879_625_66;
+    let u = rng.uniform_range(dims, PHI_M2, 1.0 - PHI_M2, device);
+    (u * 2.0 - 1.0).erfinv() * (std * std::f64::consts::SQRT_2)
+}
+
+/// U(−ℓ, ℓ) with ℓ = sqrt(3·scale/fan_avg); scale 0 gives zeros (spec §3.7).
+pub fn uniform_scaled(
+    dims: &[i64],
+    fan_in: i64,
+    fan_out: i64,
+    scale: f64,
+    rng: &mut Rng,
+    device: tch::Device,
+) -> Tensor {
+    if scale == 0.0 {
+        return Tensor::zeros(dims, (Kind::Float, device));
+    }
+    let limit = (3.0 * scale / fan_avg(fan_in, fan_out)).sqrt();
+    rng.uniform_range(dims, -limit, limit, device)
+}
+
+/// How a layer's weight is initialised.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum WeightInit {
+    /// Truncated normal, fan-avg (hidden layers).
+    TruncNormal,
+    /// Uniform with this scale (output-type layers).
+    Uniform(f64),
+}
+
+fn init_weight(p: &nn::Path, dims: &[i64], fan_in: i64, fan_out: i64, init: WeightInit) -> Tensor {
+    // Each variable draws from its own stream, keyed by its full name (see `rng`).
+    let mut rng = init_rng(&p.path("weight"));
+    let t = match init {
+        WeightInit::TruncNormal => trunc_normal(dims, fan_in, fan_out, &mut rng, p.device()),
+        WeightInit::Uniform(s) => uniform_scaled(dims, fan_in, fan_out, s, &mut rng, p.device()),
+    };
+    p.var_copy("weight", &t)
+}
+
+/// y = x·Wᵀ (+ b).
+#[derive(Debug)]
+pub struct Linear {
+    pub weight: Tensor,
+    pub bias: Option<Tensor>,
+}
+
+impl Linear {
+    pub fn new(p: &nn::Path, inp: i64, out: i64, bias: bool, init: WeightInit) -> Self {
+        let weight = init_weight(p, &[out, inp], inp, out, init);
+        let bias = bias.then(|| p.zeros("bias", &[out]));
+        Self { weight, bias }
+    }
+
+    /// (…, in) → (…, out).
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        x.linear(&self.weight, self.bias.as_ref())
+    }
+}
+
+/// LayerNorm over the last dimension, learnable gain (1) and bias (0), ε = 1e-3.
+#[derive(Debug)]
+pub struct Norm {
+    weight: Tensor,
+    bias: Tensor,
+    dim: i64,
+}
+
+impl Norm {
+    pub fn new(p: &nn::Path, dim: i64) -> Self {
+        Self {
+            weight: p.ones("weight", &[dim]),
+            bias: p.zeros("bias", &[dim]),
+            dim,
+        }
+    }
+
+    /// (…, dim) → (…, dim).
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        x.layer_norm(
+            [self.dim],
+            Some(&self.weight),
+            Some(&self.bias),
+            LN_EPS,
+            true,
+        )
+    }
+
+    /// Per-pixel LayerNorm over the channels of a feature map (spec §12.3):
+    /// (N, C, H, W) → (N, C, H, W).
+    pub fn forward_channels(&self, x: &Tensor) -> Tensor {
+        self.forward(&x.permute([0, 2, 3, 1])).permute([0, 3, 1, 2])
+    }
+}
+
+/// Linear (no bias) → LayerNorm → SiLU, the hidden layer used throughout DreamerV3.
+#[derive(Debug)]
+pub struct DenseNormAct {
+    linear: Linear,
+    norm: Norm,
+}
+
+impl DenseNormAct {
+    pub fn new(p: &nn::Path, inp: i64, out: i64) -> Self {
+        Self {
+            linear: Linear::new(p, inp, out, false, WeightInit::TruncNormal),
+            norm: Norm::new(&(p / "norm"), out),
+        }
+    }
+
+    /// (…, in) → (…, out).
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        self.norm.forward(&self.linear.forward(x)).silu()
+    }
+}
+
+/// A multi-layer perceptron: `layers` × [`DenseNormAct`] then an affine output layer.
+#[derive(Debug)]
+pub struct Mlp {
+    hidden: Vec<DenseNormAct>,
+    out: Linear,
+}
+
+impl Mlp {
+    /// Variables under `p/layer{i}` and `p/out`.
+    pub fn new(p: &nn::Path, inp: i64, units: i64, layers: i64, out: i64, out_scale: f64) -> Self {
+        let mut hidden = Vec::new();
+        let mut d = inp;
+        for i in 0..layers {
+            hidden.push(DenseNormAct::new(&(p / format!("layer{i}")), d, units));
+            d = units;
+        }
+        let out = Linear::new(&(p / "out"), d, out, true, WeightInit::Uniform(out_scale));
+        Self { hidden, out }
+    }
+
+    /// (…, in) → (…, out).
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let mut h = x.shallow_clone();
+        for l in &self.hidden {
+            h = l.forward(&h);
+        }
+        self.out.forward(&h)
+    }
+}
+
+/// 2-D convolution (optionally transposed) with a square kernel.
+#[derive(Debug)]
+pub struct Conv {
+    pub weight: Tensor,
+    pub bias: Option<Tensor>,
+    stride: i64,
+    padding: i64,
+    transposed: bool,
+}
+
+impl Conv {
+    /// Weight (out, in, k, k).
+    pub fn new(
+        p: &nn::Path,
+        inp: i64,
+        out: i64,
+        k: i64,
+        stride: i64,
+        padding: i64,
+        bias: bool,
+        init: WeightInit,
+    ) -> Self {
+        let weight = init_weight(p, &[out, inp, k, k], inp * k * k, out * k * k, init);
+        let bias = bias.then(|| p.zeros("bias", &[out]));
+        Self {
+            weight,
+            bias,
+            stride,
+            padding,
+            transposed: false,
+        }
+    }
+
+    /// Transposed convolution; weight (in, out, k, k) as in PyTorch.
+    pub fn transposed(
+        p: &nn::Path,
+        inp: i64,
+        out: i64,
+        k: i64,
+        stride: i64,
+        padding: i64,
+        bias: bool,
+        init: WeightInit,
+    ) -> Self {
+        let weight = init_weight(p, &[inp, out, k, k], inp * k * k, out * k * k, init);
+        let bias = bias.then(|| p.zeros("bias", &[out]));
+        Self {
+            weight,
+            bias,
+            stride,
+            padding,
+            transposed: true,
+        }
+    }
+
+    /// (N, C_in, H, W) → (N, C_out, H', W').
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let s = [self.stride, self.stride];
+        let pad = [self.padding, self.padding];
+        if self.transposed {
+            x.conv_transpose2d(&self.weight, self.bias.as_ref(), s, pad, [0, 0], 1, [1, 1])
+        } else {
+            x.conv2d(&self.weight, self.bias.as_ref(), s, pad, [1, 1], 1)
+        }
+    }
+}
+
+/// Total number of elements of the trainable variables whose name starts with `prefix`.
+pub fn count_params(vs: &nn::VarStore, prefix: &str) -> i64 {
+    vs.variables()
+        .iter()
+        .filter(|(n, t)| {
+            t.requires_grad()
+                && (prefix.is_empty() || *n == prefix || n.starts_with(&format!("{prefix}.")))
+        })
+        .map(|(_, t)| t.numel() as i64)
+        .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn trunc_normal_has_the_intended_std_and_bounds() {
+        // fan_in = fan_out = 100 → fan_avg 100 → realised std 0.1, bound 2·0.1/0.8796 = 0.22737.
+        let t = trunc_normal(&[200, 1000], 100, 100, &mut Rng::new(0), Device::Cpu);
+        let std = t.std(true).double_value(&[]);
+        assert!((std - 0.1).abs() < 0.002, "{std}");
+        let max = t.abs().max().double_value(&[]);
+        assert!(max <= 0.22737 + 1e-5 && max > 0.2, "{max}");
+        assert!(t.mean(Kind::Float).double_value(&[]).abs() < 0.002);
+    }
+
+    #[test]
+    fn uniform_init_limit_and_zero_scale() {
+        // ℓ = sqrt(3·1/((30 + 10)/2)) = sqrt(0.15) = 0.387298.
+        let t = uniform_scaled(&[10, 30], 30, 10, 1.0, &mut Rng::new(0), Device::Cpu);
+        let max = t.abs().max().double_value(&[]);
+        assert!(max <= 0.387298 + 1e-6 && max > 0.35, "{max}");
+        let z = uniform_scaled(&[3, 3], 3, 3, 0.0, &mut Rng::new(0), Device::Cpu);
+        assert_eq!(z.abs().sum(Kind::Float).double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn channel_norm_normalises_each_pixel_over_channels() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let n = Norm::new(&vs.root(), 4);
+        // One pixel with channels (1, 2, 3, 4): mean 2.5, var 1.25 → (x − 2.5)/sqrt(1.25 + 1e-3).
+        let x = Tensor::from_slice(&[1.0f32, 2.0, 3.0, 4.0])
+            .view([1, 4, 1, 1])
+            .repeat([2, 1, 3, 5]);
+        let y = n.forward_channels(&x);
+        assert_eq!(y.size(), vec![2, 4, 3, 5]);
+        let expect = (1.0 - 2.5) / (1.25f64 + 1e-3).sqrt();
+        assert!((y.double_value(&[1, 0, 2, 4]) - expect).abs() < 1e-5);
+    }
+
+    #[test]
+    fn parameter_names_form_a_tree() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _ = Mlp::new(&(vs.root() / "wm" / "reward"), 6, 4, 2, 3, 0.0);
+        let mut names: Vec<String> = vs.variables().into_keys().collect();
+        names.sort();
+        assert_eq!(
+            names,
+            vec![
+                "wm.reward.layer0.norm.bias",
+                "wm.reward.layer0.norm.weight",
+                "wm.reward.layer0.weight",
+                "wm.reward.layer1.norm.bias",
+                "wm.reward.layer1.norm.weight",
+                "wm.reward.layer1.weight",
+                "wm.reward.out.bias",
+                "wm.reward.out.weight"
+            ]
+        );
+        // 6·4 + 8 + 4·4 + 8 + 4·3 + 3.
+        assert_eq!(count_params(&vs, "wm.reward"), 24 + 8 + 16 + 8 + 12 + 3);
+    }
+}

@@ -1,0 +1,647 @@
+//! The MAWM world model (§3, Fig. 2): CBAM encoder, RSSM, video predictor (next frame from the
+//! prior), motion predictor, reward and continue heads, and the harmonized loss of eq. 2.
+
+use serde::{Deserialize, Serialize};
+use tch::{nn, Kind, Tensor};
+
+use crate::config::{VideoTarget, WorldModelConfig};
+use crate::decoder::ConvDecoder;
+use crate::dist::bernoulli_log_prob;
+use crate::encoder::Encoder;
+use crate::error::{MawmError, Result};
+use crate::harmonizer::Harmonizers;
+use crate::heads::{ContinueHead, RewardHead};
+use crate::layers::count_params;
+use crate::losses::{amas, kl_balance, masked_mean, motion_loss, video_loss, LossReport, Terms};
+use crate::optim::AdamW;
+use crate::rng::Rng;
+use crate::rssm::{Observed, Rssm, RssmState};
+use crate::space::ActionSpace;
+
+/// A batch of B sequences of T steps, as the replay stores them (spec §2.1).
+#[derive(Debug)]
+pub struct Batch {
+    /// o_t, (B, T, C, H, W) u8.
+    pub frames: Tensor,
+    /// m_t, (B, T, H, W) in {0, 1} (any numeric kind).
+    pub masks: Tensor,
+    /// a_{t−1} stored at t, (B, T, A) float (one-hot for discrete actions).
+    pub actions: Tensor,
+    /// r_t, (B, T) float.
+    pub rewards: Tensor,
+    /// (B, T) in {0, 1}; 1 at index 0 of every chunk and at episode junctions.
+    pub is_first: Tensor,
+    /// (B, T) in {0, 1}; the continue target is 1 − is_terminal.
+    pub is_terminal: Tensor,
+}
+
+impl Batch {
+    /// Checks shapes against the model; the message names the offending field.
+    pub fn validate(&self, cfg: &WorldModelConfig, action_dim: i64) -> Result<(i64, i64)> {
+        let f = self.frames.size();
+        if f.len() != 5 || f[2..] != [cfg.image_channels, cfg.image_size, cfg.image_size] {
+            return Err(MawmError::Shape(format!(
+                "frames must be (B, T, {}, {}, {}), got {f:?}",
+                cfg.image_channels, cfg.image_size, cfg.image_size
+            )));
+        }
+        let (b, t) = (f[0], f[1]);
+        let expect = |name: &str, got: Vec<i64>, want: Vec<i64>| {
+            if got != want {
+                Err(MawmError::Shape(format!(
+                    "{name} must be {want:?}, got {got:?}"
+                )))
+            } else {
+                Ok(())
+            }
+        };
+        expect(
+            "masks",
+            self.masks.size(),
+            vec![b, t, cfg.image_size, cfg.image_size],
+        )?;
+        expect("actions", self.actions.size(), vec![b, t, action_dim])?;
+        expect("rewards", self.rewards.size(), vec![b, t])?;
+        expect("is_first", self.is_first.size(), vec![b, t])?;
+        expect("is_terminal", self.is_terminal.size(), vec![b, t])?;
+        Ok((b, t))
+    }
+
+    /// The same batch on `device`, with float actions, rewards and flags.
+    pub fn to_device(&self, device: tch::Device) -> Batch {
+        Batch {
+            frames: self.frames.to_device(device),
+            masks: self.masks.to_device(device).to_kind(Kind::Float),
+            actions: self.actions.to_device(device).to_kind(Kind::Float),
+            rewards: self.rewards.to_device(device).to_kind(Kind::Float),
+            is_first: self.is_first.to_device(device).to_kind(Kind::Float),
+            is_terminal: self.is_terminal.to_device(device).to_kind(Kind::Float),
+        }
+    }
+}
+
+/// Per-step predictions of one posterior pass.
+#[derive(Debug)]
+pub struct Predictions {
+    /// ô_t, (B, T, C, H, W), in image units (≈ [0, 1]; no output activation).
+    pub video: Tensor,
+    /// Motion logits u_t, (B, T, H, W); `None` without the motion predictor.
+    pub motion_logits: Option<Tensor>,
+    /// Reward logits, (B, T, bins).
+    pub reward_logits: Tensor,
+    /// Continue logit, (B, T).
+    pub cont_logit: Tensor,
+}
+
+/// What one world-model update returns.
+#[derive(Debug)]
+pub struct WmStep {
+    pub report: LossReport,
+    /// Global gradient norm before clipping.
+    pub grad_norm: f64,
+    /// The B·T posterior states, detached: the start states of imagination.
+    pub starts: RssmState,
+}
+
+/// Parameter counts per module (trainable variables).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WmParamCounts {
+    pub encoder: i64,
+    pub rssm: i64,
+    pub video_predictor: i64,
+    pub motion_predictor: i64,
+    pub reward_head: i64,
+    pub continue_head: i64,
+    pub harmonizers: i64,
+    pub total: i64,
+}
+
+/// The world model; its variables live under the `nn::Path` it was built with.
+#[derive(Debug)]
+pub struct WorldModel {
+    cfg: WorldModelConfig,
+    action_space: ActionSpace,
+    prefix: String,
+    pub encoder: Encoder,
+    pub rssm: Rssm,
+    pub video: ConvDecoder,
+    pub motion: Option<ConvDecoder>,
+    pub reward: RewardHead,
+    pub cont: ContinueHead,
+    pub harmonizers: Harmonizers,
+}
+
+impl WorldModel {
+    /// Builds every module under `p` (`p/encoder`, `p/rssm`, `p/video`, `p/motion`, `p/reward`,
+    /// `p/cont`, `p/harmonizers`).
+    pub fn new(p: &nn::Path, cfg: &WorldModelConfig, action_space: &ActionSpace) -> Result<Self> {
+        cfg.validate()?;
+        let a = action_space.dim();
+        if a <= 0 {
+            return Err(MawmError::Config("action space has no dimensions".into()));
+        }
+        let encoder = Encoder::new(
+            &(p / "encoder"),
+            &cfg.encoder,
+            cfg.image_size,
+            cfg.image_channels,
+        );
+        let rssm = Rssm::new(&(p / "rssm"), &cfg.rssm, a, encoder.embed_dim());
+        let feat = cfg.rssm.feat_dim();
+        let video = ConvDecoder::new(
+            &(p / "video"),
+            feat,
+            &cfg.decoder,
+            cfg.image_channels,
+            cfg.image_size,
+        );
+        let motion = cfg.motion_predictor.then(|| {
+            // Input [z_t ; ẑ_t ; h_t] (spec §3.4).
+            ConvDecoder::new(
+                &(p / "motion"),
+                feat + cfg.rssm.stoch_dim(),
+                &cfg.decoder,
+                1,
+                cfg.image_size,
+            )
+        });
+        let reward = RewardHead::new(&(p / "reward"), feat, &cfg.heads);
+        let cont = ContinueHead::new(&(p / "cont"), feat, &cfg.heads);
+        let harmonizers = Harmonizers::new(&(p / "harmonizers"), &cfg.loss, cfg.motion_predictor);
+        let prefix = p.components().collect::<Vec<_>>().join(".");
+        Ok(Self {
+            cfg: *cfg,
+            action_space: action_space.clone(),
+            prefix,
+            encoder,
+            rssm,
+            video,
+            motion,
+            reward,
+            cont,
+            harmonizers,
+        })
+    }
+
+    pub fn config(&self) -> &WorldModelConfig {
+        &self.cfg
+    }
+
+    pub fn action_space(&self) -> &ActionSpace {
+        &self.action_space
+    }
+
+    /// The world model's trainable variables in `vs`, sorted by name.
+    pub fn variables(&self, vs: &nn::VarStore) -> Vec<(String, Tensor)> {
+        let dot = format!("{}.", self.prefix);
+        let mut v: Vec<(String, Tensor)> = vs
+            .variables()
+            .into_iter()
+            .filter(|(n, t)| t.requires_grad() && (self.prefix.is_empty() || n.starts_with(&dot)))
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+
+    /// Parameter counts per module.
+    pub fn param_counts(&self, vs: &nn::VarStore) -> WmParamCounts {
+        let sub = |m: &str| {
+            let name = if self.prefix.is_empty() {
+                m.to_string()
+            } else {
+                format!("{}.{m}", self.prefix)
+            };
+            count_params(vs, &name)
+        };
+        let c = WmParamCounts {
+            encoder: sub("encoder"),
+            rssm: sub("rssm"),
+            video_predictor: sub("video"),
+            motion_predictor: sub("motion"),
+            reward_head: sub("reward"),
+            continue_head: sub("cont"),
+            harmonizers: sub("harmonizers"),
+            total: 0,
+        };
+        WmParamCounts {
+            total: c.encoder
+                + c.rssm
+                + c.video_predictor
+                + c.motion_predictor
+                + c.reward_head
+                + c.continue_head
+                + c.harmonizers,
+            ..c
+        }
+    }
+
+    /// u8 frames → floats in [0, 1]. (…, C, H, W) → same.
+    pub fn preprocess(frames: &Tensor) -> Tensor {
+        if frames.kind() == Kind::Uint8 {
+            frames.to_kind(Kind::Float) / 255.0
+        } else {
+            frames.to_kind(Kind::Float)
+        }
+    }
+
+    /// # Shapes
+    /// frames (B, T, C, H, W) u8 or [0, 1] floats → embed (B, T, E).
+    pub fn encode(&self, frames: &Tensor) -> Tensor {
+        let s = frames.size();
+        let x = Self::preprocess(&frames.flatten(0, 1));
+        self.encoder.forward(&x).view([s[0], s[1], -1])
+    }
+
+    /// The posterior pass (Algorithm 1's representation step) over a batch.
+    /// # Shapes
+    /// frames (B, T, C, H, W), actions (B, T, A), is_first (B, T) → [`Observed`] with
+    /// h (B, T, N_deter), logits (B, T, Z_num, Z_class), samples (B, T, N_stoch).
+    pub fn observe(
+        &self,
+        frames: &Tensor,
+        actions: &Tensor,
+        is_first: &Tensor,
+        rng: &mut Rng,
+    ) -> Observed {
+        let embed = self.encode(frames);
+        self.rssm.observe(
+            &embed,
+            &actions.to_kind(Kind::Float),
+            &is_first.to_kind(Kind::Float),
+            rng,
+        )
+    }
+
+    /// One prior step for behaviour learning: (state, action) → next state, sampled prior ẑ.
+    /// # Shapes
+    /// state (N, …), action (N, A) → state (N, …)
+    pub fn imagine_step(&self, state: &RssmState, action: &Tensor, rng: &mut Rng) -> RssmState {
+        self.rssm.imagine_step(state, action, rng)
+    }
+
+    /// The video predictor's input: the prior [ẑ_t ; h_t] for next-frame prediction (eq. 7), or
+    /// the posterior [z_t ; h_t] for the reconstruction ablation. (B, T, feat).
+    pub fn video_input(&self, obs: &Observed) -> Tensor {
+        match self.cfg.video_target {
+            VideoTarget::NextFrame => obs.prior_feat(),
+            VideoTarget::Reconstruction => obs.post_feat(),
+        }
+    }
+
+    /// All heads on one posterior pass.
+    pub fn predict(&self, obs: &Observed) -> Predictions {
+        let (b, t) = (obs.deter.size()[0], obs.deter.size()[1]);
+        let img = self.cfg.image_size;
+        let video = self.video.forward(&self.video_input(obs).flatten(0, 1)) + 0.5;
+        let video = video.view([b, t, self.cfg.image_channels, img, img]);
+        let motion_logits = self.motion.as_ref().map(|m| {
+            let x = Tensor::cat(&[&obs.post_stoch, &obs.prior_stoch, &obs.deter], -1).flatten(0, 1);
+            m.forward(&x).view([b, t, img, img])
+        });
+        let feat = obs.post_feat();
+        Predictions {
+            video,
+            motion_logits,
+            reward_logits: self.reward.logits(&feat),
+            cont_logit: self.cont.logit(&feat),
+        }
+    }
+
+    /// The loss of eq. 2 on a batch, with every term by name; also returns the posterior pass.
+    pub fn loss(&self, batch: &Batch, rng: &mut Rng) -> Result<(Tensor, LossReport, Observed)> {
+        batch.validate(&self.cfg, self.action_space.dim())?;
+        let lc = &self.cfg.loss;
+        let obs = self.observe(&batch.frames, &batch.actions, &batch.is_first, rng);
+        let pred = self.predict(&obs);
+        let is_first = batch.is_first.to_kind(Kind::Float);
+        let valid = -&is_first + 1.0;
+        let all = valid.ones_like();
+        let masks = batch.masks.to_kind(Kind::Float);
+
+        // AMAS gate (eq. 5); ≡ 1 in the "No AMAS" ablation.
+        let gate = if lc.amas {
+            amas(&masks, lc.r_dizzy, lc.amas_rule)
+        } else {
+            valid.ones_like()
+        };
+
+        // Video (eq. 8): first frames excluded unless asked for or when reconstructing.
+        let target = Self::preprocess(&batch.frames);
+        let l_o = video_loss(&pred.video, &target, &masks, &gate, lc.motion_weight);
+        let w_o =
+            if lc.first_frame_prediction || self.cfg.video_target == VideoTarget::Reconstruction {
+                &all
+            } else {
+                &valid
+            };
+        let o = masked_mean(&l_o, w_o);
+
+        // Motion (eqs. 4–6), never at first frames (m_0 carries no motion).
+        let m = match &pred.motion_logits {
+            Some(logits) => masked_mean(
+                &motion_loss(logits, &masks, &gate, lc.focal_alpha, lc.focal_gamma),
+                &valid,
+            ),
+            None => Tensor::zeros([], (Kind::Float, valid.device())),
+        };
+
+        // Reward and continue NLLs at every step.
+        let r = self
+            .reward
+            .two_hot
+            .nll(&pred.reward_logits, &batch.rewards.to_kind(Kind::Float))
+            .mean(Kind::Float);
+        let cont_target = -batch.is_terminal.to_kind(Kind::Float) + 1.0;
+        let c = -bernoulli_log_prob(&pred.cont_logit, &cont_target).mean(Kind::Float);
+
+        // KL balancing with free bits (eq. 3).
+        let post = self.rssm.dist(&obs.post_logits);
+        let prior = self.rssm.dist(&obs.prior_logits);
+        let kl = kl_balance(&post, &prior, lc.free_bits);
+        let w_kl = if lc.kl_on_first_step { &all } else { &valid };
+        let terms = Terms {
+            o,
+            m,
+            r,
+            c,
+            dyn_: masked_mean(&kl.dyn_, w_kl),
+            rep: masked_mean(&kl.rep, w_kl),
+        };
+        let total = self.harmonizers.total(&terms, &lc.scales);
+
+        let ent = |d: &crate::dist::OneHotCategorical| {
+            d.entropy()
+                .sum_dim_intlist(-1, false, Kind::Float)
+                .mean(Kind::Float)
+                .double_value(&[])
+        };
+        let report = LossReport {
+            total: total.double_value(&[]),
+            terms: terms.map(|t| t.double_value(&[])),
+            sigma: self.harmonizers.sigmas(),
+            kl: kl.kl.mean(Kind::Float).double_value(&[]),
+            prior_entropy: ent(&prior),
+            post_entropy: ent(&post),
+            amas_on: masked_mean(&gate, &valid).double_value(&[]),
+        };
+        Ok((total, report, obs))
+    }
+
+    /// One world-model update: loss, backward, clipped AdamW step (Algorithm 1, "update θ").
+    /// `opt` must be built over [`WorldModel::variables`].
+    pub fn train_step(&self, batch: &Batch, opt: &mut AdamW, rng: &mut Rng) -> Result<WmStep> {
+        let (total, report, obs) = self.loss(batch, rng)?;
+        if total.isfinite().all().int64_value(&[]) == 0 {
+            return Err(MawmError::Shape(format!(
+                "world-model loss is not finite: {report:?}"
+            )));
+        }
+        let stats = opt.backward_step(&total);
+        Ok(WmStep {
+            report,
+            grad_norm: stats.grad_norm,
+            starts: obs.posterior_states(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Preset;
+    use crate::optim::AdamW;
+    use tch::Device;
+
+    fn random_batch(cfg: &WorldModelConfig, b: i64, t: i64, a: i64) -> Batch {
+        let img = cfg.image_size;
+        let is_first = Tensor::zeros([b, t], (Kind::Float, Device::Cpu));
+        let _ = is_first.narrow(1, 0, 1).fill_(1.0);
+        Batch {
+            frames: Tensor::randint(256, [b, t, 3, img, img], (Kind::Uint8, Device::Cpu)),
+            masks: Tensor::rand([b, t, img, img], (Kind::Float, Device::Cpu))
+                .gt(0.97)
+                .to_kind(Kind::Uint8),
+            actions: Tensor::randint(a, [b, t], (Kind::Int64, Device::Cpu))
+                .one_hot(a)
+                .to_kind(Kind::Float),
+            rewards: Tensor::randn([b, t], (Kind::Float, Device::Cpu)),
+            is_first,
+            is_terminal: Tensor::zeros([b, t], (Kind::Float, Device::Cpu)),
+        }
+    }
+
+    #[test]
+    fn paper_preset_counts_and_shapes() {
+        // Spec §11.1: 42,135,664 + 512·A; A = 6 → 42,138,736.
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = Preset::Paper.world_model();
+        let wm =
+            WorldModel::new(&(vs.root() / "wm"), &cfg, &ActionSpace::Discrete { n: 6 }).unwrap();
+        let c = wm.param_counts(&vs);
+        assert_eq!(c.encoder, 756_198);
+        assert_eq!(c.rssm, 7_350_784 + 512 * 6);
+        assert_eq!(c.video_predictor, 11_179_971);
+        assert_eq!(c.motion_predictor, 19_567_553);
+        assert_eq!(c.reward_head, 1_705_727);
+        assert_eq!(c.continue_head, 1_575_425);
+        assert_eq!(c.harmonizers, 6);
+        assert_eq!(c.total, 42_138_736);
+        assert_eq!(
+            wm.variables(&vs)
+                .iter()
+                .map(|(_, t)| t.numel() as i64)
+                .sum::<i64>(),
+            c.total
+        );
+
+        // Every stage's output at the paper preset (Tables 3–7; spec §11.3), on a 2 × 3 batch.
+        let batch = random_batch(&cfg, 2, 3, 6);
+        let obs = tch::no_grad(|| {
+            wm.observe(
+                &batch.frames,
+                &batch.actions,
+                &batch.is_first,
+                &mut Rng::new(0),
+            )
+        });
+        assert_eq!(obs.deter.size(), vec![2, 3, 512]);
+        assert_eq!(obs.prior_logits.size(), vec![2, 3, 64, 32]);
+        assert_eq!(obs.post_logits.size(), vec![2, 3, 64, 32]);
+        assert_eq!(obs.post_stoch.size(), vec![2, 3, 2048]);
+        assert_eq!(obs.post_feat().size(), vec![2, 3, 2560]);
+        let pred = tch::no_grad(|| wm.predict(&obs));
+        assert_eq!(pred.video.size(), vec![2, 3, 3, 64, 64]);
+        assert_eq!(
+            pred.motion_logits.as_ref().unwrap().size(),
+            vec![2, 3, 64, 64]
+        );
+        assert_eq!(pred.reward_logits.size(), vec![2, 3, 255]);
+        assert_eq!(pred.cont_logit.size(), vec![2, 3]);
+        let next = tch::no_grad(|| {
+            wm.imagine_step(
+                &obs.posterior_states(),
+                &Tensor::zeros([6, 6], (Kind::Float, Device::Cpu)),
+                &mut Rng::new(1),
+            )
+        });
+        assert_eq!(next.feat().size(), vec![6, 2560]);
+    }
+
+    #[test]
+    fn video_prediction_does_not_see_the_frame_it_predicts() {
+        // RSSM-VP (eq. 7): ô_t comes from the prior of step t, so perturbing o_t leaves ô_t
+        // unchanged (same sampling seed), while ô_{t+1} does change.
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = Preset::Tiny.world_model();
+        let wm = WorldModel::new(&vs.root(), &cfg, &ActionSpace::Discrete { n: 3 }).unwrap();
+        let batch = random_batch(&cfg, 2, 5, 3);
+        let run = |frames: &Tensor| {
+            tch::no_grad(|| {
+                wm.predict(&wm.observe(frames, &batch.actions, &batch.is_first, &mut Rng::new(7)))
+                    .video
+            })
+        };
+        let base = run(&batch.frames);
+        let again = run(&batch.frames);
+        assert_eq!(
+            (&base - &again).abs().max().double_value(&[]),
+            0.0,
+            "sampling must be reproducible under a seed"
+        );
+        let perturbed = batch.frames.copy();
+        let _ = perturbed.narrow(1, 2, 1).fill_(0);
+        let other = run(&perturbed);
+        let diff = |t: i64| {
+            (base.select(1, t) - other.select(1, t))
+                .abs()
+                .max()
+                .double_value(&[])
+        };
+        assert_eq!(diff(0), 0.0);
+        assert_eq!(diff(1), 0.0);
+        assert_eq!(diff(2), 0.0, "ô_2 must not depend on o_2");
+        assert!(diff(3) > 1e-4, "ô_3 should depend on o_2 through z_2");
+
+        // The reconstruction ablation does see o_t.
+        let vs = nn::VarStore::new(Device::Cpu);
+        let rc = WorldModelConfig {
+            video_target: VideoTarget::Reconstruction,
+            ..cfg
+        };
+        let wm = WorldModel::new(&vs.root(), &rc, &ActionSpace::Discrete { n: 3 }).unwrap();
+        let run = |frames: &Tensor| {
+            tch::no_grad(|| {
+                wm.predict(&wm.observe(frames, &batch.actions, &batch.is_first, &mut Rng::new(7)))
+                    .video
+            })
+        };
+        let d = (run(&batch.frames).select(1, 2) - run(&perturbed).select(1, 2))
+            .abs()
+            .max()
+            .double_value(&[]);
+        assert!(d > 1e-4);
+    }
+
+    #[test]
+    fn ablation_switches_change_the_model() {
+        let a = ActionSpace::Discrete { n: 4 };
+        let count = |cfg: WorldModelConfig| {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let wm = WorldModel::new(&vs.root(), &cfg, &a).unwrap();
+            wm.param_counts(&vs)
+        };
+        let base = Preset::Tiny.world_model();
+        let full = count(base);
+        let no_motion = count(WorldModelConfig {
+            motion_predictor: false,
+            ..base
+        });
+        assert_eq!(no_motion.motion_predictor, 0);
+        assert_eq!(no_motion.harmonizers, 5);
+        let mut no_cbam = base;
+        no_cbam.encoder.cbam = false;
+        assert!(count(no_cbam).encoder < full.encoder);
+        let mut no_h = base;
+        no_h.loss.harmonizers = false;
+        assert_eq!(count(no_h).harmonizers, 0);
+
+        // Losses: every switch yields a finite loss; without harmonizers the total is Σβ·L.
+        let batch = random_batch(&base, 2, 4, 4);
+        for cfg in [
+            base,
+            no_cbam,
+            no_h,
+            WorldModelConfig {
+                motion_predictor: false,
+                ..base
+            },
+        ] {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let wm = WorldModel::new(&vs.root(), &cfg, &a).unwrap();
+            let (total, rep, _) = wm.loss(&batch, &mut Rng::new(0)).unwrap();
+            assert!(total.double_value(&[]).is_finite());
+            if !cfg.loss.harmonizers {
+                let s = cfg.loss.scales;
+                let t = rep.terms;
+                let want =
+                    s.o * t.o + s.m * t.m + s.r * t.r + s.c * t.c + s.dyn_ * t.dyn_ + s.rep * t.rep;
+                assert!(
+                    (rep.total - want).abs() < 1e-3 * want.abs().max(1.0),
+                    "{rep:?}"
+                );
+            }
+            if !cfg.motion_predictor {
+                assert_eq!(rep.terms.m, 0.0);
+            }
+        }
+        // No AMAS: the gate is 1 everywhere.
+        let mut no_amas = base;
+        no_amas.loss.amas = false;
+        no_amas.loss.amas_rule = crate::config::AmasRule::Above;
+        let vs = nn::VarStore::new(Device::Cpu);
+        let wm = WorldModel::new(&vs.root(), &no_amas, &a).unwrap();
+        assert_eq!(wm.loss(&batch, &mut Rng::new(0)).unwrap().1.amas_on, 1.0);
+    }
+
+    #[test]
+    fn bad_batches_are_errors() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = Preset::Tiny.world_model();
+        let wm = WorldModel::new(&vs.root(), &cfg, &ActionSpace::Discrete { n: 3 }).unwrap();
+        let mut b = random_batch(&cfg, 2, 3, 3);
+        b.actions = Tensor::zeros([2, 3, 5], (Kind::Float, Device::Cpu));
+        let err = wm.loss(&b, &mut Rng::new(0)).unwrap_err().to_string();
+        assert!(err.contains("actions"), "{err}");
+        let mut b = random_batch(&cfg, 2, 3, 3);
+        b.frames = Tensor::zeros([2, 3, 3, 32, 32], (Kind::Uint8, Device::Cpu));
+        assert!(wm
+            .loss(&b, &mut Rng::new(0))
+            .unwrap_err()
+            .to_string()
+            .contains("frames"));
+    }
+
+    #[test]
+    fn train_step_changes_parameters_and_reports_every_term() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = Preset::Tiny.world_model();
+        let wm =
+            WorldModel::new(&(vs.root() / "wm"), &cfg, &ActionSpace::Discrete { n: 3 }).unwrap();
+        let mut opt = AdamW::from_vars(wm.variables(&vs), cfg.optim);
+        let batch = random_batch(&cfg, 2, 4, 3);
+        let before = wm.rssm.config().deter;
+        let s0 = vs.variables()["wm.harmonizers.o"].double_value(&[]);
+        let step = wm.train_step(&batch, &mut opt, &mut Rng::new(0)).unwrap();
+        assert_eq!(before, 64);
+        assert!(step.grad_norm > 0.0 && step.grad_norm.is_finite());
+        assert_eq!(step.starts.deter.size(), vec![8, 64]);
+        let s1 = vs.variables()["wm.harmonizers.o"].double_value(&[]);
+        assert!(s1 != s0, "the video harmonizer must train");
+        let t = step.report.terms;
+        for v in [t.o, t.m, t.r, t.c, t.dyn_, t.rep] {
+            assert!(v.is_finite() && v >= 0.0, "{t:?}");
+        }
+        // Free bits: dyn and rep are at least 1.
+        assert!(t.dyn_ >= 1.0 - 1e-6 && t.rep >= 1.0 - 1e-6);
+    }
+}
