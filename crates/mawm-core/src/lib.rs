@@ -24,23 +24,28 @@
 //! assert!((symlog(&Tensor::from_slice(&[1.0f32])).double_value(&[0]) - 2f64.ln()).abs() < 1e-6);
 //! ```
 
+pub mod actor;
 pub mod cbam;
 pub mod checkpoint;
 pub mod config;
+pub mod critic;
 pub mod decoder;
 pub mod device;
 pub mod dist;
 pub mod encoder;
+pub mod env;
 pub mod error;
 pub mod harmonizer;
 pub mod heads;
 pub mod layers;
 pub mod losses;
+pub mod motion;
 pub mod optim;
 pub mod returns;
 pub mod rng;
 pub mod rssm;
 pub mod space;
+pub mod synthetic;
 pub mod twohot;
 pub mod world_model;
 

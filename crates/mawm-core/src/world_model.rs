@@ -235,6 +235,55 @@ impl WorldModel {
         }
     }
 
+    /// Multiply–accumulates of one forward pass per (b, t) step (encoder, one RSSM filtering
+    /// step, both predictors, both heads), from the layer shapes. A training step costs about
+    /// 3 × 2 × this × B × T floating-point operations (forward + backward ≈ 3 forwards).
+    pub fn forward_macs_per_step(&self) -> i64 {
+        let c = &self.cfg;
+        let img = c.image_size;
+        let a = self.action_space.dim();
+        // Encoder: four 4×4 stride-2 convs (CBAM is negligible but counted).
+        let mut macs = 0i64;
+        let (mut ch, mut side) = (c.image_channels, img);
+        if c.encoder.cbam {
+            macs += 2 * ch * (ch / c.encoder.cbam_in_reduction) * 2 + 2 * c.encoder.cbam_in_kernel.pow(2) * side * side;
+        }
+        for i in 0..4 {
+            let out = c.encoder.depth << i;
+            side /= 2;
+            macs += out * side * side * ch * 16;
+            ch = out;
+        }
+        if c.encoder.cbam {
+            macs += 2 * ch * (ch / c.encoder.cbam_out_reduction) * 2 + 2 * c.encoder.cbam_out_kernel.pow(2) * side * side;
+        }
+        let e = c.encoder.embed_dim(img);
+        // RSSM filtering step.
+        let (st, d, h) = (c.rssm.stoch_dim(), c.rssm.deter, c.rssm.hidden);
+        macs += (st + a) * h + (h + d) * 3 * d + d * h + h * st + (d + e) * h + h * st;
+        // Decoders: fc, then deconvs (C_in·H_in·W_in·C_out·16 each).
+        let decoder = |inp: i64, out_ch: i64| {
+            let dd = c.decoder.depth;
+            let s0 = img / 16;
+            let mut m = inp * 8 * dd * s0 * s0;
+            let (mut cin, mut s) = (8 * dd, s0);
+            for _ in 0..3 {
+                m += cin * s * s * (cin / 2) * 16;
+                cin /= 2;
+                s *= 2;
+            }
+            m + cin * s * s * out_ch * 16
+        };
+        let feat = c.rssm.feat_dim();
+        macs += decoder(feat, c.image_channels);
+        if c.motion_predictor {
+            macs += decoder(feat + st, 1);
+        }
+        let u = c.heads.units;
+        let mlp = |out: i64| feat * u + (c.heads.layers - 1) * u * u + u * out;
+        macs + mlp(c.heads.two_hot.bins) + mlp(1)
+    }
+
     /// u8 frames → floats in [0, 1]. (…, C, H, W) → same.
     pub fn preprocess(frames: &Tensor) -> Tensor {
         if frames.kind() == Kind::Uint8 {

@@ -1,0 +1,62 @@
+//! World-model train-step benchmark: time per update and achieved GFLOP/s for a 16 × 64 batch.
+//!
+//! `cargo bench -p mawm-core --bench world_model` (all presets but `tiny`), or choose with
+//! `MAWM_BENCH_PRESETS=small,paper MAWM_BENCH_STEPS=3 MAWM_BENCH_DEVICE=cuda`.
+
+use std::time::Instant;
+
+use mawm_core::optim::AdamW;
+use mawm_core::rng::{with_init_seed, Rng};
+use mawm_core::{ActionSpace, Batch, DeviceSpec, Preset, WorldModel};
+use tch::{nn, Kind, Tensor};
+
+fn batch(b: i64, t: i64, a: i64, device: tch::Device) -> Batch {
+    let mut is_first = Tensor::zeros([b, t], (Kind::Float, device));
+    let _ = is_first.narrow(1, 0, 1).fill_(1.0);
+    Batch {
+        frames: Tensor::randint(256, [b, t, 3, 64, 64], (Kind::Uint8, device)),
+        masks: Tensor::rand([b, t, 64, 64], (Kind::Float, device)).gt(0.95).to_kind(Kind::Uint8),
+        actions: Tensor::randint(a, [b, t], (Kind::Int64, device)).one_hot(a).to_kind(Kind::Float),
+        rewards: Tensor::randn([b, t], (Kind::Float, device)),
+        is_first,
+        is_terminal: Tensor::zeros([b, t], (Kind::Float, device)),
+    }
+}
+
+fn main() {
+    let presets = std::env::var("MAWM_BENCH_PRESETS").unwrap_or_else(|_| "small,paper".into());
+    let steps: usize = std::env::var("MAWM_BENCH_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(3);
+    let device: DeviceSpec = std::env::var("MAWM_BENCH_DEVICE").unwrap_or_else(|_| "auto".into()).parse().expect("MAWM_BENCH_DEVICE");
+    let device = device.resolve().expect("device");
+    let (b, t, a) = (16, 64, 6);
+    println!("world-model train step, batch {b} x {t}, A = {a}, device {device:?}, {} threads", tch::get_num_threads());
+    for name in presets.split(',').filter(|s| !s.is_empty()) {
+        let preset: Preset = name.parse().expect("preset");
+        let cfg = preset.world_model();
+        let vs = nn::VarStore::new(device);
+        let wm = with_init_seed(0, || WorldModel::new(&(vs.root() / "wm"), &cfg, &ActionSpace::Discrete { n: a as usize })).unwrap();
+        let params = wm.param_counts(&vs).total;
+        let mut opt = AdamW::from_vars(wm.variables(&vs), cfg.optim);
+        let mut rng = Rng::new(0);
+        let data = batch(b, t, a, device);
+        // One warm-up step (allocator, kernels), then the timed ones.
+        wm.train_step(&data, &mut opt, &mut rng).unwrap();
+        let mut times = Vec::new();
+        for _ in 0..steps {
+            let start = Instant::now();
+            wm.train_step(&data, &mut opt, &mut rng).unwrap();
+            if device.is_cuda() {
+                tch::Cuda::synchronize(0);
+            }
+            times.push(start.elapsed().as_secs_f64());
+        }
+        let mean = times.iter().sum::<f64>() / times.len() as f64;
+        let min = times.iter().cloned().fold(f64::INFINITY, f64::min);
+        let flops = 6.0 * wm.forward_macs_per_step() as f64 * (b * t) as f64;
+        println!(
+            "{name:>6}: {params:>11} params, {:.3} TFLOP/update, {mean:.3} s/update (min {min:.3}, {steps} steps), {:.1} GFLOP/s",
+            flops / 1e12,
+            flops / mean / 1e9
+        );
+    }
+}

@@ -1,0 +1,217 @@
+//! The one environment interface of mawm. Synthetic, Python-backed and users' own
+//! environments all implement [`Env`]; [`ActionRepeat`] and [`TimeLimit`] wrap any of them.
+
+use crate::error::{MawmError, Result};
+use crate::space::ActionSpace;
+
+/// Side of the square frames every environment produces (64×64 RGB, Table 8).
+pub const FRAME_SIDE: usize = 64;
+/// Bytes of one frame: 64·64·3, row-major, channels last (HWC), u8.
+pub const FRAME_BYTES: usize = FRAME_SIDE * FRAME_SIDE * 3;
+
+/// An action for one environment.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    Discrete(usize),
+    /// In [−1, 1]^A; the environment maps it onto its own bounds.
+    Continuous(Vec<f32>),
+}
+
+impl Action {
+    /// The vector the world model consumes: one-hot for discrete actions.
+    pub fn to_vec(&self, space: &ActionSpace) -> Vec<f32> {
+        match (self, space) {
+            (Action::Discrete(i), ActionSpace::Discrete { n }) => {
+                let mut v = vec![0.0; *n];
+                if *i < *n {
+                    v[*i] = 1.0;
+                }
+                v
+            }
+            (Action::Continuous(v), _) => v.clone(),
+            (Action::Discrete(i), ActionSpace::Continuous { low, .. }) => {
+                let mut v = vec![0.0; low.len()];
+                if *i < v.len() {
+                    v[*i] = 1.0;
+                }
+                v
+            }
+        }
+    }
+
+    /// Reads an action back from the model's vector (argmax for discrete spaces).
+    pub fn from_vec(v: &[f32], space: &ActionSpace) -> Action {
+        match space {
+            ActionSpace::Discrete { .. } => {
+                let i = v.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map(|(i, _)| i).unwrap_or(0);
+                Action::Discrete(i)
+            }
+            ActionSpace::Continuous { .. } => Action::Continuous(v.iter().map(|x| x.clamp(-1.0, 1.0)).collect()),
+        }
+    }
+}
+
+/// What one environment step returns.
+#[derive(Debug, Clone)]
+pub struct Step {
+    /// The next frame, [`FRAME_BYTES`] bytes HWC.
+    pub frame: Vec<u8>,
+    pub reward: f32,
+    /// The episode ended inside the environment (game over, failure).
+    pub terminated: bool,
+    /// The episode was cut by a time limit.
+    pub truncated: bool,
+}
+
+impl Step {
+    pub fn is_last(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// An episodic environment with 64×64 RGB frames.
+pub trait Env: Send {
+    /// The environment's action space (constant).
+    fn action_space(&self) -> ActionSpace;
+
+    /// Starts an episode; `seed` re-seeds the environment's randomness. Returns the first frame.
+    fn reset(&mut self, seed: Option<u64>) -> Result<Vec<u8>>;
+
+    /// Advances one step.
+    fn step(&mut self, action: &Action) -> Result<Step>;
+
+    /// A description of the environment and its protocol for logs (id, repeat, versions…).
+    fn protocol(&self) -> serde_json::Value {
+        serde_json::json!({})
+    }
+
+    /// The full state, for exact resume; `None` if the environment cannot be snapshotted
+    /// (a resumed run then starts a fresh episode).
+    fn snapshot(&self) -> Option<serde_json::Value> {
+        None
+    }
+
+    /// Restores a state from [`Env::snapshot`].
+    fn restore(&mut self, _state: &serde_json::Value) -> Result<()> {
+        Err(MawmError::Env("this environment cannot restore snapshots".into()))
+    }
+}
+
+/// Repeats each action `repeat` times, summing rewards and stopping early at the end of an
+/// episode (the Atari and DMC protocols, spec §2.2–2.3).
+pub struct ActionRepeat<E> {
+    pub inner: E,
+    pub repeat: usize,
+}
+
+impl<E: Env> Env for ActionRepeat<E> {
+    fn action_space(&self) -> ActionSpace {
+        self.inner.action_space()
+    }
+    fn reset(&mut self, seed: Option<u64>) -> Result<Vec<u8>> {
+        self.inner.reset(seed)
+    }
+    fn step(&mut self, action: &Action) -> Result<Step> {
+        let mut total = 0.0;
+        let mut last = None;
+        for _ in 0..self.repeat.max(1) {
+            let s = self.inner.step(action)?;
+            total += s.reward;
+            let done = s.is_last();
+            last = Some(s);
+            if done {
+                break;
+            }
+        }
+        let mut s = last.ok_or_else(|| MawmError::Env("action repeat of 0".into()))?;
+        s.reward = total;
+        Ok(s)
+    }
+    fn protocol(&self) -> serde_json::Value {
+        let mut p = self.inner.protocol();
+        if let Some(o) = p.as_object_mut() {
+            o.insert("action_repeat".into(), self.repeat.into());
+        }
+        p
+    }
+    fn snapshot(&self) -> Option<serde_json::Value> {
+        self.inner.snapshot()
+    }
+    fn restore(&mut self, state: &serde_json::Value) -> Result<()> {
+        self.inner.restore(state)
+    }
+}
+
+/// Truncates episodes after `limit` steps (is_last without is_terminal).
+pub struct TimeLimit<E> {
+    pub inner: E,
+    pub limit: usize,
+    elapsed: usize,
+}
+
+impl<E> TimeLimit<E> {
+    pub fn new(inner: E, limit: usize) -> Self {
+        Self { inner, limit, elapsed: 0 }
+    }
+}
+
+impl<E: Env> Env for TimeLimit<E> {
+    fn action_space(&self) -> ActionSpace {
+        self.inner.action_space()
+    }
+    fn reset(&mut self, seed: Option<u64>) -> Result<Vec<u8>> {
+        self.elapsed = 0;
+        self.inner.reset(seed)
+    }
+    fn step(&mut self, action: &Action) -> Result<Step> {
+        let mut s = self.inner.step(action)?;
+        self.elapsed += 1;
+        if self.elapsed >= self.limit && !s.terminated {
+            s.truncated = true;
+        }
+        Ok(s)
+    }
+    fn protocol(&self) -> serde_json::Value {
+        let mut p = self.inner.protocol();
+        if let Some(o) = p.as_object_mut() {
+            o.insert("time_limit".into(), self.limit.into());
+        }
+        p
+    }
+    fn snapshot(&self) -> Option<serde_json::Value> {
+        Some(serde_json::json!({ "elapsed": self.elapsed, "inner": self.inner.snapshot()? }))
+    }
+    fn restore(&mut self, state: &serde_json::Value) -> Result<()> {
+        self.elapsed = state["elapsed"].as_u64().ok_or_else(|| MawmError::Env("bad TimeLimit snapshot".into()))? as usize;
+        self.inner.restore(&state["inner"])
+    }
+}
+
+impl Env for Box<dyn Env> {
+    fn action_space(&self) -> ActionSpace {
+        (**self).action_space()
+    }
+    fn reset(&mut self, seed: Option<u64>) -> Result<Vec<u8>> {
+        (**self).reset(seed)
+    }
+    fn step(&mut self, action: &Action) -> Result<Step> {
+        (**self).step(action)
+    }
+    fn protocol(&self) -> serde_json::Value {
+        (**self).protocol()
+    }
+    fn snapshot(&self) -> Option<serde_json::Value> {
+        (**self).snapshot()
+    }
+    fn restore(&mut self, state: &serde_json::Value) -> Result<()> {
+        (**self).restore(state)
+    }
+}
+
+/// Checks a frame's size where environment data enters.
+pub fn check_frame(frame: &[u8]) -> Result<()> {
+    if frame.len() != FRAME_BYTES {
+        return Err(MawmError::Env(format!("frame has {} bytes, expected {FRAME_BYTES} (64×64×3 u8, HWC)", frame.len())));
+    }
+    Ok(())
+}

@@ -1,0 +1,313 @@
+//! Synthetic environments in the paper's spirit, deterministic per seed, written in Rust.
+//!
+//! All three show a 2×2-pixel red dot on a textured 64×64 background; the dot starts at a random
+//! position and the reward of every step is 1 − (|x − 31| + |y − 31|)/62 ∈ [0, 1], i.e. the dot's
+//! position alone decides the reward (it must reach and stay at the unmarked centre). Seeing a
+//! 4-pixel object is what MAWM's motion focus is for and what a reconstruction loss neglects.
+//! Episodes last [`EPISODE_STEPS`] steps (truncation, never termination).
+//!
+//! | id | background | actions | random return | optimal return |
+//! |---|---|---|---|---|
+//! | `dot` | static texture | 5 discrete (stay, left, right, up, down), 2 px | ≈ 31.2 | ≈ 58.7 |
+//! | `dot-scroll` | texture scrolling (3, 2) px per step: MOG2 masks flood, AMAS switches off | as `dot` | ≈ 31.2 | ≈ 58.7 |
+//! | `dot-continuous` | static texture | velocity in [−1, 1]², ×3 px | ≈ 30.9 | ≈ 62.4 |
+//!
+//! The returns are averages over 2,000 episodes measured by this module's tests (seeds 1 and 2) (uniform random
+//! actions, and the greedy [`DotEnv::oracle_action`]), which check them with a tolerance.
+
+use rand::{Rng as _, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::env::{Action, Env, Step, FRAME_BYTES, FRAME_SIDE};
+use crate::error::{MawmError, Result};
+use crate::space::ActionSpace;
+
+/// Steps per episode.
+pub const EPISODE_STEPS: usize = 64;
+const CENTRE: f32 = 31.0;
+const DOT: usize = 2;
+const MAX_POS: f32 = (FRAME_SIDE - DOT) as f32;
+
+/// Which synthetic environment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DotKind {
+    /// Static textured background, discrete actions.
+    Dot,
+    /// Scrolling background (heavy camera-like motion), discrete actions.
+    DotScroll,
+    /// Static background, continuous velocity actions.
+    DotContinuous,
+}
+
+impl DotKind {
+    pub const ALL: [DotKind; 3] = [DotKind::Dot, DotKind::DotScroll, DotKind::DotContinuous];
+
+    pub fn id(self) -> &'static str {
+        match self {
+            DotKind::Dot => "dot",
+            DotKind::DotScroll => "dot-scroll",
+            DotKind::DotContinuous => "dot-continuous",
+        }
+    }
+
+    pub fn from_id(id: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.id() == id)
+    }
+
+    /// Documented mean returns (random policy, greedy oracle) — see the module table.
+    pub fn reference_returns(self) -> (f64, f64) {
+        match self {
+            DotKind::Dot | DotKind::DotScroll => (31.2, 58.7),
+            DotKind::DotContinuous => (30.9, 62.4),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct DotState {
+    x: f32,
+    y: f32,
+    t: usize,
+    scroll: (usize, usize),
+    /// (seed, word position) of the episode-start stream.
+    rng_seed: u64,
+    rng_pos: String,
+}
+
+/// The synthetic environment family described in the module docs.
+#[derive(Debug, Clone)]
+pub struct DotEnv {
+    kind: DotKind,
+    texture: Vec<u8>,
+    rng: ChaCha8Rng,
+    rng_seed: u64,
+    x: f32,
+    y: f32,
+    t: usize,
+    scroll: (usize, usize),
+}
+
+impl DotEnv {
+    /// `seed` fixes the background texture and the first episode's start.
+    pub fn new(kind: DotKind, seed: u64) -> Self {
+        let mut tex_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7e57_u64);
+        // A blocky texture (4×4 cells) of muted greens and browns, plus fine per-pixel noise.
+        let cells: Vec<[u8; 3]> = (0..16 * 16)
+            .map(|_| [tex_rng.random_range(20..90), tex_rng.random_range(50..120), tex_rng.random_range(20..80)])
+            .collect();
+        let mut texture = vec![0u8; FRAME_BYTES];
+        for r in 0..FRAME_SIDE {
+            for c in 0..FRAME_SIDE {
+                let cell = cells[(r / 4) * 16 + c / 4];
+                for ch in 0..3 {
+                    texture[3 * (r * FRAME_SIDE + c) + ch] = cell[ch].saturating_add(tex_rng.random_range(0..12));
+                }
+            }
+        }
+        Self { kind, texture, rng: ChaCha8Rng::seed_from_u64(seed), rng_seed: seed, x: 0.0, y: 0.0, t: 0, scroll: (0, 0) }
+    }
+
+    pub fn kind(&self) -> DotKind {
+        self.kind
+    }
+
+    /// The dot's position (column, row of its top-left pixel).
+    pub fn position(&self) -> (f32, f32) {
+        (self.x, self.y)
+    }
+
+    fn reward(&self) -> f32 {
+        1.0 - ((self.x - CENTRE).abs() + (self.y - CENTRE).abs()) / (2.0 * CENTRE)
+    }
+
+    fn render(&self) -> Vec<u8> {
+        let mut f = vec![0u8; FRAME_BYTES];
+        let (sx, sy) = self.scroll;
+        for r in 0..FRAME_SIDE {
+            let tr = (r + sy) % FRAME_SIDE;
+            for c in 0..FRAME_SIDE {
+                let tc = (c + sx) % FRAME_SIDE;
+                let src = 3 * (tr * FRAME_SIDE + tc);
+                f[3 * (r * FRAME_SIDE + c)..3 * (r * FRAME_SIDE + c) + 3].copy_from_slice(&self.texture[src..src + 3]);
+            }
+        }
+        let (x0, y0) = (self.x.round() as usize, self.y.round() as usize);
+        for r in y0..(y0 + DOT).min(FRAME_SIDE) {
+            for c in x0..(x0 + DOT).min(FRAME_SIDE) {
+                f[3 * (r * FRAME_SIDE + c)..3 * (r * FRAME_SIDE + c) + 3].copy_from_slice(&[250, 40, 40]);
+            }
+        }
+        f
+    }
+
+    /// The greedy optimal action: move towards the centre along the larger offset.
+    pub fn oracle_action(&self) -> Action {
+        let (dx, dy) = (CENTRE - self.x, CENTRE - self.y);
+        match self.kind {
+            DotKind::DotContinuous => Action::Continuous(vec![(dx / 3.0).clamp(-1.0, 1.0), (dy / 3.0).clamp(-1.0, 1.0)]),
+            _ => {
+                if dx.abs() < 1.0 && dy.abs() < 1.0 {
+                    Action::Discrete(0)
+                } else if dx.abs() >= dy.abs() {
+                    Action::Discrete(if dx < 0.0 { 1 } else { 2 })
+                } else {
+                    Action::Discrete(if dy < 0.0 { 3 } else { 4 })
+                }
+            }
+        }
+    }
+}
+
+impl Env for DotEnv {
+    fn action_space(&self) -> ActionSpace {
+        match self.kind {
+            DotKind::DotContinuous => ActionSpace::Continuous { low: vec![-1.0; 2], high: vec![1.0; 2] },
+            _ => ActionSpace::Discrete { n: 5 },
+        }
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Result<Vec<u8>> {
+        if let Some(s) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(s);
+            self.rng_seed = s;
+        }
+        self.x = self.rng.random_range(0..=MAX_POS as u32) as f32;
+        self.y = self.rng.random_range(0..=MAX_POS as u32) as f32;
+        self.t = 0;
+        self.scroll = (0, 0);
+        Ok(self.render())
+    }
+
+    fn step(&mut self, action: &Action) -> Result<Step> {
+        let (dx, dy) = match (self.kind, action) {
+            (DotKind::DotContinuous, Action::Continuous(v)) if v.len() == 2 => {
+                (3.0 * v[0].clamp(-1.0, 1.0), 3.0 * v[1].clamp(-1.0, 1.0))
+            }
+            (DotKind::Dot | DotKind::DotScroll, Action::Discrete(i)) if *i < 5 => {
+                [(0.0, 0.0), (-2.0, 0.0), (2.0, 0.0), (0.0, -2.0), (0.0, 2.0)][*i]
+            }
+            _ => return Err(MawmError::Env(format!("{} got an invalid action {action:?}", self.kind.id()))),
+        };
+        self.x = (self.x + dx).clamp(0.0, MAX_POS);
+        self.y = (self.y + dy).clamp(0.0, MAX_POS);
+        if self.kind == DotKind::DotScroll {
+            self.scroll = ((self.scroll.0 + 3) % FRAME_SIDE, (self.scroll.1 + 2) % FRAME_SIDE);
+        }
+        self.t += 1;
+        Ok(Step { frame: self.render(), reward: self.reward(), terminated: false, truncated: self.t >= EPISODE_STEPS })
+    }
+
+    fn protocol(&self) -> serde_json::Value {
+        serde_json::json!({ "id": self.kind.id(), "suite": "synthetic", "episode_steps": EPISODE_STEPS, "frame": [64, 64, 3] })
+    }
+
+    fn snapshot(&self) -> Option<serde_json::Value> {
+        serde_json::to_value(DotState {
+            x: self.x,
+            y: self.y,
+            t: self.t,
+            scroll: self.scroll,
+            rng_seed: self.rng_seed,
+            rng_pos: self.rng.get_word_pos().to_string(),
+        })
+        .ok()
+    }
+
+    fn restore(&mut self, state: &serde_json::Value) -> Result<()> {
+        let s: DotState = serde_json::from_value(state.clone())?;
+        let pos: u128 = s.rng_pos.parse().map_err(|_| MawmError::Env("bad dot snapshot".into()))?;
+        self.rng = ChaCha8Rng::seed_from_u64(s.rng_seed);
+        self.rng.set_word_pos(pos);
+        self.rng_seed = s.rng_seed;
+        self.x = s.x;
+        self.y = s.y;
+        self.t = s.t;
+        self.scroll = s.scroll;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::{MotionMasker, Mog2, Mog2Config};
+
+    fn mean_return(kind: DotKind, episodes: usize, oracle: bool) -> f64 {
+        let mut env = DotEnv::new(kind, 1);
+        let mut pick = ChaCha8Rng::seed_from_u64(2);
+        let mut total = 0.0;
+        for _ in 0..episodes {
+            env.reset(None).unwrap();
+            loop {
+                let a = if oracle {
+                    env.oracle_action()
+                } else if kind == DotKind::DotContinuous {
+                    Action::Continuous(vec![pick.random_range(-1.0..1.0), pick.random_range(-1.0..1.0)])
+                } else {
+                    Action::Discrete(pick.random_range(0..5))
+                };
+                let s = env.step(&a).unwrap();
+                total += s.reward as f64;
+                if s.is_last() {
+                    break;
+                }
+            }
+        }
+        total / episodes as f64
+    }
+
+    #[test]
+    fn documented_returns_hold() {
+        for kind in DotKind::ALL {
+            let (random, optimal) = kind.reference_returns();
+            let r = mean_return(kind, 2000, false);
+            let o = mean_return(kind, 2000, true);
+            assert!((r - random).abs() < 0.8, "{}: random {r:.2} vs documented {random}", kind.id());
+            assert!((o - optimal).abs() < 0.8, "{}: optimal {o:.2} vs documented {optimal}", kind.id());
+        }
+    }
+
+    #[test]
+    fn deterministic_per_seed_and_snapshots_restore() {
+        let run = |seed| {
+            let mut e = DotEnv::new(DotKind::Dot, seed);
+            let mut frames = vec![e.reset(None).unwrap()];
+            for i in 0..10 {
+                frames.push(e.step(&Action::Discrete(i % 5)).unwrap().frame);
+            }
+            frames
+        };
+        assert_eq!(run(3), run(3));
+        assert_ne!(run(3), run(4));
+        let mut e = DotEnv::new(DotKind::DotScroll, 5);
+        e.reset(None).unwrap();
+        e.step(&Action::Discrete(2)).unwrap();
+        let snap = e.snapshot().unwrap();
+        let mut f = DotEnv::new(DotKind::DotScroll, 5);
+        f.restore(&snap).unwrap();
+        assert_eq!(e.step(&Action::Discrete(4)).unwrap().frame, f.step(&Action::Discrete(4)).unwrap().frame);
+        assert_eq!(e.reset(None).unwrap(), f.reset(None).unwrap());
+        assert!(e.step(&Action::Continuous(vec![0.0, 0.0])).is_err());
+    }
+
+    #[test]
+    fn scrolling_background_floods_the_motion_mask() {
+        let fg_fraction = |kind| {
+            let mut e = DotEnv::new(kind, 0);
+            let mut m = Mog2::new(Mog2Config::default());
+            m.reset(&e.reset(None).unwrap()).unwrap();
+            let mut fg = 0usize;
+            for _ in 0..20 {
+                fg += m.mask(&e.step(&Action::Discrete(2)).unwrap().frame).unwrap().iter().map(|&v| v as usize).sum::<usize>();
+            }
+            fg as f64 / (20.0 * 4096.0)
+        };
+        let still = fg_fraction(DotKind::Dot);
+        let scroll = fg_fraction(DotKind::DotScroll);
+        // Static: only the dot and its trail (well under r_dizzy = 5 %); scrolling: far above.
+        assert!(still < 0.01, "{still}");
+        assert!(scroll > 0.05, "{scroll}");
+    }
+}
