@@ -15,7 +15,11 @@ fn moving_square_batch(b: i64, t: i64) -> Batch {
         for s in 0..t {
             let act = (i + s / 4) % 2; // 0: right, 1: down
             if s > 0 {
-                if act == 0 { x = (x + 1) % 60 } else { y = (y + 1) % 60 }
+                if act == 0 {
+                    x = (x + 1) % 60
+                } else {
+                    y = (y + 1) % 60
+                }
             }
             let mut f = vec![0u8; 3 * 64 * 64];
             let mut m = vec![0u8; 64 * 64];
@@ -60,7 +64,10 @@ fn tiny_world_model_overfits_one_batch() {
     tch::set_num_threads(2);
     let cfg = Preset::Tiny.world_model();
     let vs = nn::VarStore::new(Device::Cpu);
-    let wm = with_init_seed(1, || WorldModel::new(&(vs.root() / "wm"), &cfg, &ActionSpace::Discrete { n: 2 })).unwrap();
+    let wm = with_init_seed(1, || {
+        WorldModel::new(&(vs.root() / "wm"), &cfg, &ActionSpace::Discrete { n: 2 })
+    })
+    .unwrap();
     let mut opt = AdamW::from_vars(wm.variables(&vs), cfg.optim);
     let mut rng = Rng::new(0);
     let batch = moving_square_batch(4, 12);
@@ -84,12 +91,17 @@ fn tiny_world_model_overfits_one_batch() {
     // The reward cross-entropy cannot go below the entropy of the two-hot targets themselves.
     let th = mawm::twohot::TwoHot::new(cfg.heads.two_hot, Device::Cpu);
     let target = th.encode(&batch.rewards);
-    let floor = -(&target * target.clamp_min(1e-12).log()).sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float);
+    let floor = -(&target * target.clamp_min(1e-12).log())
+        .sum_dim_intlist(-1, false, Kind::Float)
+        .mean(Kind::Float);
     let floor = floor.double_value(&[]);
     eprintln!("reward floor (two-hot target entropy) {floor:.3}");
     // Thresholds from measured runs (video ÷21, motion ÷17, reward excess over the floor ÷1.9):
     // each must at least halve (the reward's excess over its floor must fall by 40 %).
     assert!(o.1 < 0.5 * o.0, "video loss {o:?}");
     assert!(m.1 < 0.5 * m.0, "motion loss {m:?}");
-    assert!(r.1 - floor < 0.6 * (r.0 - floor), "reward loss {r:?}, floor {floor}");
+    assert!(
+        r.1 - floor < 0.6 * (r.0 - floor),
+        "reward loss {r:?}, floor {floor}"
+    );
 }

@@ -1,10 +1,26 @@
 //! `mawm`: train, evaluate and inspect MAWM agents.
+//!
+//! Flags are first turned into a resolved plan (merged config, device, paths), then run.
 
+mod mcap_log;
+mod progress;
+mod registry;
+
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
-use anyhow::{Context, Result};
-use clap::{Parser, Subcommand};
-use mawm_core::DeviceSpec;
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use mawm_core::rng::Rng;
+use mawm_core::space::ActionSpace;
+use mawm_core::trainer::{evaluate_agent, evaluate_random, load_agent, EvalStats};
+use mawm_core::{Agent, Config, DeviceSpec, Preset, Trainer};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+use crate::mcap_log::{read_log, McapRecorder};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -19,21 +35,122 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Train an agent (default: a synthetic environment with a CPU-sized preset).
-    Train {
-        /// Device: auto (CUDA if available), cpu, cuda, cuda:N.
-        #[arg(long, default_value = "auto")]
-        device: String,
-    },
-    /// Show the build, the device that would be used and the configuration.
-    Info {
-        /// Device: auto (CUDA if available), cpu, cuda, cuda:N.
-        #[arg(long, default_value = "auto")]
-        device: String,
+    /// Train an agent. With no arguments: the synthetic `dot` environment, `tiny` preset (≈10 min on 2 CPU cores).
+    Train(TrainArgs),
+    /// Evaluate a trained agent (or a random policy) for some episodes.
+    Eval(EvalArgs),
+    /// Summarise an MCAP log: channels, message counts, time span, last value of each metric.
+    Inspect(InspectArgs),
+    /// Show the resolved configuration and the parameter count of every module.
+    Info(InfoArgs),
+    /// List the available environments.
+    Envs {
         /// Print exactly one JSON object on stdout.
         #[arg(long)]
         json: bool,
     },
+}
+
+#[derive(Args, Debug, Clone)]
+struct ConfigArgs {
+    /// Model/schedule preset: paper (Table 8, GPU-sized), small, tiny.
+    #[arg(long)]
+    preset: Option<String>,
+    /// TOML file merged over the preset (only the keys it names change).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override one key after the file, e.g. --set wm.loss.amas=false (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+}
+
+#[derive(Args, Debug)]
+struct TrainArgs {
+    /// Environment id (see `mawm envs`).
+    #[arg(long, default_value = "dot")]
+    env: String,
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Agent-step budget (overrides train.steps).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Seed (overrides train.seed).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Device: auto (CUDA if available), cpu, cuda, cuda:N.
+    #[arg(long, default_value = "auto")]
+    device: String,
+    /// Run directory (default runs/<env>-<time>); must not exist yet.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in this directory from its last checkpoint.
+    #[arg(long, conflicts_with_all = ["out", "preset", "config", "sets", "seed"])]
+    resume: Option<PathBuf>,
+}
+
+#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+enum PolicyKind {
+    Agent,
+    Random,
+}
+
+#[derive(Args, Debug)]
+struct EvalArgs {
+    /// A run directory (uses its checkpoint and environment).
+    #[arg(long)]
+    run: Option<PathBuf>,
+    /// A checkpoint directory.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Environment id (default: the run's).
+    #[arg(long)]
+    env: Option<String>,
+    /// agent (the checkpoint's actor, mode actions) or random (uniform actions, same protocol).
+    #[arg(long, value_enum, default_value = "agent")]
+    policy: PolicyKind,
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    #[arg(long, default_value_t = 12345)]
+    seed: u64,
+    #[arg(long, default_value = "auto")]
+    device: String,
+    /// Print exactly one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args, Debug)]
+struct InspectArgs {
+    /// The .mcap file.
+    file: PathBuf,
+    /// Export every metric message as CSV (channel,step,field,value) to this file ('-' for stdout).
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    /// Print exactly one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args, Debug)]
+struct InfoArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Take the action space from this environment (default: 6 discrete actions, as Pong).
+    #[arg(long)]
+    env: Option<String>,
+    /// Print exactly one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// What a run directory records about itself (`run.json`).
+#[derive(Debug, Serialize, Deserialize)]
+struct RunInfo {
+    env: String,
+    preset: String,
+    seed: u64,
+    mawm_version: String,
+    created_unix: u64,
 }
 
 fn resolve_device(s: &str) -> Result<tch::Device> {
@@ -42,42 +159,438 @@ fn resolve_device(s: &str) -> Result<tch::Device> {
         .with_context(|| format!("selecting device `{spec}`"))
 }
 
-fn run(cli: Cli) -> Result<()> {
-    match cli.command {
-        Command::Train { device } => {
-            let device = resolve_device(&device)?;
-            anyhow::bail!(
-                "the training loop is not built yet (device {device:?} is usable); \
-                 see the open issues for behaviour learning and the CLI"
-            )
-        }
-        Command::Info { device, json } => {
-            let dev = resolve_device(&device)?;
-            let info = serde_json::json!({
-                "mawm_version": env!("CARGO_PKG_VERSION"),
-                "device": format!("{dev:?}"),
-                "cuda_available": tch::Cuda::is_available(),
-                "cuda_devices": tch::Cuda::device_count(),
-            });
-            if json {
-                println!("{info}");
+/// Preset, then file, then `--set` overrides.
+fn resolve_config(args: &ConfigArgs, default: Preset) -> Result<(Config, Preset)> {
+    let preset = match &args.preset {
+        Some(p) => p.parse::<Preset>().context("--preset")?,
+        None => default,
+    };
+    let mut cfg = Config::preset(preset);
+    if let Some(path) = &args.config {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading config file {}", path.display()))?;
+        cfg = cfg
+            .merge_toml(&text)
+            .with_context(|| format!("in config file {}", path.display()))?;
+    }
+    for s in &args.sets {
+        cfg = cfg.set(s).with_context(|| format!("--set {s}"))?;
+    }
+    Ok((cfg, preset))
+}
+
+fn now_unix() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0)
+}
+
+fn default_run_dir(env: &str) -> PathBuf {
+    let t = now_unix();
+    let safe: String = env
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
             } else {
-                println!("mawm {}", env!("CARGO_PKG_VERSION"));
-                println!(
-                    "device: {dev:?} (CUDA available: {}, devices: {})",
-                    tch::Cuda::is_available(),
-                    tch::Cuda::device_count()
-                );
+                '_'
             }
-            Ok(())
+        })
+        .collect();
+    PathBuf::from("runs").join(format!("{safe}-{t}"))
+}
+
+fn write_json(path: &Path, v: &impl Serialize) -> Result<()> {
+    std::fs::write(path, serde_json::to_string_pretty(v)?)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+fn read_run_info(dir: &Path) -> Result<RunInfo> {
+    let p = dir.join("run.json");
+    let text = std::fs::read_to_string(&p).with_context(|| {
+        format!(
+            "{} is not a mawm run directory (no run.json)",
+            dir.display()
+        )
+    })?;
+    serde_json::from_str(&text).with_context(|| format!("reading {}", p.display()))
+}
+
+fn eval_seed(seed: u64) -> u64 {
+    seed.wrapping_add(1_000_003)
+}
+
+fn print_eval(label: &str, e: &EvalStats) {
+    println!(
+        "{label}: mean {:.2}, median {:.2}, std {:.2} over {} episodes",
+        e.mean, e.median, e.std, e.episodes
+    );
+}
+
+fn train(a: TrainArgs) -> Result<ExitCode> {
+    let device = resolve_device(&a.device)?;
+    // Resolve everything that can be wrong before anything is written.
+    let (mut trainer, dir, env_id, log_name) = if let Some(dir) = &a.resume {
+        let run = read_run_info(dir)?;
+        let env = registry::make(&run.env, run.seed)?;
+        let eval = registry::make(&run.env, eval_seed(run.seed))?;
+        let t = Trainer::resume(
+            &dir.join("checkpoint"),
+            env,
+            registry::masker(&run.env),
+            device,
+            a.steps,
+        )
+        .with_context(|| format!("resuming {}", dir.display()))?
+        .with_eval_env(eval);
+        let mut k = 1;
+        while dir.join(format!("log-resume-{k}.mcap")).exists() {
+            k += 1;
+        }
+        eprintln!(
+            "resuming {} at step {} of {}",
+            dir.display(),
+            t.counters.env_steps,
+            t.cfg.train.steps
+        );
+        (t, dir.clone(), run.env, format!("log-resume-{k}.mcap"))
+    } else {
+        let (mut cfg, preset) = resolve_config(&a.config, Preset::Tiny)?;
+        if let Some(s) = a.steps {
+            cfg.train.steps = s;
+        }
+        if let Some(s) = a.seed {
+            cfg.train.seed = s;
+        }
+        cfg.validate()?;
+        let env = registry::make(&a.env, cfg.train.seed)?;
+        let eval = registry::make(&a.env, eval_seed(cfg.train.seed))?;
+        let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&a.env));
+        if dir.exists()
+            && std::fs::read_dir(&dir)
+                .map(|mut d| d.next().is_some())
+                .unwrap_or(true)
+        {
+            bail!("run directory {} already exists; continue it with `mawm train --resume {}` or choose another --out", dir.display(), dir.display());
+        }
+        let t =
+            Trainer::new(cfg.clone(), env, registry::masker(&a.env), device)?.with_eval_env(eval);
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        write_json(
+            &dir.join("run.json"),
+            &RunInfo {
+                env: a.env.clone(),
+                preset: preset.to_string(),
+                seed: cfg.train.seed,
+                mawm_version: env!("CARGO_PKG_VERSION").into(),
+                created_unix: now_unix(),
+            },
+        )?;
+        write_json(&dir.join("config.json"), &cfg)?;
+        (t, dir, a.env.clone(), "log.mcap".to_string())
+    };
+
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
+    }
+    let cfg = trainer.cfg.clone();
+    let mut rec = McapRecorder::create(
+        &dir.join(&log_name),
+        &[
+            ("config", serde_json::to_value(&cfg)?),
+            ("env_protocol", trainer.env_protocol()),
+            ("motion_masker", trainer.masker_description()),
+            (
+                "run",
+                json!({"env": env_id, "device": format!("{device:?}"), "params": trainer.agent.param_counts()}),
+            ),
+        ],
+    )?;
+    let params = trainer.agent.param_counts().total;
+    eprintln!(
+        "training on {env_id} for {} agent steps, {} parameters, device {device:?}; run directory {}",
+        cfg.train.steps,
+        params,
+        dir.display()
+    );
+    let mut reporter = progress::Reporter::new(cfg.train.steps, trainer.counters.env_steps);
+    let ck = dir.join("checkpoint");
+    let result = trainer.run(
+        &mut rec,
+        Some(&ck),
+        &|| stop.load(Ordering::SeqCst),
+        &mut |p| reporter.update(p),
+    );
+    reporter.finish();
+    let log_result = rec.finish();
+    let summary = match result {
+        Ok(s) => s,
+        Err(e) => {
+            log_result.ok();
+            return Err(anyhow::Error::new(e).context(format!(
+                "training stopped at step {}; a checkpoint was written to {} — continue with `mawm train --resume {}`",
+                trainer.counters.env_steps,
+                ck.display(),
+                dir.display()
+            )));
+        }
+    };
+    log_result?;
+    if summary.interrupted {
+        eprintln!(
+            "interrupted at step {} of {}: checkpoint written to {}, log closed ({}). Continue with: mawm train --resume {}",
+            summary.counters.env_steps,
+            cfg.train.steps,
+            ck.display(),
+            dir.join(&log_name).display(),
+            dir.display()
+        );
+        return Ok(ExitCode::from(130));
+    }
+    // The comparison the default demo ends with: the trained agent vs a random policy.
+    let mut random_env = registry::make(&env_id, eval_seed(cfg.train.seed))?;
+    let random = evaluate_random(
+        random_env.as_mut(),
+        cfg.train.eval_episodes.max(1),
+        &mut Rng::new(eval_seed(cfg.train.seed)),
+    )?;
+    println!(
+        "finished {} agent steps, {} updates in {:.0} s (run directory {})",
+        summary.counters.env_steps,
+        summary.counters.updates,
+        summary.wall_secs,
+        dir.display()
+    );
+    if let Some(r) = summary.train_return {
+        println!("recent training episodes: mean return {r:.2}");
+    }
+    if let Some(e) = &summary.final_eval {
+        print_eval("agent (actor mode)", e);
+    }
+    print_eval("random policy     ", &random);
+    if let Some(e) = &summary.final_eval {
+        println!("agent − random: {:+.2}", e.mean - random.mean);
+    }
+    write_json(
+        &dir.join("summary.json"),
+        &json!({"summary": summary, "random": random}),
+    )?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn eval(a: EvalArgs) -> Result<ExitCode> {
+    let device = resolve_device(&a.device)?;
+    let run = a.run.as_ref().map(|d| read_run_info(d)).transpose()?;
+    let env_id = match (&a.env, &run) {
+        (Some(e), _) => e.clone(),
+        (None, Some(r)) => r.env.clone(),
+        (None, None) => {
+            let from_ck = a
+                .checkpoint
+                .as_ref()
+                .and_then(|c| c.parent())
+                .and_then(|p| read_run_info(p).ok());
+            from_ck
+                .map(|r| r.env)
+                .context("name the environment with --env (or pass --run DIR)")?
+        }
+    };
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let mut env = registry::make(&env_id, a.seed)?;
+    let mut rng = Rng::new(a.seed);
+    let stats = match a.policy {
+        PolicyKind::Random => evaluate_random(env.as_mut(), a.episodes, &mut rng)?,
+        PolicyKind::Agent => {
+            let ck = match (&a.checkpoint, &a.run) {
+                (Some(c), _) => c.clone(),
+                (None, Some(_)) => a
+                    .run
+                    .as_ref()
+                    .map(|d| d.join("checkpoint"))
+                    .unwrap_or_default(),
+                (None, None) => bail!("pass --run DIR or --checkpoint DIR (or --policy random)"),
+            };
+            let space: ActionSpace = env.action_space();
+            let (agent, _, _): (Agent, _, _) = load_agent(&ck, &space, device)
+                .with_context(|| format!("loading checkpoint {}", ck.display()))?;
+            evaluate_agent(&agent, env.as_mut(), a.episodes, &mut rng)?
+        }
+    };
+    let hns = registry::atari_game(&env_id)
+        .and_then(|g| mawm_core::scores::human_normalized(g, stats.mean));
+    if a.json {
+        let mut v = json!({"env": env_id, "policy": format!("{:?}", a.policy).to_lowercase(), "episodes": stats.episodes, "mean": stats.mean, "median": stats.median, "std": stats.std, "returns": stats.returns});
+        if let Some(h) = hns {
+            v["hns"] = json!(h);
+        }
+        println!("{v}");
+    } else {
+        print_eval(&format!("{env_id} ({:?} policy)", a.policy), &stats);
+        if let Some(h) = hns {
+            println!("human-normalised score: {h:.3}");
         }
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn inspect(a: InspectArgs) -> Result<ExitCode> {
+    let s = read_log(&a.file, a.csv.is_some())?;
+    if let Some(csv) = &a.csv {
+        let mut out = String::from("channel,step,field,value\n");
+        for (topic, ch) in &s.channels {
+            for row in &ch.rows {
+                let step = row
+                    .get("step")
+                    .and_then(|v| v.as_u64())
+                    .map(|v| v.to_string())
+                    .unwrap_or_default();
+                if let Some(o) = row.as_object() {
+                    for (k, v) in o {
+                        if k != "step" && (v.is_number() || v.is_null()) {
+                            out.push_str(&format!(
+                                "{topic},{step},{k},{}\n",
+                                v.as_f64().map(|x| x.to_string()).unwrap_or_default()
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+        if csv.as_os_str() == "-" {
+            print!("{out}");
+            return Ok(ExitCode::SUCCESS);
+        }
+        std::fs::write(csv, out).with_context(|| format!("writing {}", csv.display()))?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&s)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    let span = match (s.start_ns, s.end_ns) {
+        (Some(a), Some(b)) => format!("{:.1} s", (b - a) as f64 / 1e9),
+        _ => "empty".into(),
+    };
+    println!(
+        "{}: {} messages on {} channels, time span {span}",
+        s.path,
+        s.messages,
+        s.channels.len()
+    );
+    if let Some(t) = &s.truncated {
+        println!("note: the file ends early ({t}); messages up to there are shown");
+    }
+    for (topic, ch) in &s.channels {
+        println!("  {topic} [{}]: {} messages", ch.schema, ch.messages);
+        for (k, v) in &ch.last {
+            if k != "step" {
+                println!("      {k} = {v}");
+            }
+        }
+    }
+    if !s.metadata.is_empty() {
+        println!(
+            "metadata: {}",
+            s.metadata.keys().cloned().collect::<Vec<_>>().join(", ")
+        );
+    }
+    if let Some(csv) = &a.csv {
+        println!("metrics written to {}", csv.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn info(a: InfoArgs) -> Result<ExitCode> {
+    let (cfg, preset) = resolve_config(&a.config, Preset::Paper)?;
+    let space = match &a.env {
+        Some(id) => registry::make(id, 0)?.action_space(),
+        None => ActionSpace::Discrete { n: 6 },
+    };
+    let agent = Agent::new(&cfg, &space, tch::Device::Cpu, cfg.train.seed)?;
+    let c = agent.param_counts();
+    let w = c.world_model;
+    let params = json!({
+        "encoder": w.encoder, "rssm": w.rssm, "video_predictor": w.video_predictor, "motion_predictor": w.motion_predictor,
+        "reward_head": w.reward_head, "continue_head": w.continue_head, "harmonizers": w.harmonizers,
+        "world_model": w.total, "actor": c.actor, "critic": c.critic, "slow_critic": c.slow_critic, "total": c.total,
+    });
+    if a.json {
+        println!(
+            "{}",
+            json!({"preset": preset.to_string(), "action_space": space, "params": params, "config": cfg, "device": format!("{:?}", DeviceSpec::Auto.resolve()?)})
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "mawm {} — preset {preset}, action space {space:?}",
+        env!("CARGO_PKG_VERSION")
+    );
+    println!(
+        "{}",
+        toml::to_string_pretty(&cfg)
+            .unwrap_or_else(|_| serde_json::to_string_pretty(&cfg).unwrap_or_default())
+    );
+    println!("parameters:");
+    for (k, v) in [
+        ("encoder", w.encoder),
+        ("rssm", w.rssm),
+        ("video predictor", w.video_predictor),
+        ("motion predictor", w.motion_predictor),
+        ("reward head", w.reward_head),
+        ("continue head", w.continue_head),
+        ("harmonizers", w.harmonizers),
+        ("world model", w.total),
+        ("actor", c.actor),
+        ("critic", c.critic),
+        ("total (trained)", c.total),
+        ("slow critic (EMA copy)", c.slow_critic),
+    ] {
+        println!("  {k:<24} {v:>12}");
+    }
+    println!(
+        "device: {:?} (CUDA available: {})",
+        DeviceSpec::Auto.resolve()?,
+        tch::Cuda::is_available()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn envs(json_out: bool) -> Result<ExitCode> {
+    let list = registry::list();
+    if json_out {
+        println!("{}", json!({"envs": list}));
+    } else {
+        for e in list {
+            println!(
+                "{:<28} {:<10} {}{}",
+                e.id,
+                e.suite,
+                e.description,
+                if e.available {
+                    ""
+                } else {
+                    "  [needs the Python bridge]"
+                }
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
+    let r = match cli.command {
+        Command::Train(a) => train(a),
+        Command::Eval(a) => eval(a),
+        Command::Inspect(a) => inspect(a),
+        Command::Info(a) => info(a),
+        Command::Envs { json } => envs(json),
+    };
+    match r {
+        Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE

@@ -1,7 +1,8 @@
 //! World-model train-step benchmark: time per update and achieved GFLOP/s for a 16 × 64 batch.
 //!
 //! `cargo bench -p mawm-core --bench world_model` (all presets but `tiny`), or choose with
-//! `MAWM_BENCH_PRESETS=small,paper MAWM_BENCH_STEPS=3 MAWM_BENCH_DEVICE=cuda`.
+//! `MAWM_BENCH_PRESETS=small,paper MAWM_BENCH_STEPS=3 MAWM_BENCH_DEVICE=cuda`, and the batch with
+//! `MAWM_BENCH_B`, `MAWM_BENCH_T`, the CPU threads with `MAWM_BENCH_THREADS`.
 
 use std::time::Instant;
 
@@ -15,8 +16,12 @@ fn batch(b: i64, t: i64, a: i64, device: tch::Device) -> Batch {
     let _ = is_first.narrow(1, 0, 1).fill_(1.0);
     Batch {
         frames: Tensor::randint(256, [b, t, 3, 64, 64], (Kind::Uint8, device)),
-        masks: Tensor::rand([b, t, 64, 64], (Kind::Float, device)).gt(0.95).to_kind(Kind::Uint8),
-        actions: Tensor::randint(a, [b, t], (Kind::Int64, device)).one_hot(a).to_kind(Kind::Float),
+        masks: Tensor::rand([b, t, 64, 64], (Kind::Float, device))
+            .gt(0.95)
+            .to_kind(Kind::Uint8),
+        actions: Tensor::randint(a, [b, t], (Kind::Int64, device))
+            .one_hot(a)
+            .to_kind(Kind::Float),
         rewards: Tensor::randn([b, t], (Kind::Float, device)),
         is_first,
         is_terminal: Tensor::zeros([b, t], (Kind::Float, device)),
@@ -25,16 +30,41 @@ fn batch(b: i64, t: i64, a: i64, device: tch::Device) -> Batch {
 
 fn main() {
     let presets = std::env::var("MAWM_BENCH_PRESETS").unwrap_or_else(|_| "small,paper".into());
-    let steps: usize = std::env::var("MAWM_BENCH_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(3);
-    let device: DeviceSpec = std::env::var("MAWM_BENCH_DEVICE").unwrap_or_else(|_| "auto".into()).parse().expect("MAWM_BENCH_DEVICE");
+    let steps: usize = std::env::var("MAWM_BENCH_STEPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3);
+    let device: DeviceSpec = std::env::var("MAWM_BENCH_DEVICE")
+        .unwrap_or_else(|_| "auto".into())
+        .parse()
+        .expect("MAWM_BENCH_DEVICE");
     let device = device.resolve().expect("device");
-    let (b, t, a) = (16, 64, 6);
-    println!("world-model train step, batch {b} x {t}, A = {a}, device {device:?}, {} threads", tch::get_num_threads());
+    let env_i64 = |k: &str, d: i64| {
+        std::env::var(k)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(d)
+    };
+    let (b, t, a) = (env_i64("MAWM_BENCH_B", 16), env_i64("MAWM_BENCH_T", 64), 6);
+    if let Ok(n) = std::env::var("MAWM_BENCH_THREADS") {
+        tch::set_num_threads(n.parse().expect("MAWM_BENCH_THREADS"));
+    }
+    println!(
+        "world-model train step, batch {b} x {t}, A = {a}, device {device:?}, {} threads",
+        tch::get_num_threads()
+    );
     for name in presets.split(',').filter(|s| !s.is_empty()) {
         let preset: Preset = name.parse().expect("preset");
         let cfg = preset.world_model();
         let vs = nn::VarStore::new(device);
-        let wm = with_init_seed(0, || WorldModel::new(&(vs.root() / "wm"), &cfg, &ActionSpace::Discrete { n: a as usize })).unwrap();
+        let wm = with_init_seed(0, || {
+            WorldModel::new(
+                &(vs.root() / "wm"),
+                &cfg,
+                &ActionSpace::Discrete { n: a as usize },
+            )
+        })
+        .unwrap();
         let params = wm.param_counts(&vs).total;
         let mut opt = AdamW::from_vars(wm.variables(&vs), cfg.optim);
         let mut rng = Rng::new(0);

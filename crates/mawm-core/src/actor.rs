@@ -25,7 +25,14 @@ pub struct ActorConfig {
 
 impl Default for ActorConfig {
     fn default() -> Self {
-        Self { units: 512, layers: 2, unimix: 0.01, min_std: 0.1, max_std: 1.0, out_scale: 1.0 }
+        Self {
+            units: 512,
+            layers: 2,
+            unimix: 0.01,
+            min_std: 0.1,
+            max_std: 1.0,
+            out_scale: 1.0,
+        }
     }
 }
 
@@ -84,7 +91,11 @@ impl Actor {
     pub fn new(p: &nn::Path, feat_dim: i64, space: &ActionSpace, cfg: &ActorConfig) -> Self {
         let a = space.dim();
         let out = if space.is_discrete() { a } else { 2 * a };
-        Self { mlp: Mlp::new(p, feat_dim, cfg.units, cfg.layers, out, cfg.out_scale), space: space.clone(), cfg: *cfg }
+        Self {
+            mlp: Mlp::new(p, feat_dim, cfg.units, cfg.layers, out, cfg.out_scale),
+            space: space.clone(),
+            cfg: *cfg,
+        }
     }
 
     /// # Shapes
@@ -95,7 +106,10 @@ impl Actor {
             Policy::Discrete(OneHotCategorical::new(&out, self.cfg.unimix))
         } else {
             let parts = out.chunk(2, -1);
-            let cfg = BoundedNormalConfig { min_std: self.cfg.min_std, max_std: self.cfg.max_std };
+            let cfg = BoundedNormalConfig {
+                min_std: self.cfg.min_std,
+                max_std: self.cfg.max_std,
+            };
             Policy::Continuous(BoundedNormal::new(&parts[0], &parts[1], cfg))
         }
     }
@@ -110,8 +124,21 @@ mod tests {
     fn counts_match_the_paper_shapes() {
         // Spec §11.1: 1,574,912 + 513·A (discrete), + 1,026·A (continuous).
         let vs = nn::VarStore::new(Device::Cpu);
-        let _ = Actor::new(&(vs.root() / "d"), 2560, &ActionSpace::Discrete { n: 6 }, &ActorConfig::default());
-        let _ = Actor::new(&(vs.root() / "c"), 2560, &ActionSpace::Continuous { low: vec![-1.0; 6], high: vec![1.0; 6] }, &ActorConfig::default());
+        let _ = Actor::new(
+            &(vs.root() / "d"),
+            2560,
+            &ActionSpace::Discrete { n: 6 },
+            &ActorConfig::default(),
+        );
+        let _ = Actor::new(
+            &(vs.root() / "c"),
+            2560,
+            &ActionSpace::Continuous {
+                low: vec![-1.0; 6],
+                high: vec![1.0; 6],
+            },
+            &ActorConfig::default(),
+        );
         assert_eq!(crate::layers::count_params(&vs, "d"), 1_574_912 + 513 * 6);
         assert_eq!(crate::layers::count_params(&vs, "c"), 1_574_912 + 1_026 * 6);
     }
@@ -119,8 +146,19 @@ mod tests {
     #[test]
     fn samples_have_the_action_shape_and_bounds() {
         let vs = nn::VarStore::new(Device::Cpu);
-        let cfg = ActorConfig { units: 16, ..ActorConfig::default() };
-        let cont = Actor::new(&(vs.root() / "c"), 8, &ActionSpace::Continuous { low: vec![-1.0; 3], high: vec![1.0; 3] }, &cfg);
+        let cfg = ActorConfig {
+            units: 16,
+            ..ActorConfig::default()
+        };
+        let cont = Actor::new(
+            &(vs.root() / "c"),
+            8,
+            &ActionSpace::Continuous {
+                low: vec![-1.0; 3],
+                high: vec![1.0; 3],
+            },
+            &cfg,
+        );
         let x = Tensor::randn([5, 8], (Kind::Float, Device::Cpu));
         let a = cont.policy(&x).sample(&mut Rng::new(0));
         assert_eq!(a.size(), vec![5, 3]);

@@ -484,3 +484,197 @@ mod tests {
         assert!(!c.loss.amas && c.loss.amas_rule == AmasRule::Above && c.loss.focal_alpha == 0.15);
     }
 }
+
+/// Everything a run needs: the world model, behaviour learning and the training schedule.
+/// Layering for users: a preset, then a file, then `key=value` overrides ([`Config::set`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub wm: WorldModelConfig,
+    pub behavior: crate::behavior::BehaviorConfig,
+    pub train: crate::trainer::TrainConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self::preset(Preset::Paper)
+    }
+}
+
+impl Config {
+    /// A preset: `paper` is Table 8 and [T]'s schedule (B 16 × T 64, 2500 prefill steps, one
+    /// update per step); the CPU presets also shrink the actor and critic and the batch.
+    pub fn preset(p: Preset) -> Self {
+        let mut c = Config {
+            wm: p.world_model(),
+            behavior: Default::default(),
+            train: Default::default(),
+        };
+        match p {
+            Preset::Paper => {}
+            Preset::Small => {
+                c.behavior.actor.units = 256;
+                c.behavior.critic.units = 256;
+                c.train.batch_size = 16;
+                c.train.batch_length = 32;
+                c.train.prefill = 1000;
+                c.train.steps = 20_000;
+            }
+            Preset::Tiny => {
+                c.behavior.actor.units = 64;
+                c.behavior.critic.units = 64;
+                c.train.batch_size = 8;
+                c.train.batch_length = 16;
+                c.train.prefill = 500;
+                c.train.pretrain = 50;
+                c.train.steps = 4_000;
+                c.train.eval_every = 1_000;
+                c.train.eval_episodes = 5;
+                c.train.log_every = 250;
+            }
+        }
+        c
+    }
+
+    /// Merges a TOML document over this configuration (only the keys it names change).
+    pub fn merge_toml(&self, text: &str) -> Result<Self> {
+        let overlay: toml::Value =
+            toml::from_str(text).map_err(|e| MawmError::Config(format!("config file: {e}")))?;
+        let mut base = serde_json::to_value(self)?;
+        merge_json(&mut base, serde_json::to_value(overlay)?, "")?;
+        Self::from_json(base)
+    }
+
+    /// Applies one `key=value` override, e.g. `wm.loss.amas=false` or `train.steps=5000`.
+    /// The value is read as TOML (numbers, booleans, strings, arrays); unknown keys are errors.
+    pub fn set(&self, assignment: &str) -> Result<Self> {
+        let (key, value) = assignment.split_once('=').ok_or_else(|| {
+            MawmError::Config(format!("override `{assignment}`: expected key=value"))
+        })?;
+        let key = key.trim();
+        let parsed: toml::Value = toml::from_str(&format!("v = {}", value.trim()))
+            .or_else(|_| toml::from_str(&format!("v = {:?}", value.trim())))
+            .map_err(|e| MawmError::Config(format!("override `{key}`: bad value: {e}")))?;
+        let v = serde_json::to_value(
+            parsed
+                .get("v")
+                .cloned()
+                .unwrap_or(toml::Value::Boolean(false)),
+        )?;
+        let mut base = serde_json::to_value(self)?;
+        let mut node = &mut base;
+        let parts: Vec<&str> = key.split('.').collect();
+        for (i, part) in parts.iter().enumerate() {
+            let obj = node.as_object_mut().ok_or_else(|| {
+                MawmError::Config(format!(
+                    "override `{key}`: `{}` is not a section",
+                    parts[..i].join(".")
+                ))
+            })?;
+            if !obj.contains_key(*part) {
+                return Err(MawmError::Config(format!("unknown config key `{key}`")));
+            }
+            node = obj.get_mut(*part).expect("checked above");
+        }
+        if node.is_object() {
+            return Err(MawmError::Config(format!(
+                "override `{key}`: is a section, name a field inside it"
+            )));
+        }
+        *node = v;
+        Self::from_json(base).map_err(|e| MawmError::Config(format!("override `{key}`: {e}")))
+    }
+
+    fn from_json(v: serde_json::Value) -> Result<Self> {
+        let c: Config = serde_json::from_value(v).map_err(|e| MawmError::Config(e.to_string()))?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        self.wm.validate()?;
+        self.train.validate()?;
+        let b = &self.behavior;
+        if b.horizon < 2 {
+            return Err(MawmError::Config(
+                "behavior.horizon must be at least 2".into(),
+            ));
+        }
+        if !(0.0..=1.0).contains(&b.gamma) || !(0.0..=1.0).contains(&b.lambda) {
+            return Err(MawmError::Config(
+                "behavior.gamma and behavior.lambda must be in [0, 1]".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Recursive merge of `overlay` into `base`; keys absent from `base` are errors naming the path.
+fn merge_json(base: &mut serde_json::Value, overlay: serde_json::Value, path: &str) -> Result<()> {
+    match (base, overlay) {
+        (serde_json::Value::Object(b), serde_json::Value::Object(o)) => {
+            for (k, v) in o {
+                let p = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
+                match b.get_mut(&k) {
+                    Some(slot) if slot.is_object() => merge_json(slot, v, &p)?,
+                    Some(slot) => *slot = v,
+                    None => return Err(MawmError::Config(format!("unknown config key `{p}`"))),
+                }
+            }
+            Ok(())
+        }
+        (b, o) => {
+            *b = o;
+            Ok(())
+        }
+    }
+}
+
+#[cfg(test)]
+mod layering_tests {
+    use super::*;
+
+    #[test]
+    fn file_then_overrides_and_errors_name_the_key() {
+        let c = Config::preset(Preset::Tiny);
+        let c = c
+            .merge_toml("[wm.loss]\namas = false\n[train]\nsteps = 123\n")
+            .unwrap();
+        assert!(!c.wm.loss.amas);
+        assert_eq!(c.train.steps, 123);
+        assert_eq!(c.wm.rssm.deter, 64, "untouched keys keep the preset");
+        let c = c
+            .set("wm.loss.amas_rule=above")
+            .unwrap()
+            .set("behavior.gamma=0.99")
+            .unwrap();
+        assert_eq!(c.wm.loss.amas_rule, AmasRule::Above);
+        assert_eq!(c.behavior.gamma, 0.99);
+        let e = c.set("wm.loss.amsa=false").unwrap_err().to_string();
+        assert!(e.contains("wm.loss.amsa"), "{e}");
+        let e = c.set("wm.loss.focal_alpha=2.0").unwrap_err().to_string();
+        assert!(e.contains("focal_alpha"), "{e}");
+        let e = c.set("train.steps=many").unwrap_err().to_string();
+        assert!(e.contains("train.steps"), "{e}");
+        let e = c.merge_toml("[wm]\nfoo = 1\n").unwrap_err().to_string();
+        assert!(e.contains("wm.foo"), "{e}");
+        assert!(c.set("wm").is_err());
+        // The paper preset's schedule is [T]'s.
+        let p = Config::preset(Preset::Paper);
+        assert_eq!(
+            (
+                p.train.batch_size,
+                p.train.batch_length,
+                p.train.prefill,
+                p.train.pretrain
+            ),
+            (16, 64, 2500, 100)
+        );
+        assert_eq!(p.train.updates_per_step, 1.0);
+        assert_eq!(p.behavior.horizon, 15);
+    }
+}

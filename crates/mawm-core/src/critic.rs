@@ -21,7 +21,12 @@ pub struct CriticConfig {
 
 impl Default for CriticConfig {
     fn default() -> Self {
-        Self { units: 512, layers: 2, slow_fraction: 0.02, slow_reg: 1.0 }
+        Self {
+            units: 512,
+            layers: 2,
+            slow_fraction: 0.02,
+            slow_reg: 1.0,
+        }
     }
 }
 
@@ -29,8 +34,21 @@ impl Default for CriticConfig {
 pub type ValueNet = RewardHead;
 
 /// Builds a value network under `p` (`p/layer{i}/…`, `p/out/…`).
-pub fn value_net(p: &nn::Path, feat_dim: i64, cfg: &CriticConfig, two_hot: crate::twohot::TwoHotConfig) -> ValueNet {
-    RewardHead::new(p, feat_dim, &HeadConfig { units: cfg.units, layers: cfg.layers, two_hot })
+pub fn value_net(
+    p: &nn::Path,
+    feat_dim: i64,
+    cfg: &CriticConfig,
+    two_hot: crate::twohot::TwoHotConfig,
+) -> ValueNet {
+    RewardHead::new(
+        p,
+        feat_dim,
+        &HeadConfig {
+            units: cfg.units,
+            layers: cfg.layers,
+            two_hot,
+        },
+    )
 }
 
 /// ψ_slow ← f·ψ + (1 − f)·ψ_slow over matching (name-sorted) variable lists.
@@ -52,11 +70,22 @@ mod tests {
     #[test]
     fn count_and_ema() {
         let vs = nn::VarStore::new(Device::Cpu);
-        let _ = value_net(&(vs.root() / "critic"), 2560, &CriticConfig::default(), Default::default());
+        let _ = value_net(
+            &(vs.root() / "critic"),
+            2560,
+            &CriticConfig::default(),
+            Default::default(),
+        );
         assert_eq!(crate::layers::count_params(&vs, "critic"), 1_705_727);
         // EMA by hand: slow 1, fast 3, f = 0.02 → 0.98 + 0.06 = 1.04.
-        let s = vec![("w".to_string(), Tensor::ones([2], (Kind::Float, Device::Cpu)))];
-        let f = vec![("w".to_string(), Tensor::full([2], 3.0, (Kind::Float, Device::Cpu)))];
+        let s = vec![(
+            "w".to_string(),
+            Tensor::ones([2], (Kind::Float, Device::Cpu)),
+        )];
+        let f = vec![(
+            "w".to_string(),
+            Tensor::full([2], 3.0, (Kind::Float, Device::Cpu)),
+        )];
         ema_update(&s, &f, 0.02);
         assert!((s[0].1.double_value(&[0]) - 1.04).abs() < 1e-6);
     }

@@ -43,10 +43,17 @@ impl Action {
     pub fn from_vec(v: &[f32], space: &ActionSpace) -> Action {
         match space {
             ActionSpace::Discrete { .. } => {
-                let i = v.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map(|(i, _)| i).unwrap_or(0);
+                let i = v
+                    .iter()
+                    .enumerate()
+                    .max_by(|a, b| a.1.total_cmp(b.1))
+                    .map(|(i, _)| i)
+                    .unwrap_or(0);
                 Action::Discrete(i)
             }
-            ActionSpace::Continuous { .. } => Action::Continuous(v.iter().map(|x| x.clamp(-1.0, 1.0)).collect()),
+            ActionSpace::Continuous { .. } => {
+                Action::Continuous(v.iter().map(|x| x.clamp(-1.0, 1.0)).collect())
+            }
         }
     }
 }
@@ -93,7 +100,9 @@ pub trait Env: Send {
 
     /// Restores a state from [`Env::snapshot`].
     fn restore(&mut self, _state: &serde_json::Value) -> Result<()> {
-        Err(MawmError::Env("this environment cannot restore snapshots".into()))
+        Err(MawmError::Env(
+            "this environment cannot restore snapshots".into(),
+        ))
     }
 }
 
@@ -151,7 +160,11 @@ pub struct TimeLimit<E> {
 
 impl<E> TimeLimit<E> {
     pub fn new(inner: E, limit: usize) -> Self {
-        Self { inner, limit, elapsed: 0 }
+        Self {
+            inner,
+            limit,
+            elapsed: 0,
+        }
     }
 }
 
@@ -182,7 +195,10 @@ impl<E: Env> Env for TimeLimit<E> {
         Some(serde_json::json!({ "elapsed": self.elapsed, "inner": self.inner.snapshot()? }))
     }
     fn restore(&mut self, state: &serde_json::Value) -> Result<()> {
-        self.elapsed = state["elapsed"].as_u64().ok_or_else(|| MawmError::Env("bad TimeLimit snapshot".into()))? as usize;
+        self.elapsed = state["elapsed"]
+            .as_u64()
+            .ok_or_else(|| MawmError::Env("bad TimeLimit snapshot".into()))?
+            as usize;
         self.inner.restore(&state["inner"])
     }
 }
@@ -211,7 +227,10 @@ impl Env for Box<dyn Env> {
 /// Checks a frame's size where environment data enters.
 pub fn check_frame(frame: &[u8]) -> Result<()> {
     if frame.len() != FRAME_BYTES {
-        return Err(MawmError::Env(format!("frame has {} bytes, expected {FRAME_BYTES} (64×64×3 u8, HWC)", frame.len())));
+        return Err(MawmError::Env(format!(
+            "frame has {} bytes, expected {FRAME_BYTES} (64×64×3 u8, HWC)",
+            frame.len()
+        )));
     }
     Ok(())
 }

@@ -25,6 +25,8 @@
 //! ```
 
 pub mod actor;
+pub mod agent;
+pub mod behavior;
 pub mod cbam;
 pub mod checkpoint;
 pub mod config;
@@ -41,16 +43,23 @@ pub mod layers;
 pub mod losses;
 pub mod motion;
 pub mod optim;
+pub mod recorder;
+pub mod replay;
 pub mod returns;
 pub mod rng;
 pub mod rssm;
+pub mod scores;
 pub mod space;
 pub mod synthetic;
+pub mod trainer;
 pub mod twohot;
 pub mod world_model;
 
-pub use config::{Preset, WorldModelConfig};
+pub use agent::Agent;
+pub use config::{Config, Preset, WorldModelConfig};
 pub use device::DeviceSpec;
+pub use env::{Action, Env, Step};
 pub use error::{MawmError, Result};
 pub use space::ActionSpace;
+pub use trainer::{TrainConfig, Trainer};
 pub use world_model::{Batch, WorldModel};

@@ -28,7 +28,9 @@ pub trait MotionMasker: Send {
         None
     }
     fn restore(&mut self, _state: &serde_json::Value) -> Result<()> {
-        Err(MawmError::Env("this motion masker cannot restore snapshots".into()))
+        Err(MawmError::Env(
+            "this motion masker cannot restore snapshots".into(),
+        ))
     }
 }
 
@@ -100,7 +102,12 @@ struct Mog2State {
 
 impl Mog2 {
     pub fn new(cfg: Mog2Config) -> Self {
-        Self { comps: vec![Component::default(); MASK_PIXELS * cfg.mixtures], used: vec![0; MASK_PIXELS], frames: 0, cfg }
+        Self {
+            comps: vec![Component::default(); MASK_PIXELS * cfg.mixtures],
+            used: vec![0; MASK_PIXELS],
+            frames: 0,
+            cfg,
+        }
     }
 
     /// Updates the model with one frame and returns its raw mask (0 background, 1 foreground).
@@ -110,7 +117,11 @@ impl Mog2 {
         let k = self.cfg.mixtures;
         let mut out = vec![0u8; MASK_PIXELS];
         for (px, o) in out.iter_mut().enumerate() {
-            let x = [frame[3 * px] as f32, frame[3 * px + 1] as f32, frame[3 * px + 2] as f32];
+            let x = [
+                frame[3 * px] as f32,
+                frame[3 * px + 1] as f32,
+                frame[3 * px + 2] as f32,
+            ];
             let g = &mut self.comps[px * k..(px + 1) * k];
             let used = &mut self.used[px];
             *o = Self::update_pixel(&self.cfg, g, used, x, alpha) as u8;
@@ -119,7 +130,13 @@ impl Mog2 {
     }
 
     /// One pixel of Zivkovic's update; returns true for foreground.
-    fn update_pixel(c: &Mog2Config, g: &mut [Component], used: &mut u8, x: [f32; 3], alpha: f32) -> bool {
+    fn update_pixel(
+        c: &Mog2Config,
+        g: &mut [Component],
+        used: &mut u8,
+        x: [f32; 3],
+        alpha: f32,
+    ) -> bool {
         let alpha1 = 1.0 - alpha;
         let prune = -alpha * c.ct;
         let mut nmodes = *used as usize;
@@ -132,7 +149,11 @@ impl Mog2 {
             let mut swaps = 0;
             if !fits {
                 let var = g[mode].var;
-                let d = [g[mode].mean[0] - x[0], g[mode].mean[1] - x[1], g[mode].mean[2] - x[2]];
+                let d = [
+                    g[mode].mean[0] - x[0],
+                    g[mode].mean[1] - x[1],
+                    g[mode].mean[2] - x[2],
+                ];
                 let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
                 if total < c.background_ratio && d2 < c.var_threshold * var {
                     background = true;
@@ -169,7 +190,12 @@ impl Mog2 {
             }
         }
         if !fits && alpha > 0.0 {
-            let m = if nmodes == c.mixtures { c.mixtures - 1 } else { nmodes += 1; nmodes - 1 };
+            let m = if nmodes == c.mixtures {
+                c.mixtures - 1
+            } else {
+                nmodes += 1;
+                nmodes - 1
+            };
             if nmodes == 1 {
                 g[m].weight = 1.0;
             } else {
@@ -206,7 +232,12 @@ impl MotionMasker for Mog2 {
         serde_json::json!({ "kind": "mog2-rust", "params": self.cfg, "shadows": false })
     }
     fn snapshot(&self) -> Option<serde_json::Value> {
-        serde_json::to_value(Mog2State { comps: self.comps.clone(), used: self.used.clone(), frames: self.frames }).ok()
+        serde_json::to_value(Mog2State {
+            comps: self.comps.clone(),
+            used: self.used.clone(),
+            frames: self.frames,
+        })
+        .ok()
     }
     fn restore(&mut self, state: &serde_json::Value) -> Result<()> {
         let s: Mog2State = serde_json::from_value(state.clone())?;
@@ -229,7 +260,10 @@ pub struct FrameDiff {
 
 impl FrameDiff {
     pub fn new(threshold: u8) -> Self {
-        Self { threshold, prev: vec![0; FRAME_BYTES] }
+        Self {
+            threshold,
+            prev: vec![0; FRAME_BYTES],
+        }
     }
 }
 
@@ -242,7 +276,10 @@ impl MotionMasker for FrameDiff {
     fn mask(&mut self, frame: &[u8]) -> Result<Vec<u8>> {
         check(frame)?;
         let m = (0..MASK_PIXELS)
-            .map(|p| (0..3).any(|c| frame[3 * p + c].abs_diff(self.prev[3 * p + c]) > self.threshold) as u8)
+            .map(|p| {
+                (0..3).any(|c| frame[3 * p + c].abs_diff(self.prev[3 * p + c]) > self.threshold)
+                    as u8
+            })
             .collect();
         self.prev.copy_from_slice(frame);
         Ok(m)
@@ -270,8 +307,13 @@ mod tests {
         for r in 0..FRAME_SIDE {
             for c in 0..FRAME_SIDE {
                 let on = r >= y && r < y + 3 && c >= x && c < x + 3;
-                let v = if on { 230 } else { bg.wrapping_add(((r * 7 + c * 13) % 23) as u8) };
-                f[3 * (r * FRAME_SIDE + c)..3 * (r * FRAME_SIDE + c) + 3].copy_from_slice(&[v, v, v]);
+                let v = if on {
+                    230
+                } else {
+                    bg.wrapping_add(((r * 7 + c * 13) % 23) as u8)
+                };
+                f[3 * (r * FRAME_SIDE + c)..3 * (r * FRAME_SIDE + c) + 3]
+                    .copy_from_slice(&[v, v, v]);
             }
         }
         f
@@ -282,7 +324,10 @@ mod tests {
         let mut m = Mog2::new(Mog2Config::default());
         let f = frame_with_square(10, 10, 40);
         // First frame: no components yet → everything foreground (the raw OpenCV behaviour).
-        assert_eq!(m.apply(&f).iter().map(|&v| v as usize).sum::<usize>(), MASK_PIXELS);
+        assert_eq!(
+            m.apply(&f).iter().map(|&v| v as usize).sum::<usize>(),
+            MASK_PIXELS
+        );
         for _ in 0..5 {
             assert_eq!(m.apply(&f).iter().map(|&v| v as usize).sum::<usize>(), 0);
         }
@@ -305,10 +350,16 @@ mod tests {
         }
         assert_eq!(on, 9);
         // Far from the path of the square nothing moves.
-        let far: usize = (0..20).flat_map(|r| (0..FRAME_SIDE).map(move |c| r * FRAME_SIDE + c)).map(|p| last[p] as usize).sum();
+        let far: usize = (0..20)
+            .flat_map(|r| (0..FRAME_SIDE).map(move |c| r * FRAME_SIDE + c))
+            .map(|p| last[p] as usize)
+            .sum();
         assert_eq!(far, 0);
         let total: usize = last.iter().map(|&v| v as usize).sum();
-        assert!(total < 40, "only the square and a short ghost trail: {total}");
+        assert!(
+            total < 40,
+            "only the square and a short ghost trail: {total}"
+        );
     }
 
     #[test]
@@ -333,7 +384,10 @@ mod tests {
         let snap = m.snapshot().unwrap();
         let mut n = Mog2::new(Mog2Config::default());
         n.restore(&snap).unwrap();
-        assert_eq!(m.mask(&frame_with_square(7, 5, 40)).unwrap(), n.mask(&frame_with_square(7, 5, 40)).unwrap());
+        assert_eq!(
+            m.mask(&frame_with_square(7, 5, 40)).unwrap(),
+            n.mask(&frame_with_square(7, 5, 40)).unwrap()
+        );
         assert!(m.mask(&[0u8; 10]).is_err());
         let mut d = FrameDiff::new(10);
         d.reset(&frame_with_square(5, 5, 40)).unwrap();

@@ -95,18 +95,34 @@ impl DotEnv {
         let mut tex_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7e57_u64);
         // A blocky texture (4×4 cells) of muted greens and browns, plus fine per-pixel noise.
         let cells: Vec<[u8; 3]> = (0..16 * 16)
-            .map(|_| [tex_rng.random_range(20..90), tex_rng.random_range(50..120), tex_rng.random_range(20..80)])
+            .map(|_| {
+                [
+                    tex_rng.random_range(20..90),
+                    tex_rng.random_range(50..120),
+                    tex_rng.random_range(20..80),
+                ]
+            })
             .collect();
         let mut texture = vec![0u8; FRAME_BYTES];
         for r in 0..FRAME_SIDE {
             for c in 0..FRAME_SIDE {
                 let cell = cells[(r / 4) * 16 + c / 4];
                 for ch in 0..3 {
-                    texture[3 * (r * FRAME_SIDE + c) + ch] = cell[ch].saturating_add(tex_rng.random_range(0..12));
+                    texture[3 * (r * FRAME_SIDE + c) + ch] =
+                        cell[ch].saturating_add(tex_rng.random_range(0..12));
                 }
             }
         }
-        Self { kind, texture, rng: ChaCha8Rng::seed_from_u64(seed), rng_seed: seed, x: 0.0, y: 0.0, t: 0, scroll: (0, 0) }
+        Self {
+            kind,
+            texture,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            rng_seed: seed,
+            x: 0.0,
+            y: 0.0,
+            t: 0,
+            scroll: (0, 0),
+        }
     }
 
     pub fn kind(&self) -> DotKind {
@@ -130,13 +146,15 @@ impl DotEnv {
             for c in 0..FRAME_SIDE {
                 let tc = (c + sx) % FRAME_SIDE;
                 let src = 3 * (tr * FRAME_SIDE + tc);
-                f[3 * (r * FRAME_SIDE + c)..3 * (r * FRAME_SIDE + c) + 3].copy_from_slice(&self.texture[src..src + 3]);
+                f[3 * (r * FRAME_SIDE + c)..3 * (r * FRAME_SIDE + c) + 3]
+                    .copy_from_slice(&self.texture[src..src + 3]);
             }
         }
         let (x0, y0) = (self.x.round() as usize, self.y.round() as usize);
         for r in y0..(y0 + DOT).min(FRAME_SIDE) {
             for c in x0..(x0 + DOT).min(FRAME_SIDE) {
-                f[3 * (r * FRAME_SIDE + c)..3 * (r * FRAME_SIDE + c) + 3].copy_from_slice(&[250, 40, 40]);
+                f[3 * (r * FRAME_SIDE + c)..3 * (r * FRAME_SIDE + c) + 3]
+                    .copy_from_slice(&[250, 40, 40]);
             }
         }
         f
@@ -146,7 +164,10 @@ impl DotEnv {
     pub fn oracle_action(&self) -> Action {
         let (dx, dy) = (CENTRE - self.x, CENTRE - self.y);
         match self.kind {
-            DotKind::DotContinuous => Action::Continuous(vec![(dx / 3.0).clamp(-1.0, 1.0), (dy / 3.0).clamp(-1.0, 1.0)]),
+            DotKind::DotContinuous => Action::Continuous(vec![
+                (dx / 3.0).clamp(-1.0, 1.0),
+                (dy / 3.0).clamp(-1.0, 1.0),
+            ]),
             _ => {
                 if dx.abs() < 1.0 && dy.abs() < 1.0 {
                     Action::Discrete(0)
@@ -163,7 +184,10 @@ impl DotEnv {
 impl Env for DotEnv {
     fn action_space(&self) -> ActionSpace {
         match self.kind {
-            DotKind::DotContinuous => ActionSpace::Continuous { low: vec![-1.0; 2], high: vec![1.0; 2] },
+            DotKind::DotContinuous => ActionSpace::Continuous {
+                low: vec![-1.0; 2],
+                high: vec![1.0; 2],
+            },
             _ => ActionSpace::Discrete { n: 5 },
         }
     }
@@ -188,15 +212,28 @@ impl Env for DotEnv {
             (DotKind::Dot | DotKind::DotScroll, Action::Discrete(i)) if *i < 5 => {
                 [(0.0, 0.0), (-2.0, 0.0), (2.0, 0.0), (0.0, -2.0), (0.0, 2.0)][*i]
             }
-            _ => return Err(MawmError::Env(format!("{} got an invalid action {action:?}", self.kind.id()))),
+            _ => {
+                return Err(MawmError::Env(format!(
+                    "{} got an invalid action {action:?}",
+                    self.kind.id()
+                )))
+            }
         };
         self.x = (self.x + dx).clamp(0.0, MAX_POS);
         self.y = (self.y + dy).clamp(0.0, MAX_POS);
         if self.kind == DotKind::DotScroll {
-            self.scroll = ((self.scroll.0 + 3) % FRAME_SIDE, (self.scroll.1 + 2) % FRAME_SIDE);
+            self.scroll = (
+                (self.scroll.0 + 3) % FRAME_SIDE,
+                (self.scroll.1 + 2) % FRAME_SIDE,
+            );
         }
         self.t += 1;
-        Ok(Step { frame: self.render(), reward: self.reward(), terminated: false, truncated: self.t >= EPISODE_STEPS })
+        Ok(Step {
+            frame: self.render(),
+            reward: self.reward(),
+            terminated: false,
+            truncated: self.t >= EPISODE_STEPS,
+        })
     }
 
     fn protocol(&self) -> serde_json::Value {
@@ -217,7 +254,10 @@ impl Env for DotEnv {
 
     fn restore(&mut self, state: &serde_json::Value) -> Result<()> {
         let s: DotState = serde_json::from_value(state.clone())?;
-        let pos: u128 = s.rng_pos.parse().map_err(|_| MawmError::Env("bad dot snapshot".into()))?;
+        let pos: u128 = s
+            .rng_pos
+            .parse()
+            .map_err(|_| MawmError::Env("bad dot snapshot".into()))?;
         self.rng = ChaCha8Rng::seed_from_u64(s.rng_seed);
         self.rng.set_word_pos(pos);
         self.rng_seed = s.rng_seed;
@@ -232,7 +272,7 @@ impl Env for DotEnv {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::motion::{MotionMasker, Mog2, Mog2Config};
+    use crate::motion::{Mog2, Mog2Config, MotionMasker};
 
     fn mean_return(kind: DotKind, episodes: usize, oracle: bool) -> f64 {
         let mut env = DotEnv::new(kind, 1);
@@ -244,7 +284,10 @@ mod tests {
                 let a = if oracle {
                     env.oracle_action()
                 } else if kind == DotKind::DotContinuous {
-                    Action::Continuous(vec![pick.random_range(-1.0..1.0), pick.random_range(-1.0..1.0)])
+                    Action::Continuous(vec![
+                        pick.random_range(-1.0..1.0),
+                        pick.random_range(-1.0..1.0),
+                    ])
                 } else {
                     Action::Discrete(pick.random_range(0..5))
                 };
@@ -264,8 +307,16 @@ mod tests {
             let (random, optimal) = kind.reference_returns();
             let r = mean_return(kind, 2000, false);
             let o = mean_return(kind, 2000, true);
-            assert!((r - random).abs() < 0.8, "{}: random {r:.2} vs documented {random}", kind.id());
-            assert!((o - optimal).abs() < 0.8, "{}: optimal {o:.2} vs documented {optimal}", kind.id());
+            assert!(
+                (r - random).abs() < 0.8,
+                "{}: random {r:.2} vs documented {random}",
+                kind.id()
+            );
+            assert!(
+                (o - optimal).abs() < 0.8,
+                "{}: optimal {o:.2} vs documented {optimal}",
+                kind.id()
+            );
         }
     }
 
@@ -287,7 +338,10 @@ mod tests {
         let snap = e.snapshot().unwrap();
         let mut f = DotEnv::new(DotKind::DotScroll, 5);
         f.restore(&snap).unwrap();
-        assert_eq!(e.step(&Action::Discrete(4)).unwrap().frame, f.step(&Action::Discrete(4)).unwrap().frame);
+        assert_eq!(
+            e.step(&Action::Discrete(4)).unwrap().frame,
+            f.step(&Action::Discrete(4)).unwrap().frame
+        );
         assert_eq!(e.reset(None).unwrap(), f.reset(None).unwrap());
         assert!(e.step(&Action::Continuous(vec![0.0, 0.0])).is_err());
     }
@@ -300,7 +354,12 @@ mod tests {
             m.reset(&e.reset(None).unwrap()).unwrap();
             let mut fg = 0usize;
             for _ in 0..20 {
-                fg += m.mask(&e.step(&Action::Discrete(2)).unwrap().frame).unwrap().iter().map(|&v| v as usize).sum::<usize>();
+                fg += m
+                    .mask(&e.step(&Action::Discrete(2)).unwrap().frame)
+                    .unwrap()
+                    .iter()
+                    .map(|&v| v as usize)
+                    .sum::<usize>();
             }
             fg as f64 / (20.0 * 4096.0)
         };

@@ -246,7 +246,8 @@ impl WorldModel {
         let mut macs = 0i64;
         let (mut ch, mut side) = (c.image_channels, img);
         if c.encoder.cbam {
-            macs += 2 * ch * (ch / c.encoder.cbam_in_reduction) * 2 + 2 * c.encoder.cbam_in_kernel.pow(2) * side * side;
+            macs += 2 * ch * (ch / c.encoder.cbam_in_reduction) * 2
+                + 2 * c.encoder.cbam_in_kernel.pow(2) * side * side;
         }
         for i in 0..4 {
             let out = c.encoder.depth << i;
@@ -255,7 +256,8 @@ impl WorldModel {
             ch = out;
         }
         if c.encoder.cbam {
-            macs += 2 * ch * (ch / c.encoder.cbam_out_reduction) * 2 + 2 * c.encoder.cbam_out_kernel.pow(2) * side * side;
+            macs += 2 * ch * (ch / c.encoder.cbam_out_reduction) * 2
+                + 2 * c.encoder.cbam_out_kernel.pow(2) * side * side;
         }
         let e = c.encoder.embed_dim(img);
         // RSSM filtering step.

@@ -1,0 +1,127 @@
+//! Environment ids the CLI knows, and how to build them.
+
+use anyhow::{bail, Result};
+use mawm_core::env::Env;
+use mawm_core::motion::{Mog2, Mog2Config, MotionMasker};
+use mawm_core::synthetic::{DotEnv, DotKind};
+
+/// One row of `mawm envs`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EnvInfo {
+    pub id: String,
+    pub suite: &'static str,
+    pub description: String,
+    pub available: bool,
+}
+
+/// Every environment id: the synthetic ones, and the benchmark ones the Python bridge serves.
+pub fn list() -> Vec<EnvInfo> {
+    let mut v: Vec<EnvInfo> = DotKind::ALL
+        .iter()
+        .map(|k| {
+            let (random, optimal) = k.reference_returns();
+            EnvInfo {
+                id: k.id().to_string(),
+                suite: "synthetic",
+                description: format!(
+                    "2×2-px dot to steer to the centre (random ≈ {random}, optimal ≈ {optimal})"
+                ),
+                available: true,
+            }
+        })
+        .collect();
+    for (game, random, human) in mawm_core::scores::ATARI_100K {
+        v.push(EnvInfo {
+            id: format!("atari:{}", snake(game)),
+            suite: "atari100k",
+            description: format!(
+                "ALE/{game}-v5, Atari 100k protocol (random {random}, human {human})"
+            ),
+            available: false,
+        });
+    }
+    for task in DMC_TASKS {
+        v.push(EnvInfo {
+            id: format!("dmc:{task}"),
+            suite: "dmc",
+            description: "DeepMind Control, pixels 64×64, action repeat 2".into(),
+            available: false,
+        });
+    }
+    v
+}
+
+/// DeepMind Control tasks of the paper (Tables 2 and 12).
+pub const DMC_TASKS: [&str; 20] = [
+    "acrobot_swingup",
+    "cartpole_balance",
+    "cartpole_balance_sparse",
+    "cartpole_swingup",
+    "cartpole_swingup_sparse",
+    "cheetah_run",
+    "cup_catch",
+    "finger_spin",
+    "finger_turn_easy",
+    "finger_turn_hard",
+    "hopper_hop",
+    "hopper_stand",
+    "pendulum_swingup",
+    "quadruped_run",
+    "quadruped_walk",
+    "reacher_easy",
+    "reacher_hard",
+    "walker_run",
+    "walker_stand",
+    "walker_walk",
+];
+
+fn snake(game: &str) -> String {
+    let mut s = String::new();
+    for (i, c) in game.chars().enumerate() {
+        if c.is_ascii_uppercase() && i > 0 {
+            s.push('_');
+        }
+        s.push(c.to_ascii_lowercase());
+    }
+    s
+}
+
+/// Builds the environment `id` seeded with `seed`.
+pub fn make(id: &str, seed: u64) -> Result<Box<dyn Env>> {
+    if let Some(kind) = DotKind::from_id(id) {
+        return Ok(Box::new(DotEnv::new(kind, seed)));
+    }
+    if id.starts_with("atari:")
+        || id.starts_with("dmc:")
+        || id.starts_with("gym:")
+        || id.starts_with("ALE/")
+    {
+        bail!("environment `{id}` needs the Python bridge (Atari / DeepMind Control), which this build does not include yet; available now: {}", available_ids());
+    }
+    bail!(
+        "unknown environment `{id}`; valid: {} (see `mawm envs`)",
+        available_ids()
+    )
+}
+
+fn available_ids() -> String {
+    list()
+        .into_iter()
+        .filter(|e| e.available)
+        .map(|e| e.id)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The motion masker for `id`: the Rust MOG2 port for synthetic environments.
+pub fn masker(_id: &str) -> Box<dyn MotionMasker> {
+    Box::new(Mog2::new(Mog2Config::default()))
+}
+
+/// The Atari game of an id, for human-normalised scores.
+pub fn atari_game(id: &str) -> Option<&'static str> {
+    let name = id
+        .strip_prefix("atari:")
+        .or_else(|| id.strip_prefix("ALE/").map(|s| s.trim_end_matches("-v5")))?;
+    mawm_core::scores::atari_game(name).map(|(g, _, _)| g)
+}

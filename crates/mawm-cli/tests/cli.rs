@@ -1,0 +1,292 @@
+//! CLI integration tests: a tiny `train` run, its MCAP log, resume, SIGINT, and bad input.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const QUICK: &[&str] = &[
+    "--preset",
+    "tiny",
+    "--set",
+    "train.batch_size=2",
+    "--set",
+    "train.batch_length=8",
+    "--set",
+    "train.prefill=20",
+    "--set",
+    "train.pretrain=2",
+    "--set",
+    "train.eval_every=0",
+    "--set",
+    "train.eval_episodes=1",
+    "--set",
+    "train.log_every=10",
+    "--set",
+    "train.image_every=5",
+    "--set",
+    "train.checkpoint_every=20",
+    "--device",
+    "cpu",
+];
+
+fn mawm() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_mawm"))
+}
+
+fn run_ok(args: &[&str]) -> String {
+    let out = mawm().args(args).output().expect("run mawm");
+    assert!(
+        out.status.success(),
+        "mawm {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Decodes every message of a log with its schema; returns (topic, schema name, JSON) rows.
+fn decode(path: &Path) -> Vec<(String, String, serde_json::Value)> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut rows = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let schema = m
+            .channel
+            .schema
+            .as_ref()
+            .expect("every channel has a schema");
+        assert_eq!(schema.encoding, "jsonschema");
+        assert_eq!(m.channel.message_encoding, "json");
+        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        rows.push((m.channel.topic.clone(), schema.name.clone(), v));
+    }
+    // A summary section with chunk indexes: a standard reader can seek.
+    let summary = mcap::Summary::read(&bytes)
+        .unwrap()
+        .expect("summary section");
+    assert!(!summary.chunk_indexes.is_empty());
+    rows
+}
+
+#[test]
+fn tiny_train_writes_a_readable_run_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    let mut args = vec!["train", "--steps", "40", "--out", d];
+    args.extend_from_slice(QUICK);
+    let out = run_ok(&args);
+    assert!(out.contains("random policy"), "{out}");
+    for f in [
+        "run.json",
+        "config.json",
+        "log.mcap",
+        "summary.json",
+        "checkpoint/manifest.json",
+        "checkpoint/tensors.safetensors",
+    ] {
+        assert!(dir.join(f).exists(), "{f} missing");
+    }
+    let rows = decode(&dir.join("log.mcap"));
+    let wm: Vec<_> = rows
+        .iter()
+        .filter(|(t, _, _)| t == "/train/world_model")
+        .collect();
+    assert!(!wm.is_empty());
+    for (_, _, v) in &wm {
+        for k in [
+            "loss",
+            "video",
+            "motion",
+            "reward",
+            "continue",
+            "dyn",
+            "rep",
+            "sigma_video",
+        ] {
+            assert!(
+                v[k].as_f64().map(f64::is_finite).unwrap_or(false),
+                "{k} not finite in {v}"
+            );
+        }
+    }
+    assert!(rows
+        .iter()
+        .any(|(t, s, _)| t == "/images/predicted_frame" && s == "foxglove.RawImage"));
+    assert!(rows.iter().any(|(t, _, _)| t == "/episodes"));
+    // inspect reads it back.
+    let j: serde_json::Value = serde_json::from_str(&run_ok(&[
+        "inspect",
+        dir.join("log.mcap").to_str().unwrap(),
+        "--json",
+    ]))
+    .unwrap();
+    assert!(j["messages"].as_u64().unwrap() as usize == rows.len());
+    assert!(j["metadata"]["config"]["wm"]["loss"]["r_dizzy"].as_f64() == Some(0.05));
+
+    // An existing run directory is refused without --resume.
+    let mut again = vec!["train", "--steps", "40", "--out", d];
+    again.extend_from_slice(QUICK);
+    let out = mawm().args(&again).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--resume"));
+
+    // --resume continues the step count.
+    run_ok(&["train", "--resume", d, "--steps", "60", "--device", "cpu"]);
+    let m: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("checkpoint/manifest.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(m["counters"]["env_steps"], 60);
+    assert!(dir.join("log-resume-1.mcap").exists());
+    let rows = decode(&dir.join("log-resume-1.mcap"));
+    let steps: Vec<u64> = rows
+        .iter()
+        .filter(|(t, _, _)| t == "/train/stats")
+        .filter_map(|(_, _, v)| v["step"].as_u64())
+        .collect();
+    assert!(
+        steps.iter().all(|&s| s > 40) && steps.contains(&60),
+        "{steps:?}"
+    );
+
+    // eval on the run, JSON for scripts.
+    let e: serde_json::Value = serde_json::from_str(&run_ok(&[
+        "eval",
+        "--run",
+        d,
+        "--episodes",
+        "2",
+        "--json",
+        "--device",
+        "cpu",
+    ]))
+    .unwrap();
+    assert_eq!(e["episodes"], 2);
+    assert!(
+        e["mean"].as_f64().is_some()
+            && e["median"].as_f64().is_some()
+            && e["std"].as_f64().is_some()
+    );
+    let r: serde_json::Value = serde_json::from_str(&run_ok(&[
+        "eval",
+        "--policy",
+        "random",
+        "--env",
+        "dot",
+        "--episodes",
+        "3",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(r["episodes"], 3);
+}
+
+#[test]
+fn sigint_leaves_a_checkpoint_and_a_finished_log() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let mut args = vec!["train", "--steps", "100000", "--out", dir.to_str().unwrap()];
+    args.extend_from_slice(QUICK);
+    let mut child = mawm()
+        .args(&args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until training has produced a first checkpoint, then interrupt.
+    let start = Instant::now();
+    while !dir.join("checkpoint/manifest.json").exists() {
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no checkpoint appeared"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    unsafe_kill(child.id(), 2);
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("mawm train --resume"), "{err}");
+    decode(&dir.join("log.mcap"));
+    // The checkpoint loads: evaluation from it works.
+    run_ok(&[
+        "eval",
+        "--run",
+        dir.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--device",
+        "cpu",
+    ]);
+}
+
+fn unsafe_kill(pid: u32, sig: i32) {
+    let ok = Command::new("kill")
+        .arg(format!("-{sig}"))
+        .arg(pid.to_string())
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+}
+
+#[test]
+fn bad_input_fails_clearly_and_writes_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("bad");
+    let d = dir.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["train", "--out", d, "--env", "atari:tetris"], "tetris"),
+        (
+            vec!["train", "--out", d, "--env", "nope"],
+            "unknown environment",
+        ),
+        (
+            vec!["train", "--out", d, "--set", "wm.loss.amsa=false"],
+            "wm.loss.amsa",
+        ),
+        (
+            vec!["train", "--out", d, "--set", "train.steps=lots"],
+            "train.steps",
+        ),
+        (vec!["train", "--out", d, "--preset", "huge"], "preset"),
+        (vec!["train", "--out", d, "--device", "tpu"], "device"),
+        (vec!["train", "--out", d, "--frobnicate"], "frobnicate"),
+        (vec!["inspect", "/nonexistent.mcap"], "nonexistent"),
+        (vec!["eval", "--episodes", "3"], "--env"),
+    ];
+    for (args, needle) in cases {
+        let out = mawm().args(&args).output().unwrap();
+        assert!(!out.status.success(), "{args:?} succeeded");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!dir.exists(), "{args:?} wrote {}", dir.display());
+    }
+}
+
+#[test]
+fn info_and_envs_print_one_json_object() {
+    let j: serde_json::Value =
+        serde_json::from_str(&run_ok(&["info", "--preset", "paper", "--json"])).unwrap();
+    assert_eq!(j["params"]["total"], 45_422_453);
+    assert_eq!(j["params"]["world_model"], 42_138_736);
+    assert_eq!(j["params"]["motion_predictor"], 19_567_553);
+    let e: serde_json::Value = serde_json::from_str(&run_ok(&["envs", "--json"])).unwrap();
+    let ids: Vec<&str> = e["envs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|x| x["id"].as_str())
+        .collect();
+    assert!(
+        ids.contains(&"dot") && ids.contains(&"atari:pong") && ids.contains(&"dmc:cheetah_run")
+    );
+    assert_eq!(ids.iter().filter(|i| i.starts_with("atari:")).count(), 26);
+}

@@ -1,0 +1,301 @@
+//! The MAWM agent: world model, actor-critic, their optimisers, acting and updating
+//! (Algorithm 1's "update θ" and "update ψ, ξ"), and its state for checkpoints.
+
+use std::collections::HashMap;
+
+use serde::{Deserialize, Serialize};
+use tch::{nn, Device, Kind, Tensor};
+
+use crate::behavior::{AcReport, ActorCritic};
+use crate::config::Config;
+use crate::error::{MawmError, Result};
+use crate::layers::count_params;
+use crate::losses::LossReport;
+use crate::optim::AdamW;
+use crate::rng::{with_init_seed, Rng};
+use crate::rssm::RssmState;
+use crate::space::ActionSpace;
+use crate::world_model::{Batch, WmParamCounts, WorldModel};
+
+/// What one update (world model, then actor-critic) reports.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct UpdateReport {
+    pub wm: LossReport,
+    pub wm_grad_norm: f64,
+    pub ac: AcReport,
+}
+
+/// Parameter counts of the whole agent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ParamCounts {
+    pub world_model: WmParamCounts,
+    pub actor: i64,
+    pub critic: i64,
+    /// The slow critic (an EMA copy, not trained; not in `total`).
+    pub slow_critic: i64,
+    /// World model + actor + critic (the trained parameters).
+    pub total: i64,
+}
+
+/// The recurrent state an acting agent carries between environment steps.
+#[derive(Debug)]
+pub struct ActCarry {
+    pub state: RssmState,
+    /// The action taken at the previous step, (E, A).
+    pub action: Tensor,
+}
+
+/// World model + actor-critic.
+pub struct Agent {
+    pub vs: nn::VarStore,
+    pub wm: WorldModel,
+    pub ac: ActorCritic,
+    pub wm_opt: AdamW,
+    wm_vars: Vec<(String, Tensor)>,
+    space: ActionSpace,
+}
+
+impl Agent {
+    /// Builds every network on `device`, initialised from `seed` (parameter names `wm/…`,
+    /// `actor/…`, `critic/…`, `slow_critic/…`).
+    pub fn new(cfg: &Config, space: &ActionSpace, device: Device, seed: u64) -> Result<Self> {
+        cfg.validate()?;
+        let vs = nn::VarStore::new(device);
+        let (wm, ac) = with_init_seed(seed, || -> Result<_> {
+            let wm = WorldModel::new(&(vs.root() / "wm"), &cfg.wm, space)?;
+            let ac = ActorCritic::new(
+                &vs,
+                cfg.wm.rssm.feat_dim(),
+                space,
+                &cfg.behavior,
+                cfg.wm.heads.two_hot,
+            );
+            Ok((wm, ac))
+        })?;
+        let wm_vars = wm.variables(&vs);
+        let wm_opt = AdamW::from_vars(
+            wm_vars
+                .iter()
+                .map(|(n, t)| (n.clone(), t.shallow_clone()))
+                .collect(),
+            cfg.wm.optim,
+        );
+        Ok(Self {
+            vs,
+            wm,
+            ac,
+            wm_opt,
+            wm_vars,
+            space: space.clone(),
+        })
+    }
+
+    pub fn device(&self) -> Device {
+        self.vs.device()
+    }
+
+    pub fn action_space(&self) -> &ActionSpace {
+        &self.space
+    }
+
+    pub fn param_counts(&self) -> ParamCounts {
+        let world_model = self.wm.param_counts(&self.vs);
+        let actor = count_params(&self.vs, "actor");
+        let critic = count_params(&self.vs, "critic");
+        let slow_critic = self
+            .vs
+            .variables()
+            .iter()
+            .filter(|(n, _)| n.starts_with("slow_critic."))
+            .map(|(_, t)| t.numel() as i64)
+            .sum();
+        ParamCounts {
+            world_model,
+            actor,
+            critic,
+            slow_critic,
+            total: world_model.total + actor + critic,
+        }
+    }
+
+    /// One world-model update on `batch`, then one actor-critic update from its posterior
+    /// states (spec §2.6).
+    pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateReport> {
+        let batch = batch.to_device(self.device());
+        let step = self.wm.train_step(&batch, &mut self.wm_opt, rng)?;
+        let ac = self.ac.train(&self.wm, &self.wm_vars, &step.starts, rng);
+        Ok(UpdateReport {
+            wm: step.report,
+            wm_grad_norm: step.grad_norm,
+            ac,
+        })
+    }
+
+    /// One acting step for E environments (spec §5.8): encode o_t, filter with the sampled
+    /// posterior from the carried state (reset where `is_first`), then sample the actor
+    /// (`explore`) or take its mode.
+    /// # Shapes
+    /// frames (E, 3, 64, 64) u8, is_first (E) → actions (E, A) and the new carry.
+    pub fn act(
+        &self,
+        frames: &Tensor,
+        is_first: &Tensor,
+        carry: Option<&ActCarry>,
+        explore: bool,
+        rng: &mut Rng,
+    ) -> (Tensor, ActCarry) {
+        tch::no_grad(|| {
+            let dev = self.device();
+            let frames = frames.to_device(dev);
+            let e = frames.size()[0];
+            let embed = self.wm.encoder.forward(&WorldModel::preprocess(&frames));
+            let (prev, prev_action, first) = match carry {
+                Some(c) => (
+                    c.state.detach(),
+                    c.action.shallow_clone(),
+                    is_first.to_device(dev).to_kind(Kind::Float),
+                ),
+                None => (
+                    self.wm.rssm.initial(e),
+                    Tensor::zeros([e, self.space.dim()], (Kind::Float, dev)),
+                    Tensor::ones([e], (Kind::Float, dev)),
+                ),
+            };
+            let (_, post) = self
+                .wm
+                .rssm
+                .obs_step(&prev, &prev_action, &embed, &first, rng);
+            let policy = self.ac.actor.policy(&post.feat());
+            let action = if explore {
+                policy.sample(rng)
+            } else {
+                policy.mode()
+            }
+            .detach();
+            (
+                action.shallow_clone(),
+                ActCarry {
+                    state: post.detach(),
+                    action,
+                },
+            )
+        })
+    }
+
+    /// Every variable and optimiser moment as named tensors (`params/wm/encoder/conv1/weight`,
+    /// `opt/wm/m/wm.encoder.conv1.weight`), plus the return normaliser.
+    pub fn state_tensors(&self) -> Vec<(String, Tensor)> {
+        let mut out: Vec<(String, Tensor)> = self
+            .vs
+            .variables()
+            .into_iter()
+            .map(|(n, t)| (format!("params/{}", n.replace('.', "/")), t))
+            .collect();
+        for (prefix, opt) in [
+            ("wm", &self.wm_opt),
+            ("actor", &self.ac.actor_opt),
+            ("critic", &self.ac.critic_opt),
+        ] {
+            for (n, t) in opt.state_tensors() {
+                out.push((format!("opt/{prefix}/{n}"), t));
+            }
+        }
+        let rn = &self.ac.return_norm;
+        out.push(("return_norm".into(), Tensor::from_slice(&[rn.lo, rn.hi])));
+        out
+    }
+
+    /// Restores [`Agent::state_tensors`]; every variable must be present with its shape.
+    pub fn load_state(&mut self, t: &HashMap<String, Tensor>) -> Result<()> {
+        tch::no_grad(|| -> Result<()> {
+            for (n, v) in self.vs.variables() {
+                let key = format!("params/{}", n.replace('.', "/"));
+                let src = t.get(&key).ok_or_else(|| {
+                    MawmError::Shape(format!(
+                        "checkpoint lacks `{key}` (different preset or action space?)"
+                    ))
+                })?;
+                if src.size() != v.size() {
+                    return Err(MawmError::Shape(format!(
+                        "`{key}` has shape {:?} in the checkpoint, {:?} in this model",
+                        src.size(),
+                        v.size()
+                    )));
+                }
+                v.shallow_clone().f_copy_(src)?;
+            }
+            Ok(())
+        })?;
+        for (prefix, opt) in [
+            ("wm", &mut self.wm_opt),
+            ("actor", &mut self.ac.actor_opt),
+            ("critic", &mut self.ac.critic_opt),
+        ] {
+            let pre = format!("opt/{prefix}/");
+            let sub: HashMap<String, Tensor> = t
+                .iter()
+                .filter_map(|(k, v)| {
+                    k.strip_prefix(&pre)
+                        .map(|rest| (rest.to_string(), v.shallow_clone()))
+                })
+                .collect();
+            opt.load_state(&sub)?;
+        }
+        let rn = t
+            .get("return_norm")
+            .ok_or_else(|| MawmError::Shape("checkpoint lacks `return_norm`".into()))?;
+        self.ac.return_norm.lo = rn.double_value(&[0]);
+        self.ac.return_norm.hi = rn.double_value(&[1]);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Preset;
+
+    #[test]
+    fn paper_agent_counts() {
+        // Spec §11.1: trainable total 45,422,453 for A = 6 (Pong), 45,425,531 for DMC A = 6.
+        let cfg = Config::preset(Preset::Paper);
+        let a = Agent::new(&cfg, &ActionSpace::Discrete { n: 6 }, Device::Cpu, 0).unwrap();
+        let c = a.param_counts();
+        assert_eq!(c.actor, 1_574_912 + 513 * 6);
+        assert_eq!(c.critic, 1_705_727);
+        assert_eq!(c.slow_critic, 1_705_727);
+        assert_eq!(c.total, 45_422_453);
+        let a = Agent::new(
+            &cfg,
+            &ActionSpace::Continuous {
+                low: vec![-1.0; 6],
+                high: vec![1.0; 6],
+            },
+            Device::Cpu,
+            0,
+        )
+        .unwrap();
+        assert_eq!(a.param_counts().total, 45_425_531);
+    }
+
+    #[test]
+    fn same_seed_same_weights_and_state_round_trip() {
+        let cfg = Config::preset(Preset::Tiny);
+        let space = ActionSpace::Discrete { n: 3 };
+        let a = Agent::new(&cfg, &space, Device::Cpu, 5).unwrap();
+        let b = Agent::new(&cfg, &space, Device::Cpu, 5).unwrap();
+        let c = Agent::new(&cfg, &space, Device::Cpu, 6).unwrap();
+        let w = |x: &Agent| x.vs.variables()["wm.encoder.conv1.weight"].copy();
+        assert!(w(&a).equal(&w(&b)));
+        assert!(!w(&a).equal(&w(&c)));
+        let st: HashMap<String, Tensor> = a.state_tensors().into_iter().collect();
+        assert!(st.contains_key("params/wm/encoder/conv1/weight"));
+        assert!(st.contains_key("opt/wm/m/wm.encoder.conv1.weight"));
+        let mut d = Agent::new(&cfg, &space, Device::Cpu, 6).unwrap();
+        d.load_state(&st).unwrap();
+        assert!(w(&a).equal(&w(&d)));
+        let other = Agent::new(&cfg, &ActionSpace::Discrete { n: 4 }, Device::Cpu, 6).unwrap();
+        let mut other = other;
+        assert!(other.load_state(&st).is_err());
+    }
+}

@@ -1,0 +1,338 @@
+//! Behaviour learning (paper §3.1, DreamerV3 as in [T]; spec §5): imagination of `horizon`
+//! states from every posterior state, λ-returns weighted by predicted continuation, percentile
+//! return normalisation, REINFORCE (discrete) or dynamics backpropagation (continuous) for the
+//! actor, a two-hot critic regularised towards its slow EMA copy. Neither the video nor the
+//! motion predictor runs here.
+
+use serde::{Deserialize, Serialize};
+use tch::{nn, Kind, Tensor};
+
+use crate::actor::{Actor, ActorConfig};
+use crate::critic::{ema_update, value_net, CriticConfig, ValueNet};
+use crate::optim::{AdamW, OptimConfig};
+use crate::returns::{lambda_returns, ReturnNormConfig, ReturnNormalizer};
+use crate::rng::Rng;
+use crate::rssm::RssmState;
+use crate::space::ActionSpace;
+use crate::twohot::TwoHotConfig;
+use crate::world_model::WorldModel;
+
+/// How the actor's gradient is estimated (spec §5.5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActorGradient {
+    /// REINFORCE for discrete actions, dynamics backpropagation for continuous ones.
+    Auto,
+    Reinforce,
+    Dynamics,
+}
+
+/// Actor-critic settings (spec §5, §7); `Default` is [T]'s.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BehaviorConfig {
+    pub actor: ActorConfig,
+    pub critic: CriticConfig,
+    /// Imagined states per start, the start included (15; Table 8 "imagination horizon").
+    pub horizon: i64,
+    /// Discount γ (0.997, Table 8).
+    pub gamma: f64,
+    /// λ of the λ-returns (0.95, Table 8).
+    pub lambda: f64,
+    /// Entropy coefficient η (3e-4).
+    pub entropy: f64,
+    pub return_norm: ReturnNormConfig,
+    /// Adam lr 3e-5, ε 1e-5, clipping 100, no weight decay (spec §5.7).
+    pub actor_optim: OptimConfig,
+    pub critic_optim: OptimConfig,
+    pub actor_gradient: ActorGradient,
+    /// Divide the REINFORCE advantage by the return scale S (the DreamerV3 paper; [T]: no).
+    pub reinforce_normalize_advantage: bool,
+}
+
+impl Default for BehaviorConfig {
+    fn default() -> Self {
+        Self {
+            actor: ActorConfig::default(),
+            critic: CriticConfig::default(),
+            horizon: 15,
+            gamma: 0.997,
+            lambda: 0.95,
+            entropy: 3e-4,
+            return_norm: ReturnNormConfig::default(),
+            actor_optim: OptimConfig::actor_critic(),
+            critic_optim: OptimConfig::actor_critic(),
+            actor_gradient: ActorGradient::Auto,
+            reinforce_normalize_advantage: false,
+        }
+    }
+}
+
+/// Metrics of one actor-critic update.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AcReport {
+    pub actor_loss: f64,
+    pub critic_loss: f64,
+    /// Mean policy entropy over imagined states.
+    pub entropy: f64,
+    /// Mean λ-return and mean imagined reward.
+    pub imag_return: f64,
+    pub imag_reward: f64,
+    /// Mean critic value.
+    pub value: f64,
+    /// Return scale S = max(1, P95 − P5) after this update.
+    pub return_scale: f64,
+    pub actor_grad_norm: f64,
+    pub critic_grad_norm: f64,
+}
+
+fn vars_under(vs: &nn::VarStore, prefix: &str) -> Vec<(String, Tensor)> {
+    let dot = format!("{prefix}.");
+    let mut v: Vec<(String, Tensor)> = vs
+        .variables()
+        .into_iter()
+        .filter(|(n, _)| n.starts_with(&dot))
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+/// Actor, critic and slow critic with their optimisers and the return normaliser.
+pub struct ActorCritic {
+    pub cfg: BehaviorConfig,
+    pub actor: Actor,
+    pub critic: ValueNet,
+    slow: ValueNet,
+    critic_vars: Vec<(String, Tensor)>,
+    slow_vars: Vec<(String, Tensor)>,
+    pub actor_opt: AdamW,
+    pub critic_opt: AdamW,
+    pub return_norm: ReturnNormalizer,
+    reinforce: bool,
+}
+
+impl ActorCritic {
+    /// Builds `actor/…`, `critic/…` and the untrained `slow_critic/…` (a copy of the critic)
+    /// in `vs`.
+    pub fn new(
+        vs: &nn::VarStore,
+        feat_dim: i64,
+        space: &ActionSpace,
+        cfg: &BehaviorConfig,
+        two_hot: TwoHotConfig,
+    ) -> Self {
+        let root = vs.root();
+        let actor = Actor::new(&(&root / "actor"), feat_dim, space, &cfg.actor);
+        let critic = value_net(&(&root / "critic"), feat_dim, &cfg.critic, two_hot);
+        let slow = value_net(&(&root / "slow_critic"), feat_dim, &cfg.critic, two_hot);
+        let actor_vars = vars_under(vs, "actor");
+        let critic_vars = vars_under(vs, "critic");
+        let slow_vars = vars_under(vs, "slow_critic");
+        tch::no_grad(|| {
+            for ((_, s), (_, c)) in slow_vars.iter().zip(&critic_vars) {
+                let _ = s.set_requires_grad(false);
+                s.shallow_clone().copy_(c);
+            }
+        });
+        let reinforce = match cfg.actor_gradient {
+            ActorGradient::Auto => space.is_discrete(),
+            ActorGradient::Reinforce => true,
+            ActorGradient::Dynamics => false,
+        };
+        Self {
+            cfg: *cfg,
+            actor,
+            critic,
+            slow,
+            actor_opt: AdamW::from_vars(actor_vars, cfg.actor_optim),
+            critic_opt: AdamW::from_vars(
+                critic_vars
+                    .iter()
+                    .map(|(n, t)| (n.clone(), t.shallow_clone()))
+                    .collect(),
+                cfg.critic_optim,
+            ),
+            critic_vars,
+            slow_vars,
+            return_norm: ReturnNormalizer::new(cfg.return_norm),
+            reinforce,
+        }
+    }
+
+    /// Imagines `horizon` states from `starts` with the current actor: features (H, N, F) and
+    /// actions (H, N, A). The last action is never executed.
+    fn imagine(&self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> (Tensor, Tensor) {
+        let mut state = starts.detach();
+        let (mut feats, mut actions) = (Vec::new(), Vec::new());
+        for k in 0..self.cfg.horizon {
+            let f = state.feat();
+            let a = self.actor.policy(&f.detach()).sample(rng);
+            if k + 1 < self.cfg.horizon {
+                state = wm.imagine_step(&state, &a, rng);
+            }
+            feats.push(f);
+            actions.push(a);
+        }
+        (Tensor::stack(&feats, 0), Tensor::stack(&actions, 0))
+    }
+
+    /// One actor-critic update on imagined rollouts from `starts` (spec §5.7 order). The world
+    /// model's variables `wm_vars` are frozen meanwhile, so no gradient reaches them.
+    pub fn train(
+        &mut self,
+        wm: &WorldModel,
+        wm_vars: &[(String, Tensor)],
+        starts: &RssmState,
+        rng: &mut Rng,
+    ) -> AcReport {
+        ema_update(
+            &self.slow_vars,
+            &self.critic_vars,
+            self.cfg.critic.slow_fraction,
+        );
+        for (_, t) in wm_vars {
+            let _ = t.set_requires_grad(false);
+        }
+        let report = self.train_frozen(wm, starts, rng);
+        for (_, t) in wm_vars {
+            let _ = t.set_requires_grad(true);
+        }
+        report
+    }
+
+    fn train_frozen(&mut self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> AcReport {
+        let c = self.cfg;
+        let (feats, actions) = if self.reinforce {
+            tch::no_grad(|| self.imagine(wm, starts, rng))
+        } else {
+            self.imagine(wm, starts, rng)
+        };
+        let h = c.horizon;
+        // Rewards, continuation and values of every imagined state (spec §5.2).
+        let reward = wm.reward.predict(&feats);
+        let cont = wm.cont.prob(&feats);
+        let value = if self.reinforce {
+            tch::no_grad(|| self.critic.predict(&feats))
+        } else {
+            self.critic.predict(&feats)
+        };
+        let discount = cont * c.gamma;
+        let weights = Tensor::cat(
+            &[
+                discount.narrow(0, 0, 1).ones_like(),
+                discount
+                    .narrow(0, 0, h - 1)
+                    .detach()
+                    .cumprod(0, Kind::Float),
+            ],
+            0,
+        )
+        .detach();
+        let returns = lambda_returns(&reward, &value, &discount, c.lambda);
+        let (_, scale) = self.return_norm.update(&returns);
+
+        // Actor (spec §5.5), over states 0…H−2.
+        let w = weights.narrow(0, 0, h - 1);
+        let v = value.narrow(0, 0, h - 1);
+        let policy = self.actor.policy(&feats.detach());
+        let entropy = policy.entropy().narrow(0, 0, h - 1);
+        let pg = if self.reinforce {
+            let mut adv = (&returns - &v).detach();
+            if c.reinforce_normalize_advantage {
+                adv = adv / scale;
+            }
+            -(&w * policy.log_prob(&actions.detach()).narrow(0, 0, h - 1) * adv)
+        } else {
+            -(&w * (&returns - &v) / scale)
+        };
+        let actor_loss = pg.mean(Kind::Float) - entropy.mean(Kind::Float) * c.entropy;
+
+        // Critic (spec §5.6): two-hot NLL of sg(R) plus the slow-critic regulariser, weighted.
+        let f = feats.narrow(0, 0, h - 1).detach();
+        let logits = self.critic.logits(&f);
+        let slow_v = tch::no_grad(|| self.slow.predict(&f));
+        let two_hot = &self.critic.two_hot;
+        let critic_loss = (&w
+            * (two_hot.nll(&logits, &returns.detach())
+                + two_hot.nll(&logits, &slow_v) * c.critic.slow_reg))
+            .mean(Kind::Float);
+
+        let actor_stats = self.actor_opt.backward_step(&actor_loss);
+        let critic_stats = self.critic_opt.backward_step(&critic_loss);
+        AcReport {
+            actor_loss: actor_loss.double_value(&[]),
+            critic_loss: critic_loss.double_value(&[]),
+            entropy: entropy.mean(Kind::Float).double_value(&[]),
+            imag_return: returns.mean(Kind::Float).double_value(&[]),
+            imag_reward: reward.mean(Kind::Float).double_value(&[]),
+            value: value.mean(Kind::Float).double_value(&[]),
+            return_scale: scale,
+            actor_grad_norm: actor_stats.grad_norm,
+            critic_grad_norm: critic_stats.grad_norm,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Preset;
+    use tch::Device;
+
+    fn setup(space: ActionSpace) -> (nn::VarStore, WorldModel, ActorCritic) {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = Preset::Tiny.world_model();
+        let wm = WorldModel::new(&(vs.root() / "wm"), &cfg, &space).unwrap();
+        let bc = BehaviorConfig {
+            actor: ActorConfig {
+                units: 32,
+                ..Default::default()
+            },
+            critic: CriticConfig {
+                units: 32,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let ac = ActorCritic::new(&vs, cfg.rssm.feat_dim(), &space, &bc, cfg.heads.two_hot);
+        (vs, wm, ac)
+    }
+
+    fn starts(wm: &WorldModel, n: i64) -> RssmState {
+        wm.rssm.initial(n).detach()
+    }
+
+    #[test]
+    fn ac_update_trains_actor_and_critic_but_not_the_world_model() {
+        for space in [
+            ActionSpace::Discrete { n: 3 },
+            ActionSpace::Continuous {
+                low: vec![-1.0; 2],
+                high: vec![1.0; 2],
+            },
+        ] {
+            let (vs, wm, mut ac) = setup(space.clone());
+            let wm_vars = wm.variables(&vs);
+            let before: Vec<Tensor> = wm_vars.iter().map(|(_, t)| t.copy()).collect();
+            let actor_before = vs.variables()["actor.out.weight"].copy();
+            let mut rng = Rng::new(0);
+            let r = ac.train(&wm, &wm_vars, &starts(&wm, 8), &mut rng);
+            assert!(
+                r.actor_loss.is_finite() && r.critic_loss.is_finite(),
+                "{r:?}"
+            );
+            assert!(r.actor_grad_norm > 0.0, "{space:?}: {r:?}");
+            assert!(!actor_before.equal(&vs.variables()["actor.out.weight"]));
+            for ((n, t), b) in wm_vars.iter().zip(&before) {
+                assert!(t.equal(b), "{n} changed");
+                assert!(t.requires_grad(), "{n} left frozen");
+                assert!(
+                    !t.grad().defined() || t.grad().abs().sum(Kind::Float).double_value(&[]) == 0.0,
+                    "{n} got a gradient"
+                );
+            }
+            // The slow critic is not trainable and moved towards the critic by the EMA.
+            assert!(!vs.variables()["slow_critic.out.weight"].requires_grad());
+        }
+    }
+}

@@ -1,0 +1,497 @@
+//! The replay buffer (spec §2.1, §2.5): a ring of steps stored as u8 frames, bit-packed masks,
+//! actions, rewards and flags, allocated in chunks as it fills; uniform sequence sampling whose
+//! cost does not depend on the buffer's size.
+
+use std::collections::HashMap;
+
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+use crate::env::{FRAME_BYTES, FRAME_SIDE};
+use crate::error::{MawmError, Result};
+use crate::motion::MASK_PIXELS;
+use crate::rng::Rng;
+use crate::world_model::Batch;
+
+const MASK_BYTES: usize = MASK_PIXELS / 8;
+/// Steps per allocation chunk.
+const CHUNK: usize = 1024;
+const FIRST: u8 = 1;
+const TERMINAL: u8 = 2;
+const LAST: u8 = 4;
+
+/// Replay settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReplayConfig {
+    /// Steps kept; the oldest are overwritten beyond it (1e6, spec §2.5).
+    pub capacity: usize,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self {
+            capacity: 1_000_000,
+        }
+    }
+}
+
+/// One stored step (spec §2.1): o_t, m_t, a_{t−1}, r_t and the flags of index t.
+#[derive(Debug, Clone, Copy)]
+pub struct Transition<'a> {
+    /// 64×64×3 u8, HWC.
+    pub frame: &'a [u8],
+    /// 64×64 values in {0, 1}.
+    pub mask: &'a [u8],
+    /// The action that led to this frame (zeros at an episode's first step).
+    pub action: &'a [f32],
+    pub reward: f32,
+    pub is_first: bool,
+    pub is_terminal: bool,
+    pub is_last: bool,
+}
+
+struct Chunk {
+    frames: Vec<u8>,
+    masks: Vec<u8>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    flags: Vec<u8>,
+}
+
+impl Chunk {
+    fn new(action_dim: usize) -> Self {
+        Self {
+            frames: vec![0; CHUNK * FRAME_BYTES],
+            masks: vec![0; CHUNK * MASK_BYTES],
+            actions: vec![0.0; CHUNK * action_dim],
+            rewards: vec![0.0; CHUNK],
+            flags: vec![0; CHUNK],
+        }
+    }
+}
+
+/// A ring buffer of steps.
+pub struct Replay {
+    cfg: ReplayConfig,
+    action_dim: usize,
+    chunks: Vec<Chunk>,
+    /// Stored steps (≤ capacity).
+    len: usize,
+    /// Next position to write.
+    head: usize,
+    /// Steps ever added.
+    added: u64,
+}
+
+/// Packs 0/1 values, 8 per byte, least significant bit first.
+pub fn pack_mask(mask: &[u8], out: &mut [u8]) {
+    for (i, byte) in out.iter_mut().enumerate() {
+        let mut b = 0u8;
+        for bit in 0..8 {
+            b |= ((mask[8 * i + bit] != 0) as u8) << bit;
+        }
+        *byte = b;
+    }
+}
+
+/// Inverse of [`pack_mask`].
+pub fn unpack_mask(packed: &[u8], out: &mut [u8]) {
+    for (i, &b) in packed.iter().enumerate() {
+        for bit in 0..8 {
+            out[8 * i + bit] = (b >> bit) & 1;
+        }
+    }
+}
+
+impl Replay {
+    pub fn new(cfg: ReplayConfig, action_dim: usize) -> Result<Self> {
+        if cfg.capacity < 2 {
+            return Err(MawmError::Config(
+                "replay.capacity must be at least 2".into(),
+            ));
+        }
+        Ok(Self {
+            cfg,
+            action_dim,
+            chunks: Vec::new(),
+            len: 0,
+            head: 0,
+            added: 0,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.cfg.capacity
+    }
+
+    /// Steps ever added (including overwritten ones).
+    pub fn added(&self) -> u64 {
+        self.added
+    }
+
+    /// Bytes of step storage allocated so far.
+    pub fn bytes(&self) -> usize {
+        self.chunks.len() * CHUNK * (FRAME_BYTES + MASK_BYTES + 4 * self.action_dim + 4 + 1)
+    }
+
+    fn at(&self, pos: usize) -> (&Chunk, usize) {
+        (&self.chunks[pos / CHUNK], pos % CHUNK)
+    }
+
+    /// Appends one step, overwriting the oldest when full.
+    pub fn add(&mut self, t: &Transition) -> Result<()> {
+        if t.frame.len() != FRAME_BYTES
+            || t.mask.len() != MASK_PIXELS
+            || t.action.len() != self.action_dim
+        {
+            return Err(MawmError::Shape(format!(
+                "replay step has frame {} / mask {} / action {} values, expected {FRAME_BYTES} / {MASK_PIXELS} / {}",
+                t.frame.len(),
+                t.mask.len(),
+                t.action.len(),
+                self.action_dim
+            )));
+        }
+        let pos = self.head;
+        while pos / CHUNK >= self.chunks.len() {
+            self.chunks.push(Chunk::new(self.action_dim));
+        }
+        let a = self.action_dim;
+        let c = &mut self.chunks[pos / CHUNK];
+        let i = pos % CHUNK;
+        c.frames[i * FRAME_BYTES..(i + 1) * FRAME_BYTES].copy_from_slice(t.frame);
+        pack_mask(t.mask, &mut c.masks[i * MASK_BYTES..(i + 1) * MASK_BYTES]);
+        c.actions[i * a..(i + 1) * a].copy_from_slice(t.action);
+        c.rewards[i] = t.reward;
+        c.flags[i] = (t.is_first as u8) * FIRST
+            | (t.is_terminal as u8) * TERMINAL
+            | (t.is_last as u8) * LAST;
+        self.head = (self.head + 1) % self.cfg.capacity;
+        self.len = (self.len + 1).min(self.cfg.capacity);
+        self.added += 1;
+        Ok(())
+    }
+
+    /// Position of the oldest stored step.
+    fn oldest(&self) -> usize {
+        if self.len < self.cfg.capacity {
+            0
+        } else {
+            self.head
+        }
+    }
+
+    fn random_pos(&self, rng: &mut Rng) -> usize {
+        (self.oldest() + rng.below(self.len as u64) as usize) % self.cfg.capacity
+    }
+
+    /// Samples `batch` sequences of `length` steps (spec §2.5): each starts at a uniformly
+    /// drawn stored step (so episodes are drawn in proportion to their length); where the
+    /// episode ends or the stored data runs out, the sequence continues at another uniformly
+    /// drawn step. is_first is set at index 0 of every sequence and at every such junction, so
+    /// the RSSM never carries state across episodes. Cost: O(batch · length), whatever the size.
+    pub fn sample(
+        &self,
+        batch: usize,
+        length: usize,
+        rng: &mut Rng,
+        device: Device,
+    ) -> Result<Batch> {
+        if self.len == 0 {
+            return Err(MawmError::Config(
+                "cannot sample from an empty replay buffer".into(),
+            ));
+        }
+        let (n, a) = (batch * length, self.action_dim);
+        let mut frames = vec![0u8; n * FRAME_BYTES];
+        let mut masks = vec![0u8; n * MASK_PIXELS];
+        let mut actions = vec![0f32; n * a];
+        let mut rewards = vec![0f32; n];
+        let mut first = vec![0f32; n];
+        let mut terminal = vec![0f32; n];
+        for b in 0..batch {
+            let mut pos = self.random_pos(rng);
+            let mut junction = true;
+            for t in 0..length {
+                let k = b * length + t;
+                let (c, i) = self.at(pos);
+                frames[k * FRAME_BYTES..(k + 1) * FRAME_BYTES]
+                    .copy_from_slice(&c.frames[i * FRAME_BYTES..(i + 1) * FRAME_BYTES]);
+                unpack_mask(
+                    &c.masks[i * MASK_BYTES..(i + 1) * MASK_BYTES],
+                    &mut masks[k * MASK_PIXELS..(k + 1) * MASK_PIXELS],
+                );
+                let flags = c.flags[i];
+                if junction || flags & FIRST != 0 {
+                    // A sequence start: the RSSM resets and the stored a_{t−1} is not used.
+                    first[k] = 1.0;
+                } else {
+                    actions[k * a..(k + 1) * a].copy_from_slice(&c.actions[i * a..(i + 1) * a]);
+                }
+                rewards[k] = c.rewards[i];
+                terminal[k] = (flags & TERMINAL != 0) as u8 as f32;
+                let next = (pos + 1) % self.cfg.capacity;
+                let ends = flags & LAST != 0 || next == self.head || {
+                    let (nc, ni) = self.at(next);
+                    nc.flags[ni] & FIRST != 0
+                };
+                if ends {
+                    pos = self.random_pos(rng);
+                    junction = true;
+                } else {
+                    pos = next;
+                    junction = false;
+                }
+            }
+        }
+        let (bt, lt) = (batch as i64, length as i64);
+        let side = FRAME_SIDE as i64;
+        Ok(Batch {
+            frames: Tensor::from_slice(&frames)
+                .view([bt, lt, side, side, 3])
+                .permute([0, 1, 4, 2, 3])
+                .contiguous()
+                .to_device(device),
+            masks: Tensor::from_slice(&masks)
+                .view([bt, lt, side, side])
+                .to_device(device),
+            actions: Tensor::from_slice(&actions)
+                .view([bt, lt, a as i64])
+                .to_device(device),
+            rewards: Tensor::from_slice(&rewards)
+                .view([bt, lt])
+                .to_device(device),
+            is_first: Tensor::from_slice(&first).view([bt, lt]).to_device(device),
+            is_terminal: Tensor::from_slice(&terminal)
+                .view([bt, lt])
+                .to_device(device),
+        })
+    }
+
+    /// The stored steps, oldest first, as named tensors for a checkpoint.
+    pub fn state_tensors(&self) -> Vec<(String, Tensor)> {
+        let n = self.len;
+        let a = self.action_dim;
+        let (mut f, mut m, mut act, mut r, mut fl) = (
+            Vec::with_capacity(n * FRAME_BYTES),
+            Vec::with_capacity(n * MASK_BYTES),
+            Vec::with_capacity(n * a),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+        );
+        for k in 0..n {
+            let pos = (self.oldest() + k) % self.cfg.capacity;
+            let (c, i) = self.at(pos);
+            f.extend_from_slice(&c.frames[i * FRAME_BYTES..(i + 1) * FRAME_BYTES]);
+            m.extend_from_slice(&c.masks[i * MASK_BYTES..(i + 1) * MASK_BYTES]);
+            act.extend_from_slice(&c.actions[i * a..(i + 1) * a]);
+            r.push(c.rewards[i]);
+            fl.push(c.flags[i]);
+        }
+        let n = n as i64;
+        vec![
+            (
+                "replay/frames".into(),
+                Tensor::from_slice(&f).view([n, FRAME_BYTES as i64]),
+            ),
+            (
+                "replay/masks".into(),
+                Tensor::from_slice(&m).view([n, MASK_BYTES as i64]),
+            ),
+            (
+                "replay/actions".into(),
+                Tensor::from_slice(&act).view([n, a as i64]),
+            ),
+            ("replay/rewards".into(), Tensor::from_slice(&r)),
+            ("replay/flags".into(), Tensor::from_slice(&fl)),
+            (
+                "replay/added".into(),
+                Tensor::from_slice(&[self.added as i64]),
+            ),
+        ]
+    }
+
+    /// Refills an empty buffer from [`Replay::state_tensors`].
+    pub fn load_state(&mut self, t: &HashMap<String, Tensor>) -> Result<()> {
+        let get = |k: &str| {
+            t.get(k)
+                .ok_or_else(|| MawmError::Shape(format!("checkpoint lacks `{k}`")))
+        };
+        let frames = Vec::<u8>::try_from(get("replay/frames")?.flatten(0, -1))?;
+        let masks = Vec::<u8>::try_from(get("replay/masks")?.flatten(0, -1))?;
+        let actions =
+            Vec::<f32>::try_from(get("replay/actions")?.flatten(0, -1).to_kind(Kind::Float))?;
+        let rewards = Vec::<f32>::try_from(get("replay/rewards")?)?;
+        let flags = Vec::<u8>::try_from(get("replay/flags")?)?;
+        let n = rewards.len();
+        let a = self.action_dim;
+        if frames.len() != n * FRAME_BYTES
+            || masks.len() != n * MASK_BYTES
+            || actions.len() != n * a
+            || flags.len() != n
+        {
+            return Err(MawmError::Shape(
+                "replay tensors in the checkpoint disagree in length".into(),
+            ));
+        }
+        *self = Replay::new(self.cfg, a)?;
+        let mut mask = vec![0u8; MASK_PIXELS];
+        for k in 0..n {
+            unpack_mask(&masks[k * MASK_BYTES..(k + 1) * MASK_BYTES], &mut mask);
+            self.add(&Transition {
+                frame: &frames[k * FRAME_BYTES..(k + 1) * FRAME_BYTES],
+                mask: &mask,
+                action: &actions[k * a..(k + 1) * a],
+                reward: rewards[k],
+                is_first: flags[k] & FIRST != 0,
+                is_terminal: flags[k] & TERMINAL != 0,
+                is_last: flags[k] & LAST != 0,
+            })?;
+        }
+        self.added = get("replay/added")?.int64_value(&[0]) as u64;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Adds `episodes` episodes of `len` steps; the frame's first byte encodes (episode, step).
+    fn fill(r: &mut Replay, episodes: usize, len: usize) {
+        let mut mask = vec![0u8; MASK_PIXELS];
+        for e in 0..episodes {
+            for s in 0..len {
+                let mut frame = vec![0u8; FRAME_BYTES];
+                frame[0] = e as u8;
+                frame[1] = s as u8;
+                mask[s] = 1;
+                r.add(&Transition {
+                    frame: &frame,
+                    mask: &mask,
+                    action: &[s as f32],
+                    reward: s as f32,
+                    is_first: s == 0,
+                    is_terminal: false,
+                    is_last: s + 1 == len,
+                })
+                .unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn mask_packing_round_trips() {
+        let m: Vec<u8> = (0..MASK_PIXELS).map(|i| ((i * 7) % 3 == 0) as u8).collect();
+        let mut p = vec![0u8; MASK_BYTES];
+        pack_mask(&m, &mut p);
+        let mut back = vec![0u8; MASK_PIXELS];
+        unpack_mask(&p, &mut back);
+        assert_eq!(m, back);
+    }
+
+    #[test]
+    fn never_crosses_an_episode_start_without_is_first() {
+        let mut r = Replay::new(ReplayConfig { capacity: 500 }, 1).unwrap();
+        fill(&mut r, 40, 7); // 280 steps
+        let mut rng = Rng::new(0);
+        let b = r.sample(32, 20, &mut rng, Device::Cpu).unwrap();
+        let frames = Vec::<u8>::try_from(
+            b.frames
+                .permute([0, 1, 3, 4, 2])
+                .contiguous()
+                .flatten(0, -1),
+        )
+        .unwrap();
+        let first = Vec::<f32>::try_from(b.is_first.flatten(0, -1)).unwrap();
+        let actions = Vec::<f32>::try_from(b.actions.flatten(0, -1)).unwrap();
+        for seq in 0..32 {
+            for t in 0..20 {
+                let k = seq * 20 + t;
+                let (ep, step) = (frames[k * FRAME_BYTES], frames[k * FRAME_BYTES + 1]);
+                if t == 0 {
+                    assert_eq!(first[k], 1.0);
+                    continue;
+                }
+                let (pep, pstep) = (
+                    frames[(k - 1) * FRAME_BYTES],
+                    frames[(k - 1) * FRAME_BYTES + 1],
+                );
+                let consecutive = ep == pep && step == pstep + 1;
+                // Either the next step of the same episode, or a junction marked is_first.
+                assert!(
+                    consecutive || first[k] == 1.0,
+                    "seq {seq} t {t}: ({pep},{pstep}) → ({ep},{step})"
+                );
+                if consecutive {
+                    assert_eq!(first[k], 0.0);
+                    assert_eq!(actions[k], step as f32);
+                } else {
+                    assert_eq!(actions[k], 0.0);
+                }
+            }
+        }
+        assert_eq!(b.masks.size(), vec![32, 20, 64, 64]);
+        assert_eq!(b.frames.size(), vec![32, 20, 3, 64, 64]);
+    }
+
+    #[test]
+    fn ring_overwrites_the_oldest_and_reports_size() {
+        let mut r = Replay::new(ReplayConfig { capacity: 100 }, 1).unwrap();
+        fill(&mut r, 30, 5);
+        assert_eq!(r.len(), 100);
+        assert_eq!(r.added(), 150);
+        assert!(r.bytes() >= 100 * FRAME_BYTES);
+        // Only episodes 10..29 remain (the last 100 steps).
+        let b = r.sample(64, 3, &mut Rng::new(1), Device::Cpu).unwrap();
+        let eps = Vec::<u8>::try_from(
+            b.frames
+                .select(2, 0)
+                .select(2, 0)
+                .select(2, 0)
+                .flatten(0, -1),
+        )
+        .unwrap();
+        assert!(eps.iter().all(|&e| (10..30).contains(&e)), "{eps:?}");
+    }
+
+    #[test]
+    fn checkpoint_round_trip_and_errors() {
+        let mut r = Replay::new(ReplayConfig { capacity: 64 }, 1).unwrap();
+        fill(&mut r, 12, 7);
+        let state: HashMap<String, Tensor> = r.state_tensors().into_iter().collect();
+        let mut s = Replay::new(ReplayConfig { capacity: 64 }, 1).unwrap();
+        s.load_state(&state).unwrap();
+        assert_eq!((s.len(), s.added()), (r.len(), r.added()));
+        let (a, b) = (
+            r.sample(4, 9, &mut Rng::new(3), Device::Cpu).unwrap(),
+            s.sample(4, 9, &mut Rng::new(3), Device::Cpu).unwrap(),
+        );
+        assert!(
+            a.frames.equal(&b.frames) && a.is_first.equal(&b.is_first) && a.masks.equal(&b.masks)
+        );
+        assert!(Replay::new(ReplayConfig { capacity: 8 }, 1)
+            .unwrap()
+            .sample(1, 1, &mut Rng::new(0), Device::Cpu)
+            .is_err());
+        let bad = Transition {
+            frame: &[0; 5],
+            mask: &[0; MASK_PIXELS],
+            action: &[0.0],
+            reward: 0.0,
+            is_first: true,
+            is_terminal: false,
+            is_last: false,
+        };
+        assert!(r.add(&bad).is_err());
+    }
+}

@@ -1,0 +1,890 @@
+//! The training loop (Algorithm 1; spec §1, §2.6): prefill with a random policy, then alternate
+//! environment steps and updates at a configurable ratio, with periodic evaluation, metrics
+//! through a [`Recorder`], and checkpoints from which a run resumes exactly.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+use crate::agent::{ActCarry, Agent, UpdateReport};
+use crate::checkpoint::{read_checkpoint, write_checkpoint, Manifest};
+use crate::config::Config;
+use crate::env::{Action, Env, FRAME_BYTES, FRAME_SIDE};
+use crate::error::{MawmError, Result};
+use crate::motion::{MotionMasker, MASK_PIXELS};
+use crate::recorder::{Image, Recorder};
+use crate::replay::{Replay, ReplayConfig, Transition};
+use crate::rng::{Rng, RngState};
+use crate::rssm::RssmState;
+use crate::space::ActionSpace;
+use crate::world_model::{Batch, WorldModel};
+
+/// The training schedule. `Default` is [T]'s Atari 100k schedule with MAWM's one update per
+/// agent step (Table 8).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Agent-step budget, prefill included (Atari 100k: 100,000).
+    pub steps: u64,
+    /// Batch size B (16, Table 8) and sequence length T (64, Table 8).
+    pub batch_size: i64,
+    pub batch_length: i64,
+    /// Updates per agent step (Table 8: 1); fractions accumulate.
+    pub updates_per_step: f64,
+    /// Random-policy steps before training (2500) and updates right after them (100).
+    pub prefill: u64,
+    pub pretrain: u64,
+    pub replay: ReplayConfig,
+    /// Evaluate every this many agent steps (0: only at the end), with this many episodes.
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    /// Metrics every this many agent steps; images every this many updates (0: never).
+    pub log_every: u64,
+    pub image_every: u64,
+    /// Checkpoint every this many agent steps (0: only at the end).
+    pub checkpoint_every: u64,
+    /// Store the replay buffer in checkpoints (needed for an exact resume).
+    pub save_replay: bool,
+    /// Seeds parameter initialisation, the policy, replay sampling and environment resets.
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            steps: 100_000,
+            batch_size: 16,
+            batch_length: 64,
+            updates_per_step: 1.0,
+            prefill: 2500,
+            pretrain: 100,
+            replay: ReplayConfig::default(),
+            eval_every: 10_000,
+            eval_episodes: 10,
+            log_every: 1000,
+            image_every: 1000,
+            checkpoint_every: 10_000,
+            save_replay: true,
+            seed: 0,
+        }
+    }
+}
+
+impl TrainConfig {
+    pub fn validate(&self) -> Result<()> {
+        let bad = |k: &str, why: &str| Err(MawmError::Config(format!("train.{k}: {why}")));
+        if self.batch_size < 1 || self.batch_length < 2 {
+            return bad(
+                "batch_size/batch_length",
+                "need batch_size ≥ 1 and batch_length ≥ 2",
+            );
+        }
+        if !(self.updates_per_step >= 0.0 && self.updates_per_step.is_finite()) {
+            return bad("updates_per_step", "must be a finite number ≥ 0");
+        }
+        if self.replay.capacity < 2 {
+            return bad("replay.capacity", "must be at least 2");
+        }
+        Ok(())
+    }
+}
+
+/// Progress counters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Counters {
+    /// Agent steps (each may repeat the action several frames).
+    pub env_steps: u64,
+    pub updates: u64,
+    pub episodes: u64,
+    pub pretrained: bool,
+}
+
+/// Returns of a set of evaluation episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalStats {
+    pub episodes: usize,
+    pub mean: f64,
+    pub median: f64,
+    pub std: f64,
+    pub returns: Vec<f64>,
+}
+
+impl EvalStats {
+    pub fn from_returns(returns: Vec<f64>) -> Self {
+        let n = returns.len().max(1) as f64;
+        let mean = returns.iter().sum::<f64>() / n;
+        let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+        let mut s = returns.clone();
+        s.sort_by(f64::total_cmp);
+        let median = if s.is_empty() {
+            0.0
+        } else if s.len() % 2 == 1 {
+            s[s.len() / 2]
+        } else {
+            (s[s.len() / 2 - 1] + s[s.len() / 2]) / 2.0
+        };
+        Self {
+            episodes: returns.len(),
+            mean,
+            median,
+            std,
+            returns,
+        }
+    }
+}
+
+/// A snapshot for progress displays.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Progress {
+    pub env_steps: u64,
+    pub total_steps: u64,
+    pub updates: u64,
+    pub episodes: u64,
+    pub last_return: Option<f64>,
+    /// Agent steps and updates per second since the run (or resume) started.
+    pub env_steps_per_sec: f64,
+    pub updates_per_sec: f64,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub counters: Counters,
+    pub wall_secs: f64,
+    /// Mean return of the last (up to) 10 training episodes.
+    pub train_return: Option<f64>,
+    pub final_eval: Option<EvalStats>,
+    /// Stopped early by the caller (e.g. Ctrl-C).
+    pub interrupted: bool,
+}
+
+#[derive(Serialize, Deserialize)]
+struct TrainerExtra {
+    policy_rng: RngState,
+    train_rng: RngState,
+    env_rng: RngState,
+    eval_rng: RngState,
+    debt: f64,
+    first: bool,
+    ep_return: f64,
+    ep_len: u64,
+    recent_returns: Vec<f64>,
+    env: Option<serde_json::Value>,
+    masker: Option<serde_json::Value>,
+    env_protocol: serde_json::Value,
+    has_carry: bool,
+    action_space: ActionSpace,
+}
+
+/// Owns the agent, the environment, the masker and the replay, and runs Algorithm 1.
+pub struct Trainer {
+    pub cfg: Config,
+    pub agent: Agent,
+    env: Box<dyn Env>,
+    eval_env: Option<Box<dyn Env>>,
+    masker: Box<dyn MotionMasker>,
+    pub replay: Replay,
+    pub counters: Counters,
+    policy_rng: Rng,
+    train_rng: Rng,
+    env_rng: Rng,
+    eval_rng: Rng,
+    carry: Option<ActCarry>,
+    frame: Vec<u8>,
+    first: bool,
+    ep_return: f64,
+    ep_len: u64,
+    recent_returns: Vec<f64>,
+    debt: f64,
+    space: ActionSpace,
+    last_update: Option<UpdateReport>,
+}
+
+/// Runs `episodes` episodes of `agent` on `env`, acting with the actor's mode and filtering with
+/// sampled posteriors (spec §2.7). Each episode's reset seed comes from `rng`.
+pub fn evaluate_agent(
+    agent: &Agent,
+    env: &mut dyn Env,
+    episodes: usize,
+    rng: &mut Rng,
+) -> Result<EvalStats> {
+    let space = agent.action_space().clone();
+    let mut returns = Vec::with_capacity(episodes);
+    for _ in 0..episodes {
+        let seed = rng.next_u64();
+        let mut frame = env.reset(Some(seed))?;
+        let mut carry: Option<ActCarry> = None;
+        let mut first = true;
+        let mut total = 0.0;
+        loop {
+            crate::env::check_frame(&frame)?;
+            let f = Tensor::from_slice(&[first as u8 as f32]);
+            let (a, c) = agent.act(&frame_tensor(&frame), &f, carry.as_ref(), false, rng);
+            carry = Some(c);
+            let action = Action::from_vec(
+                &Vec::<f32>::try_from(a.squeeze_dim(0).to_device(Device::Cpu))?,
+                &space,
+            );
+            let s = env.step(&action)?;
+            total += s.reward as f64;
+            first = false;
+            let last = s.is_last();
+            frame = s.frame;
+            if last {
+                break;
+            }
+        }
+        returns.push(total);
+    }
+    Ok(EvalStats::from_returns(returns))
+}
+
+/// Runs `episodes` episodes of a uniform random policy (the comparison baseline).
+pub fn evaluate_random(env: &mut dyn Env, episodes: usize, rng: &mut Rng) -> Result<EvalStats> {
+    let space = env.action_space();
+    let mut returns = Vec::with_capacity(episodes);
+    for _ in 0..episodes {
+        env.reset(Some(rng.next_u64()))?;
+        let mut total = 0.0;
+        loop {
+            let a = match &space {
+                ActionSpace::Discrete { n } => Action::Discrete(rng.below(*n as u64) as usize),
+                ActionSpace::Continuous { low, .. } => Action::Continuous(
+                    (0..low.len())
+                        .map(|_| (2.0 * rng.unit() - 1.0) as f32)
+                        .collect(),
+                ),
+            };
+            let s = env.step(&a)?;
+            total += s.reward as f64;
+            if s.is_last() {
+                break;
+            }
+        }
+        returns.push(total);
+    }
+    Ok(EvalStats::from_returns(returns))
+}
+
+/// Loads the agent of a checkpoint directory (no replay, no trainer state) for evaluation.
+pub fn load_agent(
+    dir: &Path,
+    space: &ActionSpace,
+    device: Device,
+) -> Result<(Agent, Config, Manifest)> {
+    let (manifest, tensors) = read_checkpoint(dir, Device::Cpu)?;
+    let cfg: Config =
+        serde_json::from_value(manifest.config.clone()).map_err(|e| MawmError::Checkpoint {
+            path: dir.to_path_buf(),
+            reason: format!("config: {e}"),
+        })?;
+    let mut agent = Agent::new(&cfg, space, device, cfg.train.seed)?;
+    agent.load_state(&tensors)?;
+    Ok((agent, cfg, manifest))
+}
+
+fn frame_tensor(frame: &[u8]) -> Tensor {
+    let s = FRAME_SIDE as i64;
+    Tensor::from_slice(frame)
+        .view([1, s, s, 3])
+        .permute([0, 3, 1, 2])
+}
+
+impl Trainer {
+    /// A fresh run: builds the agent from `cfg.train.seed` and starts the first episode.
+    pub fn new(
+        cfg: Config,
+        env: Box<dyn Env>,
+        masker: Box<dyn MotionMasker>,
+        device: Device,
+    ) -> Result<Self> {
+        cfg.validate()?;
+        let space = env.action_space();
+        let agent = Agent::new(&cfg, &space, device, cfg.train.seed)?;
+        let root = Rng::new(cfg.train.seed);
+        let replay = Replay::new(cfg.train.replay, space.dim() as usize)?;
+        let mut t = Self {
+            agent,
+            env,
+            eval_env: None,
+            masker,
+            replay,
+            counters: Counters::default(),
+            policy_rng: root.fork("policy"),
+            train_rng: root.fork("train"),
+            env_rng: root.fork("env"),
+            eval_rng: root.fork("eval"),
+            carry: None,
+            frame: Vec::new(),
+            first: true,
+            ep_return: 0.0,
+            ep_len: 0,
+            recent_returns: Vec::new(),
+            debt: 0.0,
+            space,
+            last_update: None,
+            cfg,
+        };
+        t.start_episode()?;
+        Ok(t)
+    }
+
+    /// Sets the environment used for evaluation episodes (periodic and final).
+    pub fn with_eval_env(mut self, env: Box<dyn Env>) -> Self {
+        self.eval_env = Some(env);
+        self
+    }
+
+    pub fn action_space(&self) -> &ActionSpace {
+        &self.space
+    }
+
+    /// The environment's protocol description, for logs.
+    pub fn env_protocol(&self) -> serde_json::Value {
+        self.env.protocol()
+    }
+
+    pub fn masker_description(&self) -> serde_json::Value {
+        self.masker.describe()
+    }
+
+    /// Updates per agent step actually performed so far × B·T / steps: the replay ratio.
+    pub fn replay_ratio(&self) -> f64 {
+        let bt = (self.cfg.train.batch_size * self.cfg.train.batch_length) as f64;
+        if self.counters.env_steps == 0 {
+            0.0
+        } else {
+            self.counters.updates as f64 * bt / self.counters.env_steps as f64
+        }
+    }
+
+    fn start_episode(&mut self) -> Result<()> {
+        let seed = self.env_rng.next_u64();
+        let frame = self.env.reset(Some(seed))?;
+        crate::env::check_frame(&frame)?;
+        self.masker.reset(&frame)?;
+        let zeros = vec![0.0; self.space.dim() as usize];
+        self.replay.add(&Transition {
+            frame: &frame,
+            mask: &[0u8; MASK_PIXELS],
+            action: &zeros,
+            reward: 0.0,
+            is_first: true,
+            is_terminal: false,
+            is_last: false,
+        })?;
+        self.frame = frame;
+        self.first = true;
+        self.carry = None;
+        self.ep_return = 0.0;
+        self.ep_len = 0;
+        Ok(())
+    }
+
+    fn random_action(&mut self) -> Action {
+        match &self.space {
+            ActionSpace::Discrete { n } => {
+                Action::Discrete(self.policy_rng.below(*n as u64) as usize)
+            }
+            ActionSpace::Continuous { low, .. } => Action::Continuous(
+                (0..low.len())
+                    .map(|_| (2.0 * self.policy_rng.unit() - 1.0) as f32)
+                    .collect(),
+            ),
+        }
+    }
+
+    /// One agent step: act (randomly during prefill), step, mask, store; starts a new episode at
+    /// the end of one. Returns the finished episode's return, if any.
+    pub fn env_step(&mut self, rec: &mut dyn Recorder) -> Result<Option<f64>> {
+        let action = if self.counters.env_steps < self.cfg.train.prefill {
+            self.random_action()
+        } else {
+            let first = Tensor::from_slice(&[self.first as u8 as f32]);
+            let (a, carry) = self.agent.act(
+                &frame_tensor(&self.frame),
+                &first,
+                self.carry.as_ref(),
+                true,
+                &mut self.policy_rng,
+            );
+            self.carry = Some(carry);
+            Action::from_vec(
+                &Vec::<f32>::try_from(a.squeeze_dim(0).to_device(Device::Cpu))?,
+                &self.space,
+            )
+        };
+        let step = self.env.step(&action)?;
+        crate::env::check_frame(&step.frame)?;
+        let mask = self.masker.mask(&step.frame)?;
+        self.replay.add(&Transition {
+            frame: &step.frame,
+            mask: &mask,
+            action: &action.to_vec(&self.space),
+            reward: step.reward,
+            is_first: false,
+            is_terminal: step.terminated,
+            is_last: step.is_last(),
+        })?;
+        self.counters.env_steps += 1;
+        self.ep_return += step.reward as f64;
+        self.ep_len += 1;
+        let last = step.is_last();
+        self.frame = step.frame;
+        self.first = false;
+        if last {
+            let ret = self.ep_return;
+            self.counters.episodes += 1;
+            self.recent_returns.push(ret);
+            if self.recent_returns.len() > 10 {
+                self.recent_returns.remove(0);
+            }
+            rec.event(
+                "episodes",
+                self.counters.env_steps,
+                &serde_json::json!({ "return": ret, "length": self.ep_len, "episode": self.counters.episodes, "terminated": step.terminated }),
+            );
+            self.start_episode()?;
+            return Ok(Some(ret));
+        }
+        Ok(None)
+    }
+
+    /// One update on a freshly sampled batch.
+    pub fn update(&mut self, rec: &mut dyn Recorder) -> Result<UpdateReport> {
+        let t = self.cfg.train;
+        let batch = self.replay.sample(
+            t.batch_size as usize,
+            t.batch_length as usize,
+            &mut self.train_rng,
+            self.agent.device(),
+        )?;
+        let report = self.agent.update(&batch, &mut self.train_rng)?;
+        self.counters.updates += 1;
+        self.last_update = Some(report);
+        if t.image_every > 0 && self.counters.updates % t.image_every == 0 {
+            self.record_images(rec, &batch);
+        }
+        Ok(report)
+    }
+
+    /// Runs the updates that are due after an agent step (pretraining after prefill, then
+    /// `updates_per_step` per step).
+    fn train_due(&mut self, rec: &mut dyn Recorder) -> Result<()> {
+        let t = self.cfg.train;
+        if self.counters.env_steps < t.prefill {
+            return Ok(());
+        }
+        if !self.counters.pretrained {
+            for _ in 0..t.pretrain {
+                self.update(rec)?;
+            }
+            self.counters.pretrained = true;
+        }
+        self.debt += t.updates_per_step;
+        while self.debt >= 1.0 {
+            self.update(rec)?;
+            self.debt -= 1.0;
+        }
+        Ok(())
+    }
+
+    /// Observation, predicted next frame, GMM mask and predicted motion mask of the last step of
+    /// the batch's first sequence (the paper's Figure 3 rows).
+    fn record_images(&mut self, rec: &mut dyn Recorder, batch: &Batch) {
+        let step = self.counters.env_steps;
+        let one = Batch {
+            frames: batch.frames.narrow(0, 0, 1),
+            masks: batch.masks.narrow(0, 0, 1),
+            actions: batch.actions.narrow(0, 0, 1),
+            rewards: batch.rewards.narrow(0, 0, 1),
+            is_first: batch.is_first.narrow(0, 0, 1),
+            is_terminal: batch.is_terminal.narrow(0, 0, 1),
+        };
+        let mut rng = self.eval_rng.fork("images");
+        let (video, motion) = tch::no_grad(|| {
+            let obs = self
+                .agent
+                .wm
+                .observe(&one.frames, &one.actions, &one.is_first, &mut rng);
+            let p = self.agent.wm.predict(&obs);
+            (p.video, p.motion_logits)
+        });
+        let t = one.frames.size()[1] - 1;
+        let side = FRAME_SIDE as u32;
+        let rgb = |x: &Tensor| Image {
+            width: side,
+            height: side,
+            channels: 3,
+            data: Vec::<u8>::try_from(x.permute([1, 2, 0]).contiguous().flatten(0, -1))
+                .unwrap_or_default(),
+        };
+        let mono = |x: &Tensor| Image {
+            width: side,
+            height: side,
+            channels: 1,
+            data: Vec::<u8>::try_from(x.contiguous().flatten(0, -1)).unwrap_or_default(),
+        };
+        let to_u8 = |x: Tensor| {
+            (x.clamp(0.0, 1.0) * 255.0)
+                .round()
+                .to_kind(Kind::Uint8)
+                .to_device(Device::Cpu)
+        };
+        rec.image(
+            "images/observation",
+            step,
+            &rgb(&one.frames.get(0).get(t).to_device(Device::Cpu)),
+        );
+        rec.image(
+            "images/predicted_frame",
+            step,
+            &rgb(&to_u8(video.get(0).get(t))),
+        );
+        rec.image(
+            "images/gmm_mask",
+            step,
+            &mono(&to_u8(one.masks.get(0).get(t).to_kind(Kind::Float))),
+        );
+        if let Some(m) = motion {
+            rec.image(
+                "images/predicted_mask",
+                step,
+                &mono(&to_u8(m.get(0).get(t).sigmoid())),
+            );
+        }
+    }
+
+    fn record_metrics(
+        &self,
+        rec: &mut dyn Recorder,
+        started: Instant,
+        steps_at_start: u64,
+        updates_at_start: u64,
+    ) {
+        let step = self.counters.env_steps;
+        if let Some(u) = &self.last_update {
+            let (t, s) = (u.wm.terms, u.wm.sigma);
+            rec.scalars(
+                "train/world_model",
+                step,
+                &[
+                    ("loss", u.wm.total),
+                    ("video", t.o),
+                    ("motion", t.m),
+                    ("reward", t.r),
+                    ("continue", t.c),
+                    ("dyn", t.dyn_),
+                    ("rep", t.rep),
+                    ("sigma_video", s.o),
+                    ("sigma_motion", s.m),
+                    ("sigma_reward", s.r),
+                    ("sigma_continue", s.c),
+                    ("sigma_dyn", s.dyn_),
+                    ("sigma_rep", s.rep),
+                    ("kl", u.wm.kl),
+                    ("prior_entropy", u.wm.prior_entropy),
+                    ("post_entropy", u.wm.post_entropy),
+                    ("amas_on", u.wm.amas_on),
+                    ("grad_norm", u.wm_grad_norm),
+                ],
+            );
+            let a = u.ac;
+            rec.scalars(
+                "train/behavior",
+                step,
+                &[
+                    ("actor_loss", a.actor_loss),
+                    ("critic_loss", a.critic_loss),
+                    ("entropy", a.entropy),
+                    ("imag_return", a.imag_return),
+                    ("imag_reward", a.imag_reward),
+                    ("value", a.value),
+                    ("return_scale", a.return_scale),
+                    ("actor_grad_norm", a.actor_grad_norm),
+                    ("critic_grad_norm", a.critic_grad_norm),
+                ],
+            );
+        }
+        let secs = started.elapsed().as_secs_f64().max(1e-9);
+        let mut stats = vec![
+            ("env_steps", step as f64),
+            ("updates", self.counters.updates as f64),
+            ("episodes", self.counters.episodes as f64),
+            ("env_steps_per_sec", (step - steps_at_start) as f64 / secs),
+            (
+                "updates_per_sec",
+                (self.counters.updates - updates_at_start) as f64 / secs,
+            ),
+            ("replay_steps", self.replay.len() as f64),
+            ("replay_bytes", self.replay.bytes() as f64),
+            ("replay_ratio", self.replay_ratio()),
+        ];
+        if let Some(r) = self.recent_mean() {
+            stats.push(("train_return", r));
+        }
+        rec.scalars("train/stats", step, &stats);
+    }
+
+    fn recent_mean(&self) -> Option<f64> {
+        (!self.recent_returns.is_empty())
+            .then(|| self.recent_returns.iter().sum::<f64>() / self.recent_returns.len() as f64)
+    }
+
+    /// Runs `episodes` evaluation episodes on `env` with the actor's mode (spec §2.7); no
+    /// training, no step counting, nothing stored.
+    pub fn evaluate(&mut self, env: &mut dyn Env, episodes: usize) -> Result<EvalStats> {
+        evaluate_agent(&self.agent, env, episodes, &mut self.eval_rng)
+    }
+
+    fn evaluate_own(&mut self, episodes: usize) -> Result<Option<EvalStats>> {
+        match self.eval_env.take() {
+            Some(mut env) => {
+                let r = self.evaluate(env.as_mut(), episodes);
+                self.eval_env = Some(env);
+                r.map(Some)
+            }
+            None => Ok(None),
+        }
+    }
+
+    /// Runs until the step budget is spent or `stop()` says so (checked between agent steps, so
+    /// the current update always finishes). With `checkpoint_dir`, writes periodic checkpoints,
+    /// a final one, and one before returning an environment error.
+    pub fn run(
+        &mut self,
+        rec: &mut dyn Recorder,
+        checkpoint_dir: Option<&Path>,
+        stop: &dyn Fn() -> bool,
+        progress: &mut dyn FnMut(&Progress),
+    ) -> Result<Summary> {
+        let t = self.cfg.train;
+        let started = Instant::now();
+        let (steps0, updates0) = (self.counters.env_steps, self.counters.updates);
+        let mut last_return = self.recent_returns.last().copied();
+        let mut interrupted = false;
+        while self.counters.env_steps < t.steps {
+            if stop() {
+                interrupted = true;
+                break;
+            }
+            let stepped = self.env_step(rec).and_then(|ret| {
+                if ret.is_some() {
+                    last_return = ret;
+                }
+                self.train_due(rec)
+            });
+            if let Err(e) = stepped {
+                if let Some(dir) = checkpoint_dir {
+                    // Keep the run: the state is consistent up to the last completed step.
+                    self.save(dir)?;
+                }
+                rec.flush()?;
+                return Err(e);
+            }
+            let step = self.counters.env_steps;
+            if t.log_every > 0 && step % t.log_every == 0 {
+                self.record_metrics(rec, started, steps0, updates0);
+            }
+            if t.eval_every > 0 && step % t.eval_every == 0 && step < t.steps {
+                if let Some(ev) = self.evaluate_own(t.eval_episodes)? {
+                    rec.event("eval", step, &serde_json::to_value(&ev)?);
+                }
+            }
+            if let (Some(dir), true) = (
+                checkpoint_dir,
+                t.checkpoint_every > 0 && step % t.checkpoint_every == 0,
+            ) {
+                self.save(dir)?;
+                rec.flush()?;
+            }
+            let secs = started.elapsed().as_secs_f64().max(1e-9);
+            progress(&Progress {
+                env_steps: step,
+                total_steps: t.steps,
+                updates: self.counters.updates,
+                episodes: self.counters.episodes,
+                last_return,
+                env_steps_per_sec: (step - steps0) as f64 / secs,
+                updates_per_sec: (self.counters.updates - updates0) as f64 / secs,
+            });
+        }
+        let final_eval = if interrupted {
+            None
+        } else {
+            self.evaluate_own(t.eval_episodes)?
+        };
+        if let Some(ev) = &final_eval {
+            rec.event("eval", self.counters.env_steps, &serde_json::to_value(ev)?);
+        }
+        self.record_metrics(rec, started, steps0, updates0);
+        if let Some(dir) = checkpoint_dir {
+            self.save(dir)?;
+        }
+        rec.flush()?;
+        Ok(Summary {
+            counters: self.counters,
+            wall_secs: started.elapsed().as_secs_f64(),
+            train_return: self.recent_mean(),
+            final_eval,
+            interrupted,
+        })
+    }
+
+    /// Writes a checkpoint of everything needed to continue: parameters, optimiser moments,
+    /// return normaliser, counters, RNG states, the acting carry, the environment and masker
+    /// state (when they support it) and, if configured, the replay buffer.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        let mut tensors = self.agent.state_tensors();
+        if self.cfg.train.save_replay {
+            tensors.extend(self.replay.state_tensors());
+        }
+        tensors.push(("trainer/frame".into(), Tensor::from_slice(&self.frame)));
+        if let Some(c) = &self.carry {
+            tensors.push(("trainer/carry/deter".into(), c.state.deter.shallow_clone()));
+            tensors.push(("trainer/carry/stoch".into(), c.state.stoch.shallow_clone()));
+            tensors.push((
+                "trainer/carry/logits".into(),
+                c.state.logits.shallow_clone(),
+            ));
+            tensors.push(("trainer/carry/action".into(), c.action.shallow_clone()));
+        }
+        let extra = TrainerExtra {
+            policy_rng: self.policy_rng.state(),
+            train_rng: self.train_rng.state(),
+            env_rng: self.env_rng.state(),
+            eval_rng: self.eval_rng.state(),
+            debt: self.debt,
+            first: self.first,
+            ep_return: self.ep_return,
+            ep_len: self.ep_len,
+            recent_returns: self.recent_returns.clone(),
+            env: self.env.snapshot(),
+            masker: self.masker.snapshot(),
+            env_protocol: self.env.protocol(),
+            has_carry: self.carry.is_some(),
+            action_space: self.space.clone(),
+        };
+        let mut m = Manifest::new(serde_json::to_value(&self.cfg)?);
+        m.counters
+            .insert("env_steps".into(), self.counters.env_steps);
+        m.counters.insert("updates".into(), self.counters.updates);
+        m.counters.insert("episodes".into(), self.counters.episodes);
+        m.counters
+            .insert("pretrained".into(), self.counters.pretrained as u64);
+        m.extra = serde_json::to_value(&extra)?;
+        write_checkpoint(dir, &tensors, &m)
+    }
+
+    /// Continues the run saved in `dir` with a new environment and masker (of the same kind).
+    /// `steps` optionally raises the budget. Where the environment or masker cannot restore
+    /// their state, a new episode starts.
+    pub fn resume(
+        dir: &Path,
+        env: Box<dyn Env>,
+        masker: Box<dyn MotionMasker>,
+        device: Device,
+        steps: Option<u64>,
+    ) -> Result<Self> {
+        let (manifest, tensors) = read_checkpoint(dir, Device::Cpu)?;
+        let mut cfg: Config =
+            serde_json::from_value(manifest.config.clone()).map_err(|e| MawmError::Checkpoint {
+                path: dir.to_path_buf(),
+                reason: format!("config: {e}"),
+            })?;
+        if let Some(s) = steps {
+            cfg.train.steps = s;
+        }
+        let extra: TrainerExtra =
+            serde_json::from_value(manifest.extra.clone()).map_err(|e| MawmError::Checkpoint {
+                path: dir.to_path_buf(),
+                reason: format!("trainer state: {e}"),
+            })?;
+        if env.action_space() != extra.action_space {
+            return Err(MawmError::Checkpoint {
+                path: dir.to_path_buf(),
+                reason: format!(
+                    "environment action space {:?} differs from the checkpoint's {:?}",
+                    env.action_space(),
+                    extra.action_space
+                ),
+            });
+        }
+        let mut t = Self::new(cfg, env, masker, device)?;
+        t.agent.load_state(&tensors)?;
+        let counter = |k: &str| manifest.counters.get(k).copied().unwrap_or(0);
+        t.counters = Counters {
+            env_steps: counter("env_steps"),
+            updates: counter("updates"),
+            episodes: counter("episodes"),
+            pretrained: counter("pretrained") == 1,
+        };
+        t.policy_rng = Rng::from_state(&extra.policy_rng);
+        t.train_rng = Rng::from_state(&extra.train_rng);
+        t.env_rng = Rng::from_state(&extra.env_rng);
+        t.eval_rng = Rng::from_state(&extra.eval_rng);
+        t.debt = extra.debt;
+        t.recent_returns = extra.recent_returns;
+        t.replay = Replay::new(t.cfg.train.replay, t.space.dim() as usize)?;
+        if tensors.contains_key("replay/frames") {
+            t.replay.load_state(&tensors)?;
+        }
+        let restored = match (&extra.env, &extra.masker) {
+            (Some(e), Some(m)) => t.env.restore(e).is_ok() && t.masker.restore(m).is_ok(),
+            _ => false,
+        };
+        if restored {
+            let frame = Vec::<u8>::try_from(
+                tensors
+                    .get("trainer/frame")
+                    .ok_or_else(|| MawmError::Shape("checkpoint lacks trainer/frame".into()))?,
+            )?;
+            if frame.len() != FRAME_BYTES {
+                return Err(MawmError::Shape("trainer/frame has the wrong size".into()));
+            }
+            t.frame = frame;
+            t.first = extra.first;
+            t.ep_return = extra.ep_return;
+            t.ep_len = extra.ep_len;
+            t.carry = if extra.has_carry {
+                let get = |k: &str| {
+                    tensors
+                        .get(k)
+                        .map(|x| x.to_device(device))
+                        .ok_or_else(|| MawmError::Shape(format!("checkpoint lacks {k}")))
+                };
+                Some(ActCarry {
+                    state: RssmState {
+                        deter: get("trainer/carry/deter")?,
+                        stoch: get("trainer/carry/stoch")?,
+                        logits: get("trainer/carry/logits")?,
+                    },
+                    action: get("trainer/carry/action")?,
+                })
+            } else {
+                None
+            };
+        } else {
+            // Trainer::new already started (and stored) a fresh episode.
+        }
+        Ok(t)
+    }
+
+    /// Reads the configuration stored in a checkpoint.
+    pub fn checkpoint_config(dir: &Path) -> Result<(Config, HashMap<String, u64>)> {
+        let m = crate::checkpoint::read_manifest(dir)?;
+        let cfg = serde_json::from_value(m.config).map_err(|e| MawmError::Checkpoint {
+            path: dir.to_path_buf(),
+            reason: format!("config: {e}"),
+        })?;
+        Ok((cfg, m.counters.into_iter().collect()))
+    }
+
+    /// The agent's world model (for inspection).
+    pub fn world_model(&self) -> &WorldModel {
+        &self.agent.wm
+    }
+}

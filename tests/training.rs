@@ -1,0 +1,138 @@
+//! End-to-end tests of the training loop on environments written in Rust.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+use mawm::env::{Action, Env, Step, FRAME_BYTES};
+use mawm::motion::{FrameDiff, Mog2, Mog2Config};
+use mawm::recorder::{MemoryRecorder, NullRecorder};
+use mawm::space::ActionSpace;
+use mawm::synthetic::{DotEnv, DotKind};
+use mawm::{Config, Preset, Trainer};
+use tch::Device;
+
+/// Episodes of fixed length with constant frames; counts its steps.
+struct CountingEnv {
+    len: usize,
+    t: usize,
+    steps: Arc<AtomicUsize>,
+}
+
+impl Env for CountingEnv {
+    fn action_space(&self) -> ActionSpace {
+        ActionSpace::Discrete { n: 2 }
+    }
+    fn reset(&mut self, _seed: Option<u64>) -> mawm::Result<Vec<u8>> {
+        self.t = 0;
+        Ok(vec![100; FRAME_BYTES])
+    }
+    fn step(&mut self, _a: &Action) -> mawm::Result<Step> {
+        self.t += 1;
+        self.steps.fetch_add(1, Ordering::SeqCst);
+        Ok(Step {
+            frame: vec![100; FRAME_BYTES],
+            reward: 1.0,
+            terminated: self.t == self.len,
+            truncated: false,
+        })
+    }
+}
+
+fn tiny(steps: u64) -> Config {
+    let mut c = Config::preset(Preset::Tiny);
+    c.train.steps = steps;
+    c.train.batch_size = 2;
+    c.train.batch_length = 8;
+    c.train.prefill = 20;
+    c.train.pretrain = 5;
+    c.train.eval_every = 0;
+    c.train.log_every = 1;
+    c.train.image_every = 0;
+    c.train.checkpoint_every = 0;
+    c
+}
+
+#[test]
+fn counts_steps_updates_and_replay_ratio() {
+    // The official DreamerV3 counting test, in our terms: steps, updates and ratio follow the config.
+    let steps = Arc::new(AtomicUsize::new(0));
+    let mut cfg = tiny(60);
+    cfg.train.updates_per_step = 0.5;
+    let env = CountingEnv {
+        len: 7,
+        t: 0,
+        steps: steps.clone(),
+    };
+    let mut t = Trainer::new(
+        cfg.clone(),
+        Box::new(env),
+        Box::new(FrameDiff::new(10)),
+        Device::Cpu,
+    )
+    .unwrap();
+    let s = t
+        .run(&mut NullRecorder, None, &|| false, &mut |_| {})
+        .unwrap();
+    assert_eq!(s.counters.env_steps, 60);
+    assert_eq!(steps.load(Ordering::SeqCst), 60);
+    // 5 pretrain updates, then 0.5 per step for the 41 steps from step 20 on (debt starts at step 20).
+    assert_eq!(s.counters.updates, 5 + (41.0f64 * 0.5).floor() as u64);
+    assert_eq!(s.counters.episodes, 60 / 7);
+    // Replay holds every step plus one first frame per episode started.
+    assert_eq!(t.replay.len() as u64, 60 + 1 + 60 / 7);
+    let ratio = t.replay_ratio();
+    assert!((ratio - s.counters.updates as f64 * 16.0 / 60.0).abs() < 1e-9);
+}
+
+#[test]
+fn same_seed_same_losses() {
+    let run = || {
+        let cfg = tiny(40);
+        let mut rec = MemoryRecorder::default();
+        let mut t = Trainer::new(
+            cfg,
+            Box::new(DotEnv::new(DotKind::Dot, 3)),
+            Box::new(Mog2::new(Mog2Config::default())),
+            Device::Cpu,
+        )
+        .unwrap();
+        t.run(&mut rec, None, &|| false, &mut |_| {}).unwrap();
+        rec.series("train/world_model", "loss")
+    };
+    let (a, b) = (run(), run());
+    assert!(a.len() >= 15, "{}", a.len());
+    assert_eq!(a, b);
+}
+
+#[test]
+fn resume_continues_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let ck = dir.path().join("ckpt");
+    let env = || Box::new(DotEnv::new(DotKind::Dot, 9));
+    let masker = || Box::new(Mog2::new(Mog2Config::default()));
+    // Straight: 50 steps.
+    let mut straight = MemoryRecorder::default();
+    let mut t = Trainer::new(tiny(50), env(), masker(), Device::Cpu).unwrap();
+    t.run(&mut straight, None, &|| false, &mut |_| {}).unwrap();
+    // Split: 30 steps, save, resume in a fresh trainer, 20 more.
+    let mut split = MemoryRecorder::default();
+    let mut t = Trainer::new(tiny(30), env(), masker(), Device::Cpu).unwrap();
+    t.run(&mut split, Some(&ck), &|| false, &mut |_| {})
+        .unwrap();
+    drop(t);
+    let mut t = Trainer::resume(&ck, env(), masker(), Device::Cpu, Some(50)).unwrap();
+    assert_eq!(t.counters.env_steps, 30);
+    t.run(&mut split, None, &|| false, &mut |_| {}).unwrap();
+    let mut a = straight.series("train/world_model", "loss");
+    let mut b = split.series("train/world_model", "loss");
+    // A run also logs at its end, so a step can appear twice: keep one entry per step.
+    a.dedup_by_key(|(s, _)| *s);
+    b.dedup_by_key(|(s, _)| *s);
+    let a: Vec<_> = a.into_iter().filter(|(s, _)| *s >= 21).collect();
+    let b: Vec<_> = b.into_iter().filter(|(s, _)| *s >= 21).collect();
+    assert_eq!(a.len(), 30);
+    assert_eq!(
+        a, b,
+        "losses after resume must equal the uninterrupted run's"
+    );
+}
