@@ -136,3 +136,67 @@ fn resume_continues_exactly() {
         "losses after resume must equal the uninterrupted run's"
     );
 }
+
+/// Reward 1 for action 2, else 0; constant frames; 16-step episodes. Random return 16/3 ≈ 5.3.
+struct BanditEnv {
+    t: usize,
+}
+
+impl Env for BanditEnv {
+    fn action_space(&self) -> ActionSpace {
+        ActionSpace::Discrete { n: 3 }
+    }
+    fn reset(&mut self, _seed: Option<u64>) -> mawm::Result<Vec<u8>> {
+        self.t = 0;
+        Ok(vec![80; FRAME_BYTES])
+    }
+    fn step(&mut self, a: &Action) -> mawm::Result<Step> {
+        self.t += 1;
+        let r = if *a == Action::Discrete(2) { 1.0 } else { 0.0 };
+        Ok(Step {
+            frame: vec![80; FRAME_BYTES],
+            reward: r,
+            terminated: false,
+            truncated: self.t == 16,
+        })
+    }
+}
+
+#[test]
+fn learns_the_rewarded_action_of_a_bandit() {
+    // The whole loop (replay, world model, imagination, REINFORCE) must find the one rewarded
+    // action: its reward is only visible through the action the RSSM was fed. With the paper's
+    // learning rates the tiny world model needs thousands of updates to pick up the action's
+    // effect; 1e-3 for the world model and the critic makes it happen within ~800 updates
+    // (measured), so this test fits in minutes on a CPU.
+    let mut cfg = tiny(1100);
+    cfg.train.batch_size = 8;
+    cfg.train.batch_length = 16;
+    cfg.train.prefill = 200;
+    cfg.train.pretrain = 100;
+    cfg.train.updates_per_step = 1.0;
+    cfg.train.log_every = 100;
+    cfg.train.eval_episodes = 10;
+    cfg.wm.optim.lr = 1e-3;
+    cfg.behavior.critic_optim.lr = 1e-3;
+    let mut t = Trainer::new(
+        cfg,
+        Box::new(BanditEnv { t: 0 }),
+        Box::new(FrameDiff::new(10)),
+        Device::Cpu,
+    )
+    .unwrap()
+    .with_eval_env(Box::new(BanditEnv { t: 0 }));
+    let start = std::time::Instant::now();
+    let s = t
+        .run(&mut NullRecorder, None, &|| false, &mut |_| {})
+        .unwrap();
+    let eval = s.final_eval.unwrap();
+    eprintln!(
+        "bandit: {} updates in {:.0} s, eval return {:.2} (random 5.33, optimal 16)",
+        s.counters.updates,
+        start.elapsed().as_secs_f64(),
+        eval.mean
+    );
+    assert!(eval.mean > 12.0, "{eval:?}");
+}

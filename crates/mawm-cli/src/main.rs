@@ -238,7 +238,7 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
         let t = Trainer::resume(
             &dir.join("checkpoint"),
             env,
-            registry::masker(&run.env),
+            registry::masker(&run.env)?,
             device,
             a.steps,
         )
@@ -275,7 +275,7 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
             bail!("run directory {} already exists; continue it with `mawm train --resume {}` or choose another --out", dir.display(), dir.display());
         }
         let t =
-            Trainer::new(cfg.clone(), env, registry::masker(&a.env), device)?.with_eval_env(eval);
+            Trainer::new(cfg.clone(), env, registry::masker(&a.env)?, device)?.with_eval_env(eval);
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         write_json(
             &dir.join("run.json"),

@@ -25,7 +25,11 @@ pub struct McapRecorder {
     /// The first write error; reported by `flush` / `finish` (Recorder methods cannot fail).
     error: Option<String>,
     pub messages: u64,
+    last_flush: std::time::Instant,
 }
+
+/// A killed process loses at most this much of the log: the open chunk is closed this often.
+const FLUSH_EVERY: std::time::Duration = std::time::Duration::from_secs(20);
 
 fn now_ns() -> u64 {
     SystemTime::now()
@@ -65,6 +69,7 @@ impl McapRecorder {
             path: path.to_path_buf(),
             error: None,
             messages: 0,
+            last_flush: std::time::Instant::now(),
         })
     }
 
@@ -102,7 +107,15 @@ impl McapRecorder {
             publish_time: t,
         };
         match w.write_to_known_channel(&header, value.to_string().as_bytes()) {
-            Ok(()) => self.messages += 1,
+            Ok(()) => {
+                self.messages += 1;
+                if self.last_flush.elapsed() >= FLUSH_EVERY {
+                    self.last_flush = std::time::Instant::now();
+                    if let Err(e) = w.flush() {
+                        self.error.get_or_insert(format!("flushing: {e}"));
+                    }
+                }
+            }
             Err(e) => {
                 self.error.get_or_insert(format!("writing a message: {e}"));
             }

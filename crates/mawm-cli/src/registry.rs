@@ -37,7 +37,7 @@ pub fn list() -> Vec<EnvInfo> {
             description: format!(
                 "ALE/{game}-v5, Atari 100k protocol (random {random}, human {human})"
             ),
-            available: false,
+            available: true,
         });
     }
     for task in DMC_TASKS {
@@ -45,9 +45,16 @@ pub fn list() -> Vec<EnvInfo> {
             id: format!("dmc:{task}"),
             suite: "dmc",
             description: "DeepMind Control, pixels 64×64, action repeat 2".into(),
-            available: false,
+            available: true,
         });
     }
+    v.push(EnvInfo {
+        id: "gym:<id>".into(),
+        suite: "gymnasium",
+        description: "any gymnasium id with rgb_array rendering, e.g. gym:CartPole-v1 (64×64)"
+            .into(),
+        available: true,
+    });
     v
 }
 
@@ -91,31 +98,38 @@ pub fn make(id: &str, seed: u64) -> Result<Box<dyn Env>> {
     if let Some(kind) = DotKind::from_id(id) {
         return Ok(Box::new(DotEnv::new(kind, seed)));
     }
-    if id.starts_with("atari:")
-        || id.starts_with("dmc:")
-        || id.starts_with("gym:")
-        || id.starts_with("ALE/")
-    {
-        bail!("environment `{id}` needs the Python bridge (Atari / DeepMind Control), which this build does not include yet; available now: {}", available_ids());
+    if is_python(id) {
+        return Ok(Box::new(mawm_py::PyEnv::make(id, seed)?));
     }
     bail!(
         "unknown environment `{id}`; valid: {} (see `mawm envs`)",
-        available_ids()
+        valid_ids()
     )
 }
 
-fn available_ids() -> String {
-    list()
-        .into_iter()
-        .filter(|e| e.available)
-        .map(|e| e.id)
-        .collect::<Vec<_>>()
-        .join(", ")
+fn is_python(id: &str) -> bool {
+    ["atari:", "dmc:", "gym:", "ALE/"]
+        .iter()
+        .any(|p| id.starts_with(p))
 }
 
-/// The motion masker for `id`: the Rust MOG2 port for synthetic environments.
-pub fn masker(_id: &str) -> Box<dyn MotionMasker> {
-    Box::new(Mog2::new(Mog2Config::default()))
+fn valid_ids() -> String {
+    let v: Vec<&str> = DotKind::ALL.iter().map(|k| k.id()).collect();
+    format!(
+        "{}, atari:<game> (e.g. atari:pong or ALE/Pong-v5), dmc:<domain>_<task> \
+         (e.g. dmc:cheetah_run), gym:<gymnasium id>",
+        v.join(", ")
+    )
+}
+
+/// The motion masker for `id`: OpenCV's MOG2 through the bridge for the Python environments (the
+/// paper's masks), the Rust MOG2 port for the synthetic ones.
+pub fn masker(id: &str) -> Result<Box<dyn MotionMasker>> {
+    if is_python(id) {
+        Ok(Box::new(mawm_py::CvMog2::new(Default::default())?))
+    } else {
+        Ok(Box::new(Mog2::new(Mog2Config::default())))
+    }
 }
 
 /// The Atari game of an id, for human-normalised scores.

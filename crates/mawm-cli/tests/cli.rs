@@ -73,7 +73,7 @@ fn tiny_train_writes_a_readable_run_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
-    let mut args = vec!["train", "--steps", "40", "--out", d];
+    let mut args = vec!["train", "--steps", "70", "--out", d];
     args.extend_from_slice(QUICK);
     let out = run_ok(&args);
     assert!(out.contains("random policy"), "{out}");
@@ -125,19 +125,19 @@ fn tiny_train_writes_a_readable_run_and_resumes() {
     assert!(j["metadata"]["config"]["wm"]["loss"]["r_dizzy"].as_f64() == Some(0.05));
 
     // An existing run directory is refused without --resume.
-    let mut again = vec!["train", "--steps", "40", "--out", d];
+    let mut again = vec!["train", "--steps", "70", "--out", d];
     again.extend_from_slice(QUICK);
     let out = mawm().args(&again).output().unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--resume"));
 
     // --resume continues the step count.
-    run_ok(&["train", "--resume", d, "--steps", "60", "--device", "cpu"]);
+    run_ok(&["train", "--resume", d, "--steps", "90", "--device", "cpu"]);
     let m: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.join("checkpoint/manifest.json")).unwrap(),
     )
     .unwrap();
-    assert_eq!(m["counters"]["env_steps"], 60);
+    assert_eq!(m["counters"]["env_steps"], 90);
     assert!(dir.join("log-resume-1.mcap").exists());
     let rows = decode(&dir.join("log-resume-1.mcap"));
     let steps: Vec<u64> = rows
@@ -146,7 +146,7 @@ fn tiny_train_writes_a_readable_run_and_resumes() {
         .filter_map(|(_, _, v)| v["step"].as_u64())
         .collect();
     assert!(
-        steps.iter().all(|&s| s > 40) && steps.contains(&60),
+        steps.iter().all(|&s| s > 70) && steps.contains(&90),
         "{steps:?}"
     );
 
@@ -188,7 +188,7 @@ fn sigint_leaves_a_checkpoint_and_a_finished_log() {
     let dir = tmp.path().join("run");
     let mut args = vec!["train", "--steps", "100000", "--out", dir.to_str().unwrap()];
     args.extend_from_slice(QUICK);
-    let mut child = mawm()
+    let child = mawm()
         .args(&args)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -243,7 +243,10 @@ fn bad_input_fails_clearly_and_writes_nothing() {
     let dir = tmp.path().join("bad");
     let d = dir.to_str().unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
-        (vec!["train", "--out", d, "--env", "atari:tetris"], "tetris"),
+        (
+            vec!["train", "--out", d, "--env", "atari:notagame"],
+            "notagame",
+        ),
         (
             vec!["train", "--out", d, "--env", "nope"],
             "unknown environment",

@@ -527,7 +527,8 @@ impl Config {
                 c.train.batch_length = 16;
                 c.train.prefill = 500;
                 c.train.pretrain = 50;
-                c.train.steps = 4_000;
+                // ≈ 2,000 updates: about ten minutes on a 2-core CPU.
+                c.train.steps = 2_500;
                 c.train.eval_every = 1_000;
                 c.train.eval_episodes = 5;
                 c.train.log_every = 250;

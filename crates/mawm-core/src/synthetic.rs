@@ -1,16 +1,17 @@
 //! Synthetic environments in the paper's spirit, deterministic per seed, written in Rust.
 //!
-//! All three show a 2×2-pixel red dot on a textured 64×64 background; the dot starts at a random
-//! position and the reward of every step is 1 − (|x − 31| + |y − 31|)/62 ∈ [0, 1], i.e. the dot's
-//! position alone decides the reward (it must reach and stay at the unmarked centre). Seeing a
-//! 4-pixel object is what MAWM's motion focus is for and what a reconstruction loss neglects.
+//! All three show a 3×3-pixel red dot on a textured 64×64 background; the dot starts at a random
+//! position and every step inside an unmarked 20×20 zone at the centre pays 1, every other step 0:
+//! the dot's position alone decides the reward (it must find and stay in the zone). Seeing a
+//! 9-pixel object (0.2 % of the frame) is what MAWM's motion focus is for and what a
+//! reconstruction loss neglects.
 //! Episodes last [`EPISODE_STEPS`] steps (truncation, never termination).
 //!
 //! | id | background | actions | random return | optimal return |
 //! |---|---|---|---|---|
-//! | `dot` | static texture | 5 discrete (stay, left, right, up, down), 2 px | ≈ 31.2 | ≈ 58.7 |
-//! | `dot-scroll` | texture scrolling (3, 2) px per step: MOG2 masks flood, AMAS switches off | as `dot` | ≈ 31.2 | ≈ 58.7 |
-//! | `dot-continuous` | static texture | velocity in [−1, 1]², ×3 px | ≈ 30.9 | ≈ 62.4 |
+//! | `dot` | static texture | 5 discrete (stay, left, right, up, down), 2 px | ≈ 6.7 | ≈ 56.9 |
+//! | `dot-scroll` | texture scrolling (3, 2) px per step: MOG2 masks flood, AMAS switches off | as `dot` | ≈ 6.7 | ≈ 56.9 |
+//! | `dot-continuous` | static texture | velocity in [−1, 1]², ×3 px | ≈ 6.6 | ≈ 60.8 |
 //!
 //! The returns are averages over 2,000 episodes measured by this module's tests (seeds 1 and 2) (uniform random
 //! actions, and the greedy [`DotEnv::oracle_action`]), which check them with a tolerance.
@@ -25,9 +26,11 @@ use crate::space::ActionSpace;
 
 /// Steps per episode.
 pub const EPISODE_STEPS: usize = 64;
-const CENTRE: f32 = 31.0;
-const DOT: usize = 2;
+const DOT: usize = 3;
+const CENTRE: f32 = (FRAME_SIDE - DOT) as f32 / 2.0;
 const MAX_POS: f32 = (FRAME_SIDE - DOT) as f32;
+/// Half-width of the rewarded zone around the centre.
+const ZONE: f32 = 10.0;
 
 /// Which synthetic environment.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -59,8 +62,8 @@ impl DotKind {
     /// Documented mean returns (random policy, greedy oracle) — see the module table.
     pub fn reference_returns(self) -> (f64, f64) {
         match self {
-            DotKind::Dot | DotKind::DotScroll => (31.2, 58.7),
-            DotKind::DotContinuous => (30.9, 62.4),
+            DotKind::Dot | DotKind::DotScroll => (6.7, 56.9),
+            DotKind::DotContinuous => (6.6, 60.8),
         }
     }
 }
@@ -93,23 +96,23 @@ impl DotEnv {
     /// `seed` fixes the background texture and the first episode's start.
     pub fn new(kind: DotKind, seed: u64) -> Self {
         let mut tex_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7e57_u64);
-        // A blocky texture (4×4 cells) of muted greens and browns, plus fine per-pixel noise.
-        let cells: Vec<[u8; 3]> = (0..16 * 16)
+        // A muted texture: 8×8-pixel cells of greens and browns, plus faint per-pixel noise.
+        let cells: Vec<[u8; 3]> = (0..8 * 8)
             .map(|_| {
                 [
-                    tex_rng.random_range(20..90),
-                    tex_rng.random_range(50..120),
-                    tex_rng.random_range(20..80),
+                    tex_rng.random_range(40..75),
+                    tex_rng.random_range(60..100),
+                    tex_rng.random_range(35..65),
                 ]
             })
             .collect();
         let mut texture = vec![0u8; FRAME_BYTES];
         for r in 0..FRAME_SIDE {
             for c in 0..FRAME_SIDE {
-                let cell = cells[(r / 4) * 16 + c / 4];
+                let cell = cells[(r / 8) * 8 + c / 8];
                 for ch in 0..3 {
                     texture[3 * (r * FRAME_SIDE + c) + ch] =
-                        cell[ch].saturating_add(tex_rng.random_range(0..12));
+                        cell[ch].saturating_add(tex_rng.random_range(0..6));
                 }
             }
         }
@@ -134,8 +137,9 @@ impl DotEnv {
         (self.x, self.y)
     }
 
+    /// 1 while the dot is inside the unmarked central 20×20 zone, else 0.
     fn reward(&self) -> f32 {
-        1.0 - ((self.x - CENTRE).abs() + (self.y - CENTRE).abs()) / (2.0 * CENTRE)
+        ((self.x - CENTRE).abs() <= ZONE && (self.y - CENTRE).abs() <= ZONE) as u8 as f32
     }
 
     fn render(&self) -> Vec<u8> {
@@ -154,7 +158,7 @@ impl DotEnv {
         for r in y0..(y0 + DOT).min(FRAME_SIDE) {
             for c in x0..(x0 + DOT).min(FRAME_SIDE) {
                 f[3 * (r * FRAME_SIDE + c)..3 * (r * FRAME_SIDE + c) + 3]
-                    .copy_from_slice(&[250, 40, 40]);
+                    .copy_from_slice(&[255, 60, 60]);
             }
         }
         f
@@ -303,10 +307,15 @@ mod tests {
 
     #[test]
     fn documented_returns_hold() {
-        for kind in DotKind::ALL {
+        let measured: Vec<(DotKind, f64, f64)> = DotKind::ALL
+            .iter()
+            .map(|&k| (k, mean_return(k, 2000, false), mean_return(k, 2000, true)))
+            .collect();
+        for (kind, r, o) in &measured {
+            eprintln!("{}: random {r:.2}, oracle {o:.2}", kind.id());
+        }
+        for (kind, r, o) in measured {
             let (random, optimal) = kind.reference_returns();
-            let r = mean_return(kind, 2000, false);
-            let o = mean_return(kind, 2000, true);
             assert!(
                 (r - random).abs() < 0.8,
                 "{}: random {r:.2} vs documented {random}",

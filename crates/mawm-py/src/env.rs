@@ -1,0 +1,161 @@
+//! Python-backed environments implementing the core [`Env`] trait.
+
+use mawm_core::env::{Action, Env, Step, FRAME_BYTES};
+use mawm_core::space::ActionSpace;
+use mawm_core::{MawmError, Result};
+use numpy::{PyArray3, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+
+use crate::bridge::{env_err, init};
+
+/// An environment object of the `mawm_bridge` Python package (Atari, DMC or gymnasium).
+pub struct PyEnv {
+    obj: Py<PyAny>,
+    space: ActionSpace,
+    id: String,
+}
+
+/// Copies a (64, 64, 3) uint8 numpy array (the only copy on the way in).
+pub(crate) fn frame_from(obj: &Bound<'_, PyAny>, what: &str) -> Result<Vec<u8>> {
+    let arr = obj.cast::<PyArray3<u8>>().map_err(|_| {
+        MawmError::Env(format!(
+            "{what}: expected a uint8 array of shape (64, 64, 3)"
+        ))
+    })?;
+    if arr.shape() != [64, 64, 3] {
+        return Err(MawmError::Env(format!(
+            "{what}: frame has shape {:?}, expected (64, 64, 3)",
+            arr.shape()
+        )));
+    }
+    let ro = arr.readonly();
+    let v = match ro.as_slice() {
+        Ok(s) => s.to_vec(),
+        Err(_) => ro.as_array().iter().copied().collect(),
+    };
+    debug_assert_eq!(v.len(), FRAME_BYTES);
+    Ok(v)
+}
+
+impl PyEnv {
+    /// Builds `id` (`atari:pong`, `ALE/Pong-v5`, `dmc:cheetah_run`, `gym:CartPole-v1`) seeded
+    /// with `seed`. Unknown ids fail with the list of valid names.
+    pub fn make(id: &str, seed: u64) -> Result<Self> {
+        init()?;
+        Python::attach(|py| {
+            let m = py
+                .import("mawm_bridge")
+                .map_err(|e| env_err(py, "importing mawm_bridge", e))?;
+            let obj = m
+                .call_method1("make", (id, seed))
+                .map_err(|e| env_err(py, &format!("creating environment `{id}`"), e))?;
+            let space = obj
+                .call_method0("action_space")
+                .map_err(|e| env_err(py, "action_space", e))?;
+            let kind: String = space
+                .get_item("kind")
+                .and_then(|k| k.extract())
+                .map_err(|e| env_err(py, "action_space", e))?;
+            let space = match kind.as_str() {
+                "discrete" => ActionSpace::Discrete {
+                    n: space
+                        .get_item("n")
+                        .and_then(|n| n.extract())
+                        .map_err(|e| env_err(py, "action_space", e))?,
+                },
+                _ => ActionSpace::Continuous {
+                    low: space
+                        .get_item("low")
+                        .and_then(|n| n.extract())
+                        .map_err(|e| env_err(py, "action_space", e))?,
+                    high: space
+                        .get_item("high")
+                        .and_then(|n| n.extract())
+                        .map_err(|e| env_err(py, "action_space", e))?,
+                },
+            };
+            Ok(Self {
+                obj: obj.unbind(),
+                space,
+                id: id.to_string(),
+            })
+        })
+    }
+
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    /// The ids the Python side knows (Atari 100k games and DMC tasks).
+    pub fn list() -> Result<serde_json::Value> {
+        init()?;
+        Python::attach(|py| {
+            let m = py
+                .import("mawm_bridge")
+                .map_err(|e| env_err(py, "importing mawm_bridge", e))?;
+            let v = m
+                .call_method0("list_envs")
+                .map_err(|e| env_err(py, "list_envs", e))?;
+            to_json(py, &v)
+        })
+    }
+}
+
+pub(crate) fn to_json(py: Python<'_>, v: &Bound<'_, PyAny>) -> Result<serde_json::Value> {
+    let json = py
+        .import("json")
+        .map_err(|e| env_err(py, "import json", e))?;
+    let s: String = json
+        .call_method1("dumps", (v,))
+        .and_then(|s| s.extract())
+        .map_err(|e| env_err(py, "json.dumps", e))?;
+    Ok(serde_json::from_str(&s)?)
+}
+
+impl Env for PyEnv {
+    fn action_space(&self) -> ActionSpace {
+        self.space.clone()
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Result<Vec<u8>> {
+        Python::attach(|py| {
+            let f = self
+                .obj
+                .bind(py)
+                .call_method1("reset", (seed,))
+                .map_err(|e| env_err(py, &format!("{}: reset", self.id), e))?;
+            frame_from(&f, &format!("{}: reset", self.id))
+        })
+    }
+
+    fn step(&mut self, action: &Action) -> Result<Step> {
+        Python::attach(|py| {
+            let o = self.obj.bind(py);
+            let r = match action {
+                Action::Discrete(i) => o.call_method1("step", (*i,)),
+                Action::Continuous(v) => o.call_method1("step", (v.clone(),)),
+            }
+            .map_err(|e| env_err(py, &format!("{}: step", self.id), e))?;
+            let (frame, reward, terminated, truncated): (Bound<'_, PyAny>, f64, bool, bool) = r
+                .extract()
+                .map_err(|e| env_err(py, &format!("{}: step result", self.id), e))?;
+            Ok(Step {
+                frame: frame_from(&frame, &format!("{}: step", self.id))?,
+                reward: reward as f32,
+                terminated,
+                truncated,
+            })
+        })
+    }
+
+    fn protocol(&self) -> serde_json::Value {
+        Python::attach(|py| {
+            self.obj
+                .bind(py)
+                .call_method0("protocol")
+                .ok()
+                .and_then(|p| to_json(py, &p).ok())
+                .unwrap_or(serde_json::Value::Null)
+        })
+    }
+}
