@@ -56,6 +56,7 @@ def run(env_id, steps):
 }
 
 fn main() {
+    mawm_py::bridge::init().expect("the Python bridge (run `make setup`)");
     let steps: usize = std::env::var("MAWM_BENCH_STEPS")
         .ok()
         .and_then(|s| s.parse().ok())
