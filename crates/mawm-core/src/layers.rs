@@ -193,15 +193,7 @@ impl Conv {
         bias: bool,
         init: WeightInit,
     ) -> Self {
-        let weight = init_weight(p, &[out, inp, k, k], inp * k * k, out * k * k, init);
-        let bias = bias.then(|| p.zeros("bias", &[out]));
-        Self {
-            weight,
-            bias,
-            stride,
-            padding,
-            transposed: false,
-        }
+        Self::build(p, [inp, out, k, stride, padding], bias, init, false)
     }
 
     /// Transposed convolution; weight (in, out, k, k) as in PyTorch.
@@ -215,14 +207,29 @@ impl Conv {
         bias: bool,
         init: WeightInit,
     ) -> Self {
-        let weight = init_weight(p, &[inp, out, k, k], inp * k * k, out * k * k, init);
+        Self::build(p, [inp, out, k, stride, padding], bias, init, true)
+    }
+
+    fn build(
+        p: &nn::Path,
+        [inp, out, k, stride, padding]: [i64; 5],
+        bias: bool,
+        init: WeightInit,
+        transposed: bool,
+    ) -> Self {
+        let dims = if transposed {
+            [inp, out, k, k]
+        } else {
+            [out, inp, k, k]
+        };
+        let weight = init_weight(p, &dims, inp * k * k, out * k * k, init);
         let bias = bias.then(|| p.zeros("bias", &[out]));
         Self {
             weight,
             bias,
             stride,
             padding,
-            transposed: true,
+            transposed,
         }
     }
 

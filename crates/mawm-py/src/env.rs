@@ -101,6 +101,18 @@ impl PyEnv {
     }
 }
 
+/// Calls a no-argument method and returns its result as JSON (`null` on any failure: used for
+/// descriptions that go into logs).
+pub(crate) fn call_json(obj: &Py<PyAny>, method: &str) -> serde_json::Value {
+    Python::attach(|py| {
+        obj.bind(py)
+            .call_method0(method)
+            .ok()
+            .and_then(|v| to_json(py, &v).ok())
+            .unwrap_or(serde_json::Value::Null)
+    })
+}
+
 pub(crate) fn to_json(py: Python<'_>, v: &Bound<'_, PyAny>) -> Result<serde_json::Value> {
     let json = py
         .import("json")
@@ -149,13 +161,6 @@ impl Env for PyEnv {
     }
 
     fn protocol(&self) -> serde_json::Value {
-        Python::attach(|py| {
-            self.obj
-                .bind(py)
-                .call_method0("protocol")
-                .ok()
-                .and_then(|p| to_json(py, &p).ok())
-                .unwrap_or(serde_json::Value::Null)
-        })
+        call_json(&self.obj, "protocol")
     }
 }

@@ -7,7 +7,7 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
 use crate::bridge::{env_err, init};
-use crate::env::to_json;
+use crate::env::call_json;
 
 /// MOG2 settings (OpenCV defaults; shadows treated as background).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -100,13 +100,6 @@ impl MotionMasker for CvMog2 {
     }
 
     fn describe(&self) -> serde_json::Value {
-        Python::attach(|py| {
-            self.obj
-                .bind(py)
-                .call_method0("describe")
-                .ok()
-                .and_then(|d| to_json(py, &d).ok())
-                .unwrap_or(serde_json::Value::Null)
-        })
+        call_json(&self.obj, "describe")
     }
 }
