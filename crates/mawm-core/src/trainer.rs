@@ -2,7 +2,6 @@
 //! environment steps and updates at a configurable ratio, with periodic evaluation, metrics
 //! through a [`Recorder`], and checkpoints from which a run resumes exactly.
 
-use std::collections::HashMap;
 use std::path::Path;
 use std::time::Instant;
 
@@ -20,7 +19,7 @@ use crate::replay::{Replay, ReplayConfig, Transition};
 use crate::rng::{Rng, RngState};
 use crate::rssm::RssmState;
 use crate::space::ActionSpace;
-use crate::world_model::{Batch, WorldModel};
+use crate::world_model::Batch;
 
 /// The training schedule. `Default` is [T]'s Atari 100k schedule with MAWM's one update per
 /// agent step (Table 8).
@@ -868,23 +867,10 @@ impl Trainer {
                 None
             };
         } else {
-            // Trainer::new already started (and stored) a fresh episode.
+            // The episode Trainer::new started was dropped with its replay; start it again
+            // so that its first step is stored with is_first (and never joins the old data).
+            t.start_episode()?;
         }
         Ok(t)
-    }
-
-    /// Reads the configuration stored in a checkpoint.
-    pub fn checkpoint_config(dir: &Path) -> Result<(Config, HashMap<String, u64>)> {
-        let m = crate::checkpoint::read_manifest(dir)?;
-        let cfg = serde_json::from_value(m.config).map_err(|e| MawmError::Checkpoint {
-            path: dir.to_path_buf(),
-            reason: format!("config: {e}"),
-        })?;
-        Ok((cfg, m.counters.into_iter().collect()))
-    }
-
-    /// The agent's world model (for inspection).
-    pub fn world_model(&self) -> &WorldModel {
-        &self.agent.wm
     }
 }

@@ -59,6 +59,12 @@ pub fn format_err(py: Python<'_>, e: &PyErr) -> String {
     s
 }
 
+/// The imported `mawm_bridge` package (after [`init`]).
+pub fn bridge_module(py: Python<'_>) -> Result<Bound<'_, PyModule>, MawmError> {
+    py.import("mawm_bridge")
+        .map_err(|e| env_err(py, "importing mawm_bridge", e))
+}
+
 /// Maps a Python exception to the core error type, keeping the traceback.
 pub fn env_err(py: Python<'_>, what: &str, e: PyErr) -> MawmError {
     MawmError::Env(format!("{what}: Python raised {}", format_err(py, &e)))

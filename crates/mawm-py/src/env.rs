@@ -6,7 +6,7 @@ use mawm_core::{MawmError, Result};
 use numpy::{PyArray3, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
-use crate::bridge::{env_err, init};
+use crate::bridge::{bridge_module, env_err, init};
 
 /// An environment object of the `mawm_bridge` Python package (Atari, DMC or gymnasium).
 pub struct PyEnv {
@@ -43,9 +43,7 @@ impl PyEnv {
     pub fn make(id: &str, seed: u64) -> Result<Self> {
         init()?;
         Python::attach(|py| {
-            let m = py
-                .import("mawm_bridge")
-                .map_err(|e| env_err(py, "importing mawm_bridge", e))?;
+            let m = bridge_module(py)?;
             let obj = m
                 .call_method1("make", (id, seed))
                 .map_err(|e| env_err(py, &format!("creating environment `{id}`"), e))?;
@@ -90,9 +88,7 @@ impl PyEnv {
     pub fn list() -> Result<serde_json::Value> {
         init()?;
         Python::attach(|py| {
-            let m = py
-                .import("mawm_bridge")
-                .map_err(|e| env_err(py, "importing mawm_bridge", e))?;
+            let m = bridge_module(py)?;
             let v = m
                 .call_method0("list_envs")
                 .map_err(|e| env_err(py, "list_envs", e))?;

@@ -6,7 +6,7 @@ use mawm_core::{MawmError, Result};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
-use crate::bridge::{env_err, init};
+use crate::bridge::{bridge_module, env_err, init};
 use crate::env::call_json;
 
 /// MOG2 settings (OpenCV defaults; shadows treated as background).
@@ -46,9 +46,7 @@ impl CvMog2 {
     pub fn new(cfg: CvMog2Config) -> Result<Self> {
         init()?;
         Python::attach(|py| {
-            let m = py
-                .import("mawm_bridge")
-                .map_err(|e| env_err(py, "importing mawm_bridge", e))?;
+            let m = bridge_module(py)?;
             let obj = m
                 .getattr("Mog2Masker")
                 .and_then(|c| c.call1((cfg.history, cfg.var_threshold, cfg.detect_shadows)))
