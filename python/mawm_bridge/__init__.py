@@ -6,5 +6,6 @@ them through the buffer protocol with one copy. Nothing here imports torch.
 
 from .registry import make, list_envs, protocol_versions  # noqa: F401
 from .masks import Mog2Masker  # noqa: F401
+from . import vector  # noqa: F401
 
-__all__ = ["make", "list_envs", "protocol_versions", "Mog2Masker"]
+__all__ = ["make", "list_envs", "protocol_versions", "Mog2Masker", "vector"]

@@ -2,6 +2,7 @@
 //!
 //! Flags are first turned into a resolved plan (merged config, device, paths), then run.
 
+mod bench;
 mod mcap_log;
 mod progress;
 mod registry;
@@ -43,6 +44,8 @@ enum Command {
     Inspect(InspectArgs),
     /// Show the resolved configuration and the parameter count of every module.
     Info(InfoArgs),
+    /// Measure what a feature costs; `mawm bench logging`: training time with and without the MCAP log.
+    Bench(BenchArgs),
     /// List the available environments.
     Envs {
         /// Print exactly one JSON object on stdout.
@@ -86,6 +89,30 @@ struct TrainArgs {
     /// Continue the run in this directory from its last checkpoint.
     #[arg(long, conflicts_with_all = ["out", "preset", "config", "sets", "seed"])]
     resume: Option<PathBuf>,
+}
+
+#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+enum BenchKind {
+    /// The same seeded run with a discarding recorder (no images) and with the MCAP log.
+    Logging,
+}
+
+#[derive(Args, Debug)]
+struct BenchArgs {
+    #[arg(value_enum)]
+    what: BenchKind,
+    #[arg(long, default_value = "dot")]
+    env: String,
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Agent steps per run (default: 1,000).
+    #[arg(long, default_value_t = 1000)]
+    steps: u64,
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// Print exactly one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -580,6 +607,18 @@ fn envs(json_out: bool) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
+    let device = resolve_device(&a.device)?;
+    let (mut cfg, _) = resolve_config(&a.config, Preset::Tiny)?;
+    cfg.train.steps = a.steps;
+    cfg.train.eval_every = 0;
+    cfg.validate()?;
+    match a.what {
+        BenchKind::Logging => bench::logging(cfg, &a.env, device, a.json)?,
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.command {
@@ -588,6 +627,7 @@ fn main() -> ExitCode {
         Command::Inspect(a) => inspect(a),
         Command::Info(a) => info(a),
         Command::Envs { json } => envs(json),
+        Command::Bench(a) => bench_cmd(a),
     };
     match r {
         Ok(code) => code,

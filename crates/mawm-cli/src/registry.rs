@@ -24,7 +24,7 @@ pub fn list() -> Vec<EnvInfo> {
                 id: k.id().to_string(),
                 suite: "synthetic",
                 description: format!(
-                    "2×2-px dot to steer to the centre (random ≈ {random}, optimal ≈ {optimal})"
+                    "3×3-px dot to steer to the centre (random ≈ {random}, optimal ≈ {optimal})"
                 ),
                 available: true,
             }

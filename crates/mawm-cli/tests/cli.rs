@@ -227,6 +227,56 @@ fn sigint_leaves_a_checkpoint_and_a_finished_log() {
     ]);
 }
 
+/// SIGKILL (no chance to clean up): the last checkpoint still resumes and the log is readable
+/// up to its last complete chunk.
+#[test]
+fn sigkill_leaves_a_usable_checkpoint_and_a_readable_log() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    let mut args = vec!["train", "--steps", "100000", "--out", d];
+    args.extend_from_slice(QUICK);
+    let mut child = mawm()
+        .args(&args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // A checkpoint, and a log longer than one 256 KiB chunk (images every 5 updates).
+    let start = Instant::now();
+    let log = dir.join("log.mcap");
+    while !(dir.join("checkpoint/manifest.json").exists()
+        && std::fs::metadata(&log).map_or(0, |m| m.len()) > 400 * 1024)
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(180),
+            "no checkpoint / no full chunk appeared"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let j: serde_json::Value =
+        serde_json::from_str(&run_ok(&["inspect", log.to_str().unwrap(), "--json"])).unwrap();
+    assert!(j["messages"].as_u64().unwrap() > 0, "{j}");
+    assert!(j["channels"]["/train/world_model"].is_object(), "{j}");
+    let m: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("checkpoint/manifest.json")).unwrap(),
+    )
+    .unwrap();
+    let at = m["counters"]["env_steps"].as_u64().unwrap();
+    // Resume from it and run a few more steps.
+    let target = (at + 10).to_string();
+    run_ok(&[
+        "train", "--resume", d, "--steps", &target, "--device", "cpu",
+    ]);
+    let m: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("checkpoint/manifest.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(m["counters"]["env_steps"].as_u64(), Some(at + 10));
+}
+
 fn unsafe_kill(pid: u32, sig: i32) {
     let ok = Command::new("kill")
         .arg(format!("-{sig}"))

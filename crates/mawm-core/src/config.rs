@@ -530,7 +530,8 @@ impl Config {
                 // ≈ 2,000 updates: about ten minutes on a 2-core CPU.
                 c.train.steps = 2_500;
                 c.train.eval_every = 1_000;
-                c.train.eval_episodes = 5;
+                // Dot episodes are 64 steps: 20 of them cost seconds and give a usable mean.
+                c.train.eval_episodes = 20;
                 c.train.log_every = 250;
             }
         }

@@ -224,6 +224,94 @@ impl Env for Box<dyn Env> {
     }
 }
 
+/// Several environments of one kind stepped together, for collection throughput: the Python
+/// bridge's subprocess workers (`mawm_py::PyVecEnv`) or [`SerialVecEnv`] for Rust environments.
+/// Episodes are not reset automatically: the caller resets the environments that finished.
+pub trait VecEnv: Send {
+    fn num_envs(&self) -> usize;
+    /// The action space every environment shares.
+    fn action_space(&self) -> ActionSpace;
+    /// Resets environments `which[k]` with `seeds[k]`; their first frames in that order.
+    fn reset(&mut self, which: &[usize], seeds: &[Option<u64>]) -> Result<Vec<Vec<u8>>>;
+    /// Steps every environment with its action (`actions.len() == num_envs()`).
+    fn step(&mut self, actions: &[Action]) -> Result<Vec<Step>>;
+    fn protocol(&self) -> serde_json::Value {
+        serde_json::json!({})
+    }
+}
+
+/// [`VecEnv`] over environments stepped one after the other in this thread.
+pub struct SerialVecEnv<E: Env> {
+    pub envs: Vec<E>,
+}
+
+impl<E: Env> SerialVecEnv<E> {
+    pub fn new(envs: Vec<E>) -> Result<Self> {
+        if envs.is_empty() {
+            return Err(MawmError::Env(
+                "a vector environment needs at least one environment".into(),
+            ));
+        }
+        Ok(Self { envs })
+    }
+}
+
+impl<E: Env> VecEnv for SerialVecEnv<E> {
+    fn num_envs(&self) -> usize {
+        self.envs.len()
+    }
+    fn action_space(&self) -> ActionSpace {
+        self.envs[0].action_space()
+    }
+    fn reset(&mut self, which: &[usize], seeds: &[Option<u64>]) -> Result<Vec<Vec<u8>>> {
+        check_reset_args(which, seeds, self.envs.len())?;
+        which
+            .iter()
+            .zip(seeds)
+            .map(|(&i, &s)| self.envs[i].reset(s))
+            .collect()
+    }
+    fn step(&mut self, actions: &[Action]) -> Result<Vec<Step>> {
+        if actions.len() != self.envs.len() {
+            return Err(MawmError::Env(format!(
+                "expected {} actions, got {}",
+                self.envs.len(),
+                actions.len()
+            )));
+        }
+        self.envs
+            .iter_mut()
+            .zip(actions)
+            .map(|(e, a)| e.step(a))
+            .collect()
+    }
+    fn protocol(&self) -> serde_json::Value {
+        let mut p = self.envs[0].protocol();
+        if let Some(o) = p.as_object_mut() {
+            o.insert("workers".into(), self.envs.len().into());
+            o.insert("vectorization".into(), "serial".into());
+        }
+        p
+    }
+}
+
+/// Validates the arguments of [`VecEnv::reset`].
+pub fn check_reset_args(which: &[usize], seeds: &[Option<u64>], n: usize) -> Result<()> {
+    if which.len() != seeds.len() {
+        return Err(MawmError::Env(format!(
+            "reset: {} environments but {} seeds",
+            which.len(),
+            seeds.len()
+        )));
+    }
+    if let Some(&bad) = which.iter().find(|&&i| i >= n) {
+        return Err(MawmError::Env(format!(
+            "reset: environment {bad} does not exist ({n} environments)"
+        )));
+    }
+    Ok(())
+}
+
 /// Checks a frame's size where environment data enters.
 pub fn check_frame(frame: &[u8]) -> Result<()> {
     if frame.len() != FRAME_BYTES {
@@ -233,4 +321,35 @@ pub fn check_frame(frame: &[u8]) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{DotEnv, DotKind};
+
+    #[test]
+    fn serial_vec_env_matches_separate_envs_and_checks_arguments() {
+        let mut v = SerialVecEnv::new(vec![
+            DotEnv::new(DotKind::Dot, 3),
+            DotEnv::new(DotKind::Dot, 4),
+        ])
+        .unwrap();
+        let (mut a, mut b) = (DotEnv::new(DotKind::Dot, 3), DotEnv::new(DotKind::Dot, 4));
+        let first = v.reset(&[1, 0], &[Some(8), Some(7)]).unwrap();
+        assert_eq!(first[0], b.reset(Some(8)).unwrap());
+        assert_eq!(first[1], a.reset(Some(7)).unwrap());
+        for t in 0..10 {
+            let acts = [Action::Discrete(t % 5), Action::Discrete((t + 2) % 5)];
+            let s = v.step(&acts).unwrap();
+            let (sa, sb) = (a.step(&acts[0]).unwrap(), b.step(&acts[1]).unwrap());
+            assert_eq!((&s[0].frame, s[0].reward), (&sa.frame, sa.reward));
+            assert_eq!((&s[1].frame, s[1].reward), (&sb.frame, sb.reward));
+        }
+        assert_eq!(v.protocol()["workers"], 2);
+        assert!(v.step(&[Action::Discrete(0)]).is_err());
+        assert!(v.reset(&[2], &[None]).is_err());
+        assert!(v.reset(&[0, 1], &[None]).is_err());
+        assert!(SerialVecEnv::<DotEnv>::new(vec![]).is_err());
+    }
 }

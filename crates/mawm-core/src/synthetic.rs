@@ -29,6 +29,8 @@ pub const EPISODE_STEPS: usize = 64;
 const DOT: usize = 3;
 const CENTRE: f32 = (FRAME_SIDE - DOT) as f32 / 2.0;
 const MAX_POS: f32 = (FRAME_SIDE - DOT) as f32;
+/// Seeds the background texture (fixed: the scene is part of the environment, not of a run).
+const TEXTURE_SEED: u64 = 0x7e57;
 /// Half-width of the rewarded zone around the centre.
 const ZONE: f32 = 10.0;
 
@@ -93,9 +95,10 @@ pub struct DotEnv {
 }
 
 impl DotEnv {
-    /// `seed` fixes the background texture and the first episode's start.
+    /// `seed` fixes the episode starts. The background texture is part of the environment and
+    /// the same for every seed, so training and evaluation copies show the same scene.
     pub fn new(kind: DotKind, seed: u64) -> Self {
-        let mut tex_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7e57_u64);
+        let mut tex_rng = ChaCha8Rng::seed_from_u64(TEXTURE_SEED);
         // A muted texture: 8×8-pixel cells of greens and browns, plus faint per-pixel noise.
         let cells: Vec<[u8; 3]> = (0..8 * 8)
             .map(|_| {
@@ -341,6 +344,13 @@ mod tests {
         };
         assert_eq!(run(3), run(3));
         assert_ne!(run(3), run(4));
+        // Seeds change the dot's start, never the scene: the first frames of two seeds differ
+        // at most at the two dots' 2 × 9 pixels.
+        let (a, b) = (&run(3)[0], &run(4)[0]);
+        let differing = (0..FRAME_BYTES / 3)
+            .filter(|&p| a[3 * p..3 * p + 3] != b[3 * p..3 * p + 3])
+            .count();
+        assert!((1..=18).contains(&differing), "{differing} pixels differ");
         let mut e = DotEnv::new(DotKind::DotScroll, 5);
         e.reset(None).unwrap();
         e.step(&Action::Discrete(2)).unwrap();

@@ -1,14 +1,17 @@
 //! Bridge overhead: agent steps per second through the Rust bridge vs the same environment
 //! stepped in a pure-Python loop inside the embedded interpreter, and MOG2 time per frame.
 //!
+//! Then collection throughput of `n` subprocess workers ([`PyVecEnv`]) for n = 1, 2, 4
+//! (MAWM_BENCH_WORKERS overrides the list, e.g. `1,8`).
+//!
 //! `cargo bench -p mawm-py --bench bridge` (MAWM_BENCH_STEPS sets the steps per env, 300).
 
 use std::time::Instant;
 
-use mawm_core::env::{Action, Env};
+use mawm_core::env::{Action, Env, VecEnv};
 use mawm_core::motion::MotionMasker;
 use mawm_core::space::ActionSpace;
-use mawm_py::{CvMog2, PyEnv};
+use mawm_py::{CvMog2, PyEnv, PyVecEnv};
 use pyo3::prelude::*;
 
 fn rust_loop(id: &str, steps: usize) -> (f64, Vec<Vec<u8>>) {
@@ -29,6 +32,29 @@ fn rust_loop(id: &str, steps: usize) -> (f64, Vec<Vec<u8>>) {
         }
     }
     (steps as f64 / start.elapsed().as_secs_f64(), frames)
+}
+
+/// Agent steps per second summed over `n` workers (each episode end resets that worker).
+fn vector_loop(id: &str, n: usize, steps: usize) -> f64 {
+    let mut v = PyVecEnv::make(id, n, 0).expect("vector env");
+    let space = v.action_space();
+    let all: Vec<usize> = (0..n).collect();
+    v.reset(&all, &vec![None; n]).expect("reset");
+    let start = Instant::now();
+    for i in 0..steps {
+        let acts: Vec<Action> = (0..n)
+            .map(|k| match &space {
+                ActionSpace::Discrete { n } => Action::Discrete((i + k) % n),
+                ActionSpace::Continuous { low, .. } => Action::Continuous(vec![0.3; low.len()]),
+            })
+            .collect();
+        let out = v.step(&acts).expect("step");
+        let done: Vec<usize> = (0..n).filter(|&k| out[k].is_last()).collect();
+        if !done.is_empty() {
+            v.reset(&done, &vec![None; done.len()]).expect("reset");
+        }
+    }
+    (n * steps) as f64 / start.elapsed().as_secs_f64()
 }
 
 fn python_loop(id: &str, steps: usize) -> f64 {
@@ -85,5 +111,17 @@ fn main() {
         }
         let per = start.elapsed().as_secs_f64() / (frames.len() - 1) as f64;
         println!("{id:>16}: MOG2 (Rust port) {:.3} ms per frame", per * 1e3);
+    }
+    let workers: Vec<usize> = std::env::var("MAWM_BENCH_WORKERS")
+        .ok()
+        .map(|s| s.split(',').filter_map(|w| w.trim().parse().ok()).collect())
+        .unwrap_or_else(|| vec![1, 2, 4]);
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!("collection through subprocess workers ({cores} CPU cores):");
+    for id in ["atari:pong", "dmc:cheetah_run"] {
+        for &n in &workers {
+            let fps = vector_loop(id, n, steps);
+            println!("{id:>16}: {n:2} workers {fps:8.1} agent steps/s in total");
+        }
     }
 }

@@ -40,6 +40,15 @@ pub fn init() -> Result<(), MawmError> {
         .map_err(|e| MawmError::Env(format!("Python bridge: {e}")))
 }
 
+/// The venv the bridge runs in (after [`init`]).
+pub fn project_python() -> Result<ProjectPython, MawmError> {
+    init()?;
+    match READY.get() {
+        Some(Ok(pp)) => Ok(pp.clone()),
+        _ => Err(MawmError::Env("Python bridge is not initialised".into())),
+    }
+}
+
 /// "Type: message" plus the Python traceback, for error messages.
 pub fn format_err(py: Python<'_>, e: &PyErr) -> String {
     let mut s = format!(

@@ -37,6 +37,31 @@ pub(crate) fn frame_from(obj: &Bound<'_, PyAny>, what: &str) -> Result<Vec<u8>> 
     Ok(v)
 }
 
+/// Reads the `action_space()` description of a `mawm_bridge` environment object.
+pub(crate) fn action_space_of(py: Python<'_>, obj: &Bound<'_, PyAny>) -> Result<ActionSpace> {
+    let err = |e| env_err(py, "action_space", e);
+    let space = obj.call_method0("action_space").map_err(err)?;
+    let kind: String = space
+        .get_item("kind")
+        .and_then(|k| k.extract())
+        .map_err(err)?;
+    Ok(match kind.as_str() {
+        "discrete" => ActionSpace::Discrete {
+            n: space.get_item("n").and_then(|n| n.extract()).map_err(err)?,
+        },
+        _ => ActionSpace::Continuous {
+            low: space
+                .get_item("low")
+                .and_then(|n| n.extract())
+                .map_err(err)?,
+            high: space
+                .get_item("high")
+                .and_then(|n| n.extract())
+                .map_err(err)?,
+        },
+    })
+}
+
 impl PyEnv {
     /// Builds `id` (`atari:pong`, `ALE/Pong-v5`, `dmc:cheetah_run`, `gym:CartPole-v1`) seeded
     /// with `seed`. Unknown ids fail with the list of valid names.
@@ -47,31 +72,7 @@ impl PyEnv {
             let obj = m
                 .call_method1("make", (id, seed))
                 .map_err(|e| env_err(py, &format!("creating environment `{id}`"), e))?;
-            let space = obj
-                .call_method0("action_space")
-                .map_err(|e| env_err(py, "action_space", e))?;
-            let kind: String = space
-                .get_item("kind")
-                .and_then(|k| k.extract())
-                .map_err(|e| env_err(py, "action_space", e))?;
-            let space = match kind.as_str() {
-                "discrete" => ActionSpace::Discrete {
-                    n: space
-                        .get_item("n")
-                        .and_then(|n| n.extract())
-                        .map_err(|e| env_err(py, "action_space", e))?,
-                },
-                _ => ActionSpace::Continuous {
-                    low: space
-                        .get_item("low")
-                        .and_then(|n| n.extract())
-                        .map_err(|e| env_err(py, "action_space", e))?,
-                    high: space
-                        .get_item("high")
-                        .and_then(|n| n.extract())
-                        .map_err(|e| env_err(py, "action_space", e))?,
-                },
-            };
+            let space = action_space_of(py, &obj)?;
             Ok(Self {
                 obj: obj.unbind(),
                 space,

@@ -20,8 +20,10 @@
 pub mod bridge;
 pub mod env;
 pub mod masker;
+pub mod vec_env;
 pub mod venv;
 
 pub use env::PyEnv;
 pub use masker::CvMog2;
+pub use vec_env::PyVecEnv;
 pub use venv::{ProjectPython, PythonError};

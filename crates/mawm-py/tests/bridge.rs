@@ -1,10 +1,10 @@
 //! The Python bridge against the real packages of the project venv.
 
-use mawm_core::env::{Action, Env, FRAME_BYTES};
+use mawm_core::env::{Action, Env, VecEnv, FRAME_BYTES};
 use mawm_core::motion::MotionMasker;
 use mawm_core::space::ActionSpace;
 use mawm_py::masker::CvMog2Config;
-use mawm_py::{CvMog2, PyEnv};
+use mawm_py::{CvMog2, PyEnv, PyVecEnv};
 use pyo3::prelude::*;
 
 fn run_episode_steps(env: &mut PyEnv, steps: usize) -> Vec<Vec<u8>> {
@@ -245,4 +245,64 @@ fn rust_mog2_port_agrees_with_opencv() {
     );
     assert!(agreement > 0.99, "{agreement}");
     assert!(recall > 0.8, "{recall}");
+}
+
+/// Subprocess workers keep the single-environment protocol: worker i (seed s + i) produces
+/// exactly the frames and rewards of a `PyEnv` seeded s + i, for Atari and DMC; errors inside a
+/// worker come back with its traceback.
+#[test]
+fn vector_env_workers_match_single_envs() {
+    for (id, steps) in [("atari:breakout", 25), ("dmc:cartpole_swingup", 10)] {
+        let n = 2;
+        let mut v = PyVecEnv::make(id, n, 5).unwrap();
+        assert_eq!(v.num_envs(), n);
+        assert_eq!(v.protocol()["workers"], 2, "{}", v.protocol());
+        let mut singles: Vec<PyEnv> = (0..n)
+            .map(|i| PyEnv::make(id, 5 + i as u64).unwrap())
+            .collect();
+        assert_eq!(v.action_space(), singles[0].action_space());
+        let seeds: Vec<Option<u64>> = (0..n).map(|i| Some(11 + i as u64)).collect();
+        let first = v.reset(&[0, 1], &seeds).unwrap();
+        for i in 0..n {
+            assert_eq!(
+                first[i],
+                singles[i].reset(seeds[i]).unwrap(),
+                "{id} reset {i}"
+            );
+        }
+        for t in 0..steps {
+            let acts: Vec<Action> = (0..n)
+                .map(|i| match v.action_space() {
+                    ActionSpace::Discrete { n } => Action::Discrete((t + i) % n),
+                    ActionSpace::Continuous { low, .. } => {
+                        Action::Continuous(vec![((t + i) % 3) as f32 - 1.0; low.len()])
+                    }
+                })
+                .collect();
+            let steps = v.step(&acts).unwrap();
+            for i in 0..n {
+                let s = singles[i].step(&acts[i]).unwrap();
+                assert_eq!(steps[i].frame, s.frame, "{id} step {t} env {i}");
+                assert_eq!(steps[i].reward, s.reward);
+                assert_eq!(
+                    (steps[i].terminated, steps[i].truncated),
+                    (s.terminated, s.truncated)
+                );
+            }
+        }
+    }
+    let mut v = PyVecEnv::make("gym:CartPole-v1", 2, 0).unwrap();
+    v.reset(&[0, 1], &[Some(0), Some(1)]).unwrap();
+    let e = v
+        .step(&[Action::Discrete(0), Action::Discrete(7)])
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("worker 1") && e.contains("Traceback"), "{e}");
+    assert!(v.step(&[Action::Discrete(0)]).is_err());
+    let e = PyVecEnv::make("atari:nosuchgame", 1, 0)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("Pong"), "{e}");
 }

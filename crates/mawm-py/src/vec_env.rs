@@ -1,0 +1,152 @@
+//! Several Python environments stepped in parallel by subprocess workers
+//! (`python/mawm_bridge/vector.py`): each worker process owns one environment with exactly the
+//! single-environment protocol, so no GIL is shared between them, and the embedded
+//! interpreter releases its GIL while it waits on the workers' pipes.
+
+use mawm_core::env::{check_reset_args, Action, Step, VecEnv};
+use mawm_core::space::ActionSpace;
+use mawm_core::{MawmError, Result};
+use numpy::{PyArray4, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+
+use crate::bridge::{bridge_module, env_err, project_python};
+use crate::env::{action_space_of, call_json};
+
+/// `n` workers running `id`; worker `i` is seeded with `seed + i`.
+pub struct PyVecEnv {
+    obj: Py<PyAny>,
+    space: ActionSpace,
+    n: usize,
+    id: String,
+}
+
+/// Splits a (k, 64, 64, 3) uint8 array into k frames.
+fn frames_from(obj: &Bound<'_, PyAny>, k: usize, what: &str) -> Result<Vec<Vec<u8>>> {
+    let arr = obj.cast::<PyArray4<u8>>().map_err(|_| {
+        MawmError::Env(format!(
+            "{what}: expected a uint8 array of shape (k, 64, 64, 3)"
+        ))
+    })?;
+    if arr.shape() != [k, 64, 64, 3] {
+        return Err(MawmError::Env(format!(
+            "{what}: frames have shape {:?}, expected ({k}, 64, 64, 3)",
+            arr.shape()
+        )));
+    }
+    let ro = arr.readonly();
+    let flat: Vec<u8> = match ro.as_slice() {
+        Ok(s) => s.to_vec(),
+        Err(_) => ro.as_array().iter().copied().collect(),
+    };
+    Ok(flat.chunks(64 * 64 * 3).map(<[u8]>::to_vec).collect())
+}
+
+impl PyVecEnv {
+    pub fn make(id: &str, n: usize, seed: u64) -> Result<Self> {
+        if n == 0 {
+            return Err(MawmError::Env(
+                "a vector environment needs at least one worker".into(),
+            ));
+        }
+        let python = project_python()?.venv.join("bin").join("python");
+        Python::attach(|py| {
+            let m = bridge_module(py)?;
+            let obj = m
+                .getattr("vector")
+                .and_then(|v| v.getattr("VectorEnv"))
+                .and_then(|c| c.call1((id, n, seed, python.to_string_lossy().to_string())))
+                .map_err(|e| env_err(py, &format!("starting {n} workers for `{id}`"), e))?;
+            let space = action_space_of(py, &obj)?;
+            Ok(Self {
+                obj: obj.unbind(),
+                space,
+                n,
+                id: id.to_string(),
+            })
+        })
+    }
+
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+}
+
+impl VecEnv for PyVecEnv {
+    fn num_envs(&self) -> usize {
+        self.n
+    }
+
+    fn action_space(&self) -> ActionSpace {
+        self.space.clone()
+    }
+
+    fn reset(&mut self, which: &[usize], seeds: &[Option<u64>]) -> Result<Vec<Vec<u8>>> {
+        check_reset_args(which, seeds, self.n)?;
+        let what = format!("{}: reset", self.id);
+        Python::attach(|py| {
+            let f = self
+                .obj
+                .bind(py)
+                .call_method1("reset", (which.to_vec(), seeds.to_vec()))
+                .map_err(|e| env_err(py, &what, e))?;
+            frames_from(&f, which.len(), &what)
+        })
+    }
+
+    fn step(&mut self, actions: &[Action]) -> Result<Vec<Step>> {
+        if actions.len() != self.n {
+            return Err(MawmError::Env(format!(
+                "{}: expected {} actions, got {}",
+                self.id,
+                self.n,
+                actions.len()
+            )));
+        }
+        let what = format!("{}: step", self.id);
+        Python::attach(|py| {
+            let acts = actions
+                .iter()
+                .map(|a| match a {
+                    Action::Discrete(i) => Ok(i.into_pyobject(py)?.into_any()),
+                    Action::Continuous(v) => v.clone().into_pyobject(py).map(|o| o.into_any()),
+                })
+                .collect::<PyResult<Vec<_>>>()
+                .map_err(|e| env_err(py, &what, e))?;
+            let r = self
+                .obj
+                .bind(py)
+                .call_method1("step", (acts,))
+                .map_err(|e| env_err(py, &what, e))?;
+            let (frames, rewards, terminated, truncated): (
+                Bound<'_, PyAny>,
+                Vec<f64>,
+                Vec<bool>,
+                Vec<bool>,
+            ) = r.extract().map_err(|e| env_err(py, &what, e))?;
+            let frames = frames_from(&frames, self.n, &what)?;
+            Ok(frames
+                .into_iter()
+                .zip(rewards)
+                .zip(terminated.into_iter().zip(truncated))
+                .map(|((frame, reward), (terminated, truncated))| Step {
+                    frame,
+                    reward: reward as f32,
+                    terminated,
+                    truncated,
+                })
+                .collect())
+        })
+    }
+
+    fn protocol(&self) -> serde_json::Value {
+        call_json(&self.obj, "protocol")
+    }
+}
+
+impl Drop for PyVecEnv {
+    fn drop(&mut self) {
+        Python::attach(|py| {
+            let _ = self.obj.bind(py).call_method0("close");
+        });
+    }
+}
