@@ -9,6 +9,10 @@ use mawm_core::trainer::Progress;
 pub struct Reporter {
     bar: Option<ProgressBar>,
     last_line: Instant,
+    last_steps: u64,
+    /// Agent steps per second over the recent lines (smoothed); the ETA uses it, because the
+    /// whole-run average is inflated by the fast random prefill.
+    recent_rate: Option<f64>,
     every: Duration,
 }
 
@@ -26,6 +30,8 @@ impl Reporter {
         Self {
             bar,
             last_line: Instant::now(),
+            last_steps: start,
+            recent_rate: None,
             every: Duration::from_secs(15),
         }
     }
@@ -50,10 +56,18 @@ impl Reporter {
                 }
             }
             None => {
-                if self.last_line.elapsed() >= self.every || p.env_steps == p.total_steps {
+                let dt = self.last_line.elapsed();
+                if dt >= self.every || p.env_steps == p.total_steps {
+                    let now = p.env_steps.saturating_sub(self.last_steps) as f64 / dt.as_secs_f64();
+                    let rate = match self.recent_rate {
+                        Some(r) => 0.5 * r + 0.5 * now,
+                        None => now,
+                    };
+                    self.recent_rate = Some(rate);
                     self.last_line = Instant::now();
-                    let eta = if p.env_steps_per_sec > 0.0 {
-                        (p.total_steps - p.env_steps) as f64 / p.env_steps_per_sec
+                    self.last_steps = p.env_steps;
+                    let eta = if rate > 0.0 {
+                        (p.total_steps - p.env_steps) as f64 / rate
                     } else {
                         f64::NAN
                     };
