@@ -85,7 +85,7 @@ fn main() {
                 Device::Cpu,
             )
             .unwrap();
-        if [1usize, 20, 50, 200, 400, 600, 800].contains(&u) {
+        if [1usize, 50, 500, 1000, 1500, 2000].contains(&u) {
             let (total, _, obs) = wm.loss(&b, &mut rng).unwrap();
             let g = Tensor::run_backward(
                 &[&total],
@@ -111,7 +111,7 @@ fn main() {
                 g[0].norm().double_value(&[]), g[1].norm().double_value(&[]), g[2].norm().double_value(&[]), g[3].norm().double_value(&[]), maxp, spread);
         }
         let step = wm.train_step(&b, &mut opt, &mut rng).unwrap();
-        if [1usize, 20, 50, 200, 400, 600, 800].contains(&u) {
+        if [1usize, 50, 500, 1000, 1500, 2000].contains(&u) {
             let mut norms: std::collections::BTreeMap<String, f64> = Default::default();
             for (n, t) in vs.variables() {
                 let g = t.grad();
@@ -129,7 +129,7 @@ fn main() {
                     .join(", ")
             );
         }
-        if u % 100 == 0 {
+        if u % 250 == 0 {
             tch::no_grad(|| {
                 let e = wm.encoder.forward(&WorldModel::preprocess(&probe));
                 let sens = e
