@@ -5,6 +5,7 @@ use mawm_core::encoder::Encoder;
 use mawm_core::env::{Action, Env};
 use mawm_core::optim::{AdamW, OptimConfig};
 use mawm_core::synthetic::{DotEnv, DotKind};
+use mawm_core::trainer::frame_tensor;
 use mawm_core::{Preset, WorldModel};
 use rand::{Rng as _, SeedableRng};
 use tch::{nn, nn::Module, Device, Kind, Tensor};
@@ -32,11 +33,7 @@ fn main() {
             let s = env
                 .step(&Action::Discrete(pick.random_range(0..5)))
                 .unwrap();
-            frames.push(
-                Tensor::from_slice(&s.frame)
-                    .view([64, 64, 3])
-                    .permute([2, 0, 1]),
-            );
+            frames.push(frame_tensor(&s.frame).squeeze_dim(0));
             let (x, y) = env.position();
             pos.push(Tensor::from_slice(&[x / 61.0 - 0.5, y / 61.0 - 0.5]));
         }

@@ -7,15 +7,9 @@
 use mawm_core::env::{Action, Env};
 use mawm_core::rng::Rng;
 use mawm_core::synthetic::{DotEnv, DotKind};
-use mawm_core::trainer::load_agent;
+use mawm_core::trainer::{frame_tensor, load_agent};
 use rand::{Rng as _, SeedableRng};
 use tch::{Device, Kind, Tensor};
-
-fn frame_tensor(frame: &[u8]) -> Tensor {
-    Tensor::from_slice(frame)
-        .view([1, 64, 64, 3])
-        .permute([0, 3, 1, 2])
-}
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();

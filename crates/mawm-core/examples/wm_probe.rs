@@ -9,6 +9,7 @@ use mawm_core::optim::AdamW;
 use mawm_core::replay::{Replay, Transition};
 use mawm_core::rng::Rng;
 use mawm_core::synthetic::{DotEnv, DotKind};
+use mawm_core::trainer::frame_tensor;
 use mawm_core::{ActionSpace, Config, Preset, WorldModel};
 use rand::{Rng as _, SeedableRng};
 use tch::{nn, Device, Kind, Tensor};
@@ -64,11 +65,7 @@ fn main() {
                 })
                 .unwrap();
             if ep >= 36 {
-                probe_frames.push(
-                    Tensor::from_slice(&s.frame)
-                        .view([64, 64, 3])
-                        .permute([2, 0, 1]),
-                );
+                probe_frames.push(frame_tensor(&s.frame).squeeze_dim(0));
                 probe_rewards.push(s.reward);
             }
         }

@@ -272,13 +272,7 @@ impl<E: Env> VecEnv for SerialVecEnv<E> {
             .collect()
     }
     fn step(&mut self, actions: &[Action]) -> Result<Vec<Step>> {
-        if actions.len() != self.envs.len() {
-            return Err(MawmError::Env(format!(
-                "expected {} actions, got {}",
-                self.envs.len(),
-                actions.len()
-            )));
-        }
+        check_step_args(actions, self.envs.len())?;
         self.envs
             .iter_mut()
             .zip(actions)
@@ -293,6 +287,17 @@ impl<E: Env> VecEnv for SerialVecEnv<E> {
         }
         p
     }
+}
+
+/// Validates the arguments of [`VecEnv::step`]: one action per environment.
+pub fn check_step_args(actions: &[Action], n: usize) -> Result<()> {
+    if actions.len() != n {
+        return Err(MawmError::Env(format!(
+            "expected {n} actions, got {}",
+            actions.len()
+        )));
+    }
+    Ok(())
 }
 
 /// Validates the arguments of [`VecEnv::reset`].

@@ -285,7 +285,8 @@ pub fn load_agent(
     Ok((agent, cfg, manifest))
 }
 
-fn frame_tensor(frame: &[u8]) -> Tensor {
+/// One 64×64×3 HWC u8 frame as the (1, 3, 64, 64) u8 tensor the agent acts on.
+pub fn frame_tensor(frame: &[u8]) -> Tensor {
     let s = FRAME_SIDE as i64;
     Tensor::from_slice(frame)
         .view([1, s, s, 3])

@@ -3,7 +3,7 @@
 use mawm_core::env::{Action, Env, Step, FRAME_BYTES};
 use mawm_core::space::ActionSpace;
 use mawm_core::{MawmError, Result};
-use numpy::{PyArray3, PyArrayMethods, PyUntypedArrayMethods};
+use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
 use crate::bridge::{bridge_module, env_err, init};
@@ -15,26 +15,37 @@ pub struct PyEnv {
     id: String,
 }
 
-/// Copies a (64, 64, 3) uint8 numpy array (the only copy on the way in).
-pub(crate) fn frame_from(obj: &Bound<'_, PyAny>, what: &str) -> Result<Vec<u8>> {
-    let arr = obj.cast::<PyArray3<u8>>().map_err(|_| {
-        MawmError::Env(format!(
-            "{what}: expected a uint8 array of shape (64, 64, 3)"
-        ))
+/// Copies a uint8 numpy array of exactly `shape` (the only copy on the way in).
+pub(crate) fn u8_array(obj: &Bound<'_, PyAny>, shape: &[usize], what: &str) -> Result<Vec<u8>> {
+    let arr = obj.cast::<PyArrayDyn<u8>>().map_err(|_| {
+        MawmError::Env(format!("{what}: expected a uint8 array of shape {shape:?}"))
     })?;
-    if arr.shape() != [64, 64, 3] {
+    if arr.shape() != shape {
         return Err(MawmError::Env(format!(
-            "{what}: frame has shape {:?}, expected (64, 64, 3)",
+            "{what}: array has shape {:?}, expected {shape:?}",
             arr.shape()
         )));
     }
     let ro = arr.readonly();
-    let v = match ro.as_slice() {
+    Ok(match ro.as_slice() {
         Ok(s) => s.to_vec(),
         Err(_) => ro.as_array().iter().copied().collect(),
-    };
+    })
+}
+
+/// Copies one (64, 64, 3) frame.
+pub(crate) fn frame_from(obj: &Bound<'_, PyAny>, what: &str) -> Result<Vec<u8>> {
+    let v = u8_array(obj, &[64, 64, 3], what)?;
     debug_assert_eq!(v.len(), FRAME_BYTES);
     Ok(v)
+}
+
+/// An action as the Python side takes it: an int, or a list of floats.
+pub(crate) fn action_to_py<'py>(py: Python<'py>, a: &Action) -> PyResult<Bound<'py, PyAny>> {
+    Ok(match a {
+        Action::Discrete(i) => i.into_pyobject(py)?.into_any(),
+        Action::Continuous(v) => v.clone().into_pyobject(py)?.into_any(),
+    })
 }
 
 /// Reads the `action_space()` description of a `mawm_bridge` environment object.
@@ -140,11 +151,9 @@ impl Env for PyEnv {
     fn step(&mut self, action: &Action) -> Result<Step> {
         Python::attach(|py| {
             let o = self.obj.bind(py);
-            let r = match action {
-                Action::Discrete(i) => o.call_method1("step", (*i,)),
-                Action::Continuous(v) => o.call_method1("step", (v.clone(),)),
-            }
-            .map_err(|e| env_err(py, &format!("{}: step", self.id), e))?;
+            let r = action_to_py(py, action)
+                .and_then(|a| o.call_method1("step", (a,)))
+                .map_err(|e| env_err(py, &format!("{}: step", self.id), e))?;
             let (frame, reward, terminated, truncated): (Bound<'_, PyAny>, f64, bool, bool) = r
                 .extract()
                 .map_err(|e| env_err(py, &format!("{}: step result", self.id), e))?;

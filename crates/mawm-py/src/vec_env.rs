@@ -3,14 +3,13 @@
 //! single-environment protocol, so no GIL is shared between them, and the embedded
 //! interpreter releases its GIL while it waits on the workers' pipes.
 
-use mawm_core::env::{check_reset_args, Action, Step, VecEnv};
+use mawm_core::env::{check_reset_args, check_step_args, Action, Step, VecEnv, FRAME_BYTES};
 use mawm_core::space::ActionSpace;
 use mawm_core::{MawmError, Result};
-use numpy::{PyArray4, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
 use crate::bridge::{bridge_module, env_err, project_python};
-use crate::env::{action_space_of, call_json};
+use crate::env::{action_space_of, action_to_py, call_json, u8_array};
 
 /// `n` workers running `id`; worker `i` is seeded with `seed + i`.
 pub struct PyVecEnv {
@@ -22,23 +21,8 @@ pub struct PyVecEnv {
 
 /// Splits a (k, 64, 64, 3) uint8 array into k frames.
 fn frames_from(obj: &Bound<'_, PyAny>, k: usize, what: &str) -> Result<Vec<Vec<u8>>> {
-    let arr = obj.cast::<PyArray4<u8>>().map_err(|_| {
-        MawmError::Env(format!(
-            "{what}: expected a uint8 array of shape (k, 64, 64, 3)"
-        ))
-    })?;
-    if arr.shape() != [k, 64, 64, 3] {
-        return Err(MawmError::Env(format!(
-            "{what}: frames have shape {:?}, expected ({k}, 64, 64, 3)",
-            arr.shape()
-        )));
-    }
-    let ro = arr.readonly();
-    let flat: Vec<u8> = match ro.as_slice() {
-        Ok(s) => s.to_vec(),
-        Err(_) => ro.as_array().iter().copied().collect(),
-    };
-    Ok(flat.chunks(64 * 64 * 3).map(<[u8]>::to_vec).collect())
+    let flat = u8_array(obj, &[k, 64, 64, 3], what)?;
+    Ok(flat.chunks(FRAME_BYTES).map(<[u8]>::to_vec).collect())
 }
 
 impl PyVecEnv {
@@ -94,22 +78,12 @@ impl VecEnv for PyVecEnv {
     }
 
     fn step(&mut self, actions: &[Action]) -> Result<Vec<Step>> {
-        if actions.len() != self.n {
-            return Err(MawmError::Env(format!(
-                "{}: expected {} actions, got {}",
-                self.id,
-                self.n,
-                actions.len()
-            )));
-        }
+        check_step_args(actions, self.n)?;
         let what = format!("{}: step", self.id);
         Python::attach(|py| {
             let acts = actions
                 .iter()
-                .map(|a| match a {
-                    Action::Discrete(i) => Ok(i.into_pyobject(py)?.into_any()),
-                    Action::Continuous(v) => v.clone().into_pyobject(py).map(|o| o.into_any()),
-                })
+                .map(|a| action_to_py(py, a))
                 .collect::<PyResult<Vec<_>>>()
                 .map_err(|e| env_err(py, &what, e))?;
             let r = self
