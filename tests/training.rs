@@ -11,6 +11,12 @@ use mawm::synthetic::{DotEnv, DotKind};
 use mawm::{Config, Preset, Trainer};
 use tch::Device;
 
+/// How far above a random policy the `dot` agent must score (mean return over 50 episodes).
+/// Measured with the `tiny` preset's 4,000 steps (20 evaluation episodes): seeds 1 and 2 end
+/// at +47.1 and +47.2 over random; a policy that has only begun to use the dot (seed 2 at
+/// 3,500 steps, +17) fails, a working one passes with room to spare.
+const MARGIN: f64 = 20.0;
+
 /// Episodes of fixed length with constant frames; counts its steps.
 struct CountingEnv {
     len: usize,
@@ -199,4 +205,74 @@ fn learns_the_rewarded_action_of_a_bandit() {
         eval.mean
     );
     assert!(eval.mean > 12.0, "{eval:?}");
+}
+
+#[test]
+fn learns_the_dot_task() {
+    // The issue's learning check: synthetic environment (1) — a 3×3 dot on a fixed texture,
+    // reward inside the central zone — with the default `tiny` preset (its CPU recipe and its
+    // whole default budget) and a fixed seed. The trained agent (actor mode) must beat a random
+    // policy by a clear margin, both evaluated on the same evaluation seed the CLI uses.
+    let cfg = Config::preset(Preset::Tiny);
+    let eval_seed = cfg.train.seed.wrapping_add(1_000_003);
+    let episodes = 50;
+    let mut cfg = cfg;
+    cfg.train.eval_episodes = episodes;
+    cfg.train.checkpoint_every = 0;
+    cfg.train.image_every = 0;
+    let mut t = Trainer::new(
+        cfg.clone(),
+        Box::new(DotEnv::new(DotKind::Dot, cfg.train.seed)),
+        Box::new(Mog2::new(Mog2Config::default())),
+        Device::Cpu,
+    )
+    .unwrap()
+    .with_eval_env(Box::new(DotEnv::new(DotKind::Dot, eval_seed)));
+    let mut rec = MemoryRecorder::default();
+    // This test runs for minutes: show where it is (`cargo test -- --nocapture`).
+    let start = std::time::Instant::now();
+    let mut shown = 0;
+    let s = t
+        .run(&mut rec, None, &|| false, &mut |p| {
+            if p.env_steps >= shown + 250 {
+                shown = p.env_steps;
+                eprintln!(
+                    "dot: step {}/{}, {} updates, {:.0} s",
+                    p.env_steps,
+                    p.total_steps,
+                    p.updates,
+                    start.elapsed().as_secs_f64()
+                );
+            }
+        })
+        .unwrap();
+    let agent = s.final_eval.unwrap();
+    let random = mawm::trainer::evaluate_random(
+        &mut DotEnv::new(DotKind::Dot, eval_seed),
+        episodes,
+        &mut mawm::rng::Rng::new(eval_seed),
+    )
+    .unwrap();
+    let curve: Vec<String> = rec
+        .events
+        .iter()
+        .filter(|(c, _, _)| c == "eval")
+        .map(|(_, step, v)| format!("{step}: {:.2}", v["mean"].as_f64().unwrap_or(f64::NAN)))
+        .collect();
+    eprintln!(
+        "dot: {} steps, {} updates in {:.0} s; evaluations (mean of {episodes} episodes) [{}]; \
+         agent {:.2} (median {:.1}) vs random {:.2} (median {:.1}); optimal ≈ 56.9",
+        s.counters.env_steps,
+        s.counters.updates,
+        s.wall_secs,
+        curve.join(", "),
+        agent.mean,
+        agent.median,
+        random.mean,
+        random.median
+    );
+    assert!(
+        agent.mean > random.mean + MARGIN,
+        "agent {agent:?} vs random {random:?}"
+    );
 }

@@ -13,6 +13,10 @@ pub struct Reporter {
     /// Agent steps per second over the recent lines (smoothed); the ETA uses it, because the
     /// whole-run average is inflated by the fast random prefill.
     recent_rate: Option<f64>,
+    /// Updates seen on the first call, and whether updating has begun since: the rate window
+    /// restarts then, so the ETA does not carry the prefill's speed into the training phase.
+    first_updates: Option<u64>,
+    training: bool,
     every: Duration,
 }
 
@@ -32,6 +36,8 @@ impl Reporter {
             last_line: Instant::now(),
             last_steps: start,
             recent_rate: None,
+            first_updates: None,
+            training: false,
             every: Duration::from_secs(15),
         }
     }
@@ -56,6 +62,13 @@ impl Reporter {
                 }
             }
             None => {
+                let first = *self.first_updates.get_or_insert(p.updates);
+                if !self.training && p.updates > first {
+                    self.training = true;
+                    self.last_line = Instant::now();
+                    self.last_steps = p.env_steps;
+                    self.recent_rate = None;
+                }
                 let dt = self.last_line.elapsed();
                 if dt >= self.every || p.env_steps == p.total_steps {
                     let now = p.env_steps.saturating_sub(self.last_steps) as f64 / dt.as_secs_f64();

@@ -348,8 +348,9 @@ impl WorldModelConfig {
     }
 }
 
-/// Named configurations. `paper` is Table 8 exactly; the others override only sizes, so every
-/// loss weight, switch and optimiser setting stays the paper's.
+/// Named configurations. `paper` is Table 8 exactly. [`Preset::world_model`] overrides only sizes,
+/// so every loss weight, switch and optimiser setting there stays the paper's; [`Config::preset`]
+/// for `tiny` adds a CPU training recipe on top (learning rates, Adam β2, video weight; see there).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Preset {
@@ -357,7 +358,8 @@ pub enum Preset {
     Paper,
     /// CPU demos: encoder/decoder depth 16, 16×16 latents, 256 deter/hidden/units (≈5M).
     Small,
-    /// Tests: depth 8, 8×8 latents, 64 deter/hidden/units (≈0.3M).
+    /// Tests and the default demo: depth 8, 8×8 latents, 64 deter/hidden/units (≈0.3M);
+    /// [`Config::preset`] adds a CPU training recipe that learns `dot` in 4,000 steps.
     Tiny,
 }
 
@@ -458,6 +460,34 @@ mod tests {
     }
 
     #[test]
+    fn tiny_recipe_changes_only_the_named_optimiser_and_video_keys() {
+        let (paper, tiny) = (Config::preset(Preset::Paper), Config::preset(Preset::Tiny));
+        let (p, t) = (paper.wm.optim, tiny.wm.optim);
+        assert_eq!((t.lr, t.beta2), (1e-3, 0.9));
+        assert_eq!(
+            (t.beta1, t.eps, t.weight_decay, t.clip),
+            (p.beta1, p.eps, p.weight_decay, p.clip)
+        );
+        assert_eq!(tiny.wm.loss.scales.o, 0.05);
+        let mut loss = tiny.wm.loss.clone();
+        loss.scales.o = paper.wm.loss.scales.o;
+        assert_eq!(loss, paper.wm.loss, "only the video weight differs");
+        assert_eq!(tiny.behavior.actor_optim.lr, 3e-4);
+        assert_eq!(tiny.behavior.critic_optim.lr, 3e-4);
+        assert_eq!(
+            tiny.behavior.actor_optim.beta2,
+            paper.behavior.actor_optim.beta2
+        );
+        // `small` keeps Table 8's optimiser and loss.
+        let small = Config::preset(Preset::Small);
+        assert_eq!(
+            (small.wm.optim, small.wm.loss.clone()),
+            (paper.wm.optim, paper.wm.loss.clone())
+        );
+        assert_eq!(small.behavior.actor_optim, paper.behavior.actor_optim);
+    }
+
+    #[test]
     fn unknown_keys_and_bad_values_name_the_key() {
         let err = serde_json::from_str::<WorldModelConfig>(r#"{"rssm": {"z_nmu": 3}}"#)
             .unwrap_err()
@@ -527,8 +557,23 @@ impl Config {
                 c.train.batch_length = 16;
                 c.train.prefill = 500;
                 c.train.pretrain = 50;
-                // ≈ 2,000 updates: about ten minutes on a 2-core CPU.
-                c.train.steps = 2_500;
+                // The CPU recipe: Table 8's optimiser and video weight make a model this small
+                // take far longer than a CPU budget to encode a few-pixel object (measured on
+                // `dot`: the encoder's gradient collapses once the mean image is learned and
+                // Adam's β2 = 0.999 keeps its step tiny for thousands of updates). A 10× lr with
+                // β2 0.9 and the video term at 0.05 (so the motion and reward terms steer the
+                // shared latent) make the world model see the dot within ~1,250 updates; the
+                // actor and critic then need 10× the paper's lr to use it in this budget.
+                c.wm.optim.lr = 1e-3;
+                c.wm.optim.beta2 = 0.9;
+                c.wm.loss.scales.o = 0.05;
+                c.behavior.actor_optim.lr = 3e-4;
+                c.behavior.critic_optim.lr = 3e-4;
+                // ≈ 3,500 updates: about a quarter of an hour on a 2-core CPU. Measured on `dot`
+                // (20 evaluation episodes, random ≈ 6–7.5): seeds 1 and 2 reach 53.9 and 53.3
+                // (optimal ≈ 56.9) at 4,000 steps, but only 53.6 and 23.9 at 3,500 — most of
+                // the learning happens in the last thousand updates, so this is the floor.
+                c.train.steps = 4_000;
                 c.train.eval_every = 1_000;
                 // Dot episodes are 64 steps: 20 of them cost seconds and give a usable mean.
                 c.train.eval_episodes = 20;
