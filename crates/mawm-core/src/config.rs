@@ -569,7 +569,7 @@ impl Config {
                 c.wm.loss.scales.o = 0.05;
                 c.behavior.actor_optim.lr = 3e-4;
                 c.behavior.critic_optim.lr = 3e-4;
-                // ≈ 3,500 updates: about a quarter of an hour on a 2-core CPU. Measured on `dot`
+                // ≈ 3,500 updates: 20–30 min on a 2-core CPU (2.2–2.4 updates/s). Measured on `dot`
                 // (20 evaluation episodes, random ≈ 6–7.5): seeds 1 and 2 reach 53.9 and 53.3
                 // (optimal ≈ 56.9) at 4,000 steps, but only 53.6 and 23.9 at 3,500 — most of
                 // the learning happens in the last thousand updates, so this is the floor.
