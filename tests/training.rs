@@ -213,10 +213,9 @@ fn learns_the_dot_task() {
     // reward inside the central zone — with the default `tiny` preset (its CPU recipe and its
     // whole default budget) and a fixed seed. The trained agent (actor mode) must beat a random
     // policy by a clear margin, both evaluated on the same evaluation seed the CLI uses.
-    let cfg = Config::preset(Preset::Tiny);
-    let eval_seed = cfg.train.seed.wrapping_add(1_000_003);
+    let mut cfg = Config::preset(Preset::Tiny);
+    let eval_seed = mawm::trainer::eval_seed(cfg.train.seed);
     let episodes = 50;
-    let mut cfg = cfg;
     cfg.train.eval_episodes = episodes;
     cfg.train.checkpoint_every = 0;
     cfg.train.image_every = 0;

@@ -16,7 +16,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use mawm_core::rng::Rng;
 use mawm_core::space::ActionSpace;
-use mawm_core::trainer::{evaluate_agent, evaluate_random, load_agent, EvalStats};
+use mawm_core::trainer::{eval_seed, evaluate_agent, evaluate_random, load_agent, EvalStats};
 use mawm_core::{Agent, Config, DeviceSpec, Preset, Trainer};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
@@ -244,10 +244,6 @@ fn read_run_info(dir: &Path) -> Result<RunInfo> {
     serde_json::from_str(&text).with_context(|| format!("reading {}", p.display()))
 }
 
-fn eval_seed(seed: u64) -> u64 {
-    seed.wrapping_add(1_000_003)
-}
-
 fn print_eval(label: &str, e: &EvalStats) {
     println!(
         "{label}: mean {:.2}, median {:.2}, std {:.2} over {} episodes",
@@ -342,7 +338,11 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
         params,
         dir.display()
     );
-    let mut reporter = progress::Reporter::new(cfg.train.steps, trainer.counters.env_steps);
+    let mut reporter = progress::Reporter::new(
+        cfg.train.steps,
+        trainer.counters.env_steps,
+        trainer.counters.updates,
+    );
     let ck = dir.join("checkpoint");
     let result = trainer.run(
         &mut rec,

@@ -13,15 +13,14 @@ pub struct Reporter {
     /// Agent steps per second over the recent lines (smoothed); the ETA uses it, because the
     /// whole-run average is inflated by the fast random prefill.
     recent_rate: Option<f64>,
-    /// Updates seen on the first call, and whether updating has begun since: the rate window
-    /// restarts then, so the ETA does not carry the prefill's speed into the training phase.
-    first_updates: Option<u64>,
-    training: bool,
+    /// The update count at start, until updating begins: the rate window restarts then, so the
+    /// ETA does not carry the prefill's speed into the training phase.
+    updates_at_start: Option<u64>,
     every: Duration,
 }
 
 impl Reporter {
-    pub fn new(total: u64, start: u64) -> Self {
+    pub fn new(total: u64, start: u64, start_updates: u64) -> Self {
         let bar = std::io::stderr().is_terminal().then(|| {
             let b = ProgressBar::new(total);
             b.set_style(
@@ -36,8 +35,7 @@ impl Reporter {
             last_line: Instant::now(),
             last_steps: start,
             recent_rate: None,
-            first_updates: None,
-            training: false,
+            updates_at_start: Some(start_updates),
             every: Duration::from_secs(15),
         }
     }
@@ -62,9 +60,8 @@ impl Reporter {
                 }
             }
             None => {
-                let first = *self.first_updates.get_or_insert(p.updates);
-                if !self.training && p.updates > first {
-                    self.training = true;
+                if self.updates_at_start.is_some_and(|u| p.updates > u) {
+                    self.updates_at_start = None;
                     self.last_line = Instant::now();
                     self.last_steps = p.env_steps;
                     self.recent_rate = None;

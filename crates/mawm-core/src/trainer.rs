@@ -202,6 +202,12 @@ pub struct Trainer {
     last_update: Option<UpdateReport>,
 }
 
+/// The seed of the evaluation environment (and of the random baseline) for a run with training
+/// seed `seed`: a fixed offset, so evaluation episodes never replay the training episodes.
+pub fn eval_seed(seed: u64) -> u64 {
+    seed.wrapping_add(1_000_003)
+}
+
 /// Runs `episodes` episodes of `agent` on `env`, acting with the actor's mode and filtering with
 /// sampled posteriors (spec §2.7). Each episode's reset seed comes from `rng`.
 pub fn evaluate_agent(
