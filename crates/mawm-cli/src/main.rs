@@ -44,7 +44,7 @@ enum Command {
     Inspect(InspectArgs),
     /// Show the resolved configuration and the parameter count of every module.
     Info(InfoArgs),
-    /// Measure what a feature costs; `mawm bench logging`: training time with and without the MCAP log.
+    /// Measure what costs time: `mawm bench update` (one training update), `mawm bench logging` (the MCAP log).
     Bench(BenchArgs),
     /// List the available environments.
     Envs {
@@ -95,6 +95,9 @@ struct TrainArgs {
 enum BenchKind {
     /// The same seeded run with a discarding recorder (no images) and with the MCAP log.
     Logging,
+    /// One training update (world model, actor-critic, both) and one acting step: times,
+    /// FLOPs, GFLOP/s against this machine's matmul rate, peak RSS.
+    Update,
 }
 
 #[derive(Args, Debug)]
@@ -105,11 +108,24 @@ struct BenchArgs {
     env: String,
     #[command(flatten)]
     config: ConfigArgs,
-    /// Agent steps per run (default: 1,000).
+    /// Agent steps per run (`logging`; default: 1,000).
     #[arg(long, default_value_t = 1000)]
     steps: u64,
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// `update`: mawm (the preset as it is) or dreamerv3 (every MAWM addition off).
+    #[arg(long, value_enum, default_value = "mawm")]
+    mode: bench::update::Mode,
+    /// libtorch intra-op threads (default: the trainer's choice for the preset and device).
+    #[arg(long)]
+    threads: Option<i32>,
+    /// `update`: timed rounds (each: one world-model step, one actor-critic step, one whole
+    /// update, `--act-steps` acting steps); the median is reported.
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
+    /// `update`: acting steps per round.
+    #[arg(long, default_value_t = 50)]
+    act_steps: usize,
     /// Print exactly one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -609,12 +625,33 @@ fn envs(json_out: bool) -> Result<ExitCode> {
 
 fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
     let device = resolve_device(&a.device)?;
-    let (mut cfg, _) = resolve_config(&a.config, Preset::Tiny)?;
+    let (mut cfg, preset) = resolve_config(&a.config, Preset::Tiny)?;
     cfg.train.steps = a.steps;
     cfg.train.eval_every = 0;
     cfg.validate()?;
+    if let Some(n) = a.threads {
+        if n < 1 {
+            bail!("--threads must be at least 1");
+        }
+        tch::set_num_threads(n);
+    }
     match a.what {
         BenchKind::Logging => bench::logging(cfg, &a.env, device, a.json)?,
+        BenchKind::Update => {
+            let report = bench::update::run(&bench::update::Plan {
+                preset: preset.to_string(),
+                cfg,
+                mode: a.mode,
+                device,
+                rounds: a.rounds,
+                act_steps: a.act_steps,
+            })?;
+            if a.json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                bench::update::print(&report);
+            }
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -15,7 +15,7 @@ use crate::optim::AdamW;
 use crate::rng::{with_init_seed, Rng};
 use crate::rssm::RssmState;
 use crate::space::ActionSpace;
-use crate::world_model::{Batch, WmParamCounts, WorldModel};
+use crate::world_model::{Batch, WmParamCounts, WmStep, WorldModel};
 
 /// What one update (world model, then actor-critic) reports.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -23,6 +23,19 @@ pub struct UpdateReport {
     pub wm: LossReport,
     pub wm_grad_norm: f64,
     pub ac: AcReport,
+}
+
+/// Floating-point operations of one update (see [`Agent::update_flops`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct UpdateFlops {
+    pub world_model: f64,
+    pub actor_critic: f64,
+}
+
+impl UpdateFlops {
+    pub fn total(&self) -> f64 {
+        self.world_model + self.actor_critic
+    }
 }
 
 /// Parameter counts of the whole agent.
@@ -121,14 +134,37 @@ impl Agent {
     /// One world-model update on `batch`, then one actor-critic update from its posterior
     /// states (spec §2.6).
     pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateReport> {
-        let batch = batch.to_device(self.device());
-        let step = self.wm.train_step(&batch, &mut self.wm_opt, rng)?;
-        let ac = self.ac.train(&self.wm, &self.wm_vars, &step.starts, rng);
+        let step = self.train_world_model(batch, rng)?;
+        let ac = self.train_behavior(&step.starts, rng);
         Ok(UpdateReport {
             wm: step.report,
             wm_grad_norm: step.grad_norm,
             ac,
         })
+    }
+
+    /// The world-model half of [`Agent::update`] (Algorithm 1, "update θ").
+    pub fn train_world_model(&mut self, batch: &Batch, rng: &mut Rng) -> Result<WmStep> {
+        let batch = batch.to_device(self.device());
+        self.wm.train_step(&batch, &mut self.wm_opt, rng)
+    }
+
+    /// The actor-critic half of [`Agent::update`] (Algorithm 1, "update ψ, ξ"): imagination
+    /// from `starts` with the world model frozen.
+    pub fn train_behavior(&mut self, starts: &RssmState, rng: &mut Rng) -> AcReport {
+        self.ac.train(&self.wm, &self.wm_vars, starts, rng)
+    }
+
+    /// Floating-point operations of one update on a `batch` × `length` batch, from the layer
+    /// shapes (a multiply–accumulate counts 2; a backward pass 2 forwards).
+    pub fn update_flops(&self, batch: i64, length: i64) -> UpdateFlops {
+        let n = batch * length;
+        let world_model = 6.0 * self.wm.forward_macs_per_step() as f64 * n as f64;
+        let (forward_only, trained) = self.ac.update_macs(&self.wm, n);
+        UpdateFlops {
+            world_model,
+            actor_critic: 2.0 * forward_only as f64 + 6.0 * trained as f64,
+        }
     }
 
     /// One acting step for E environments (spec §5.8): encode o_t, filter with the sampled

@@ -159,6 +159,35 @@ impl ActorCritic {
         }
     }
 
+    /// Multiply–accumulates of one update from `starts` start states, from the layer shapes:
+    /// (forward-only, trained forward). Forward-only: imagination (H − 1 prior steps and H actor
+    /// draws per start), the reward, continue and value predictions over H states and the slow
+    /// critic over H − 1; trained (forward + backward): the actor over H states and the critic
+    /// over H − 1.
+    pub fn update_macs(&self, wm: &WorldModel, starts: i64) -> (i64, i64) {
+        let wc = wm.config();
+        let (st, d, hd) = (wc.rssm.stoch_dim(), wc.rssm.deter, wc.rssm.hidden);
+        let a = wm.action_space().dim();
+        let feat = wc.rssm.feat_dim();
+        let mlp = |units: i64, layers: i64, out: i64| {
+            feat * units + (layers - 1).max(0) * units * units + units * out
+        };
+        let prior_step = (st + a) * hd + (hd + d) * 3 * d + d * hd + hd * st;
+        let actor = mlp(self.cfg.actor.units, self.cfg.actor.layers, a * 2);
+        let critic = mlp(
+            self.cfg.critic.units,
+            self.cfg.critic.layers,
+            wc.heads.two_hot.bins,
+        );
+        let heads = mlp(wc.heads.units, wc.heads.layers, wc.heads.two_hot.bins)
+            + mlp(wc.heads.units, wc.heads.layers, 1);
+        let h = self.cfg.horizon;
+        let forward_only =
+            starts * ((h - 1) * prior_step + h * (actor + heads + critic) + (h - 1) * critic);
+        let trained = starts * (h * actor + (h - 1) * critic);
+        (forward_only, trained)
+    }
+
     /// Imagines `horizon` states from `starts` with the current actor: features (H, N, F) and
     /// actions (H, N, A). The last action is never executed.
     fn imagine(&self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> (Tensor, Tensor) {

@@ -274,6 +274,19 @@ impl Default for WorldModelConfig {
 }
 
 impl WorldModelConfig {
+    /// Plain DreamerV3 at the same sizes: every MAWM addition switched off — no motion
+    /// predictor, reconstruction instead of next-frame prediction, no CBAM, no harmonizers, no
+    /// AMAS and no motion weighting of the video loss (ω = 0: the plain squared error).
+    pub fn plain_dreamerv3(mut self) -> Self {
+        self.motion_predictor = false;
+        self.video_target = VideoTarget::Reconstruction;
+        self.encoder.cbam = false;
+        self.loss.harmonizers = false;
+        self.loss.amas = false;
+        self.loss.motion_weight = 0.0;
+        self
+    }
+
     /// Checks the values a user can get wrong; the message names the key.
     pub fn validate(&self) -> Result<()> {
         let bad = |k: &str, why: &str| Err(MawmError::Config(format!("wm.{k}: {why}")));

@@ -1,0 +1,11 @@
+//! `mawm bench …`: what a feature or an update costs, printed as numbers.
+//!
+//! - [`logging`]: the same seeded run with and without the MCAP log;
+//! - [`update`]: one training update (world model, actor-critic, both) and one acting step,
+//!   with FLOPs from the layer shapes, achieved GFLOP/s against this machine's matmul rate,
+//!   and peak memory.
+
+pub mod logging;
+pub mod update;
+
+pub use logging::logging;

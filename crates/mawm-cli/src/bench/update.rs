@@ -1,0 +1,291 @@
+//! `mawm bench update`: the cost of one training update at a preset's sizes and batch.
+//!
+//! Times, on a random batch of the preset's B × T (the update does not depend on what the
+//! frames show): the world-model step, the actor-critic step (imagination from the B·T posterior
+//! states), both together as the trainer runs them, and one acting step for a single frame.
+//! Rounds alternate the step kinds so that a drifting machine affects all of them alike; the
+//! median of the rounds is reported. FLOPs come from the layer shapes; the same run measures
+//! this machine's fp32 matmul rate, so the achieved rate reads as a fraction of what the CPU or
+//! GPU can do. Peak RSS is the process's high-water mark at the end.
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use mawm_core::rng::Rng;
+use mawm_core::{ActionSpace, Agent, Batch, Config};
+use serde::Serialize;
+use tch::{Device, Kind, Tensor};
+
+/// Which model the benchmark builds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// The full MAWM world model of the preset.
+    Mawm,
+    /// The same sizes with every MAWM addition off (plain DreamerV3).
+    Dreamerv3,
+}
+
+/// What to measure.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub preset: String,
+    pub cfg: Config,
+    pub mode: Mode,
+    pub device: Device,
+    pub rounds: usize,
+    pub act_steps: usize,
+}
+
+/// Median and minimum of a timed quantity, in seconds.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Timing {
+    pub median_s: f64,
+    pub min_s: f64,
+}
+
+impl Timing {
+    fn of(mut v: Vec<f64>) -> Self {
+        v.sort_by(|a, b| a.total_cmp(b));
+        let n = v.len();
+        let median_s = if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            (v[n / 2 - 1] + v[n / 2]) / 2.0
+        };
+        Self {
+            median_s,
+            min_s: v[0],
+        }
+    }
+}
+
+/// Everything `mawm bench update` prints.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub preset: String,
+    pub mode: Mode,
+    pub device: String,
+    pub threads: i64,
+    pub batch_size: i64,
+    pub batch_length: i64,
+    pub horizon: i64,
+    pub action_dim: i64,
+    pub params_world_model: i64,
+    pub params_total: i64,
+    pub rounds: usize,
+    pub world_model: Timing,
+    pub actor_critic: Timing,
+    pub update: Timing,
+    /// One acting step for one frame (B = 1): encode, filter, sample the actor.
+    pub act: Timing,
+    pub gflop_world_model: f64,
+    pub gflop_actor_critic: f64,
+    pub gflop_update: f64,
+    pub gflops_world_model: f64,
+    pub gflops_update: f64,
+    /// fp32 matmul rate measured in this run, same threads and device.
+    pub matmul_gflops: f64,
+    /// Achieved world-model GFLOP/s as a fraction of the matmul rate.
+    pub world_model_fraction_of_matmul: f64,
+    pub peak_rss_mib: Option<f64>,
+}
+
+fn sync(device: Device) {
+    if let Device::Cuda(i) = device {
+        tch::Cuda::synchronize(i as i64);
+    }
+}
+
+fn time(device: Device, f: impl FnOnce() -> Result<()>) -> Result<f64> {
+    sync(device);
+    let start = Instant::now();
+    f()?;
+    sync(device);
+    Ok(start.elapsed().as_secs_f64())
+}
+
+/// A random batch of the replay's layout: u8 frames, sparse masks, one-hot actions.
+fn random_batch(b: i64, t: i64, a: i64, size: i64, rng: &mut Rng) -> Batch {
+    let u = |dims: &[i64], rng: &mut Rng| rng.uniform(dims, Device::Cpu);
+    let is_first = Tensor::zeros([b, t], (Kind::Float, Device::Cpu));
+    let _ = is_first.narrow(1, 0, 1).fill_(1.0);
+    Batch {
+        frames: (u(&[b, t, 3, size, size], rng) * 255.0).to_kind(Kind::Uint8),
+        masks: u(&[b, t, size, size], rng).gt(0.97).to_kind(Kind::Uint8),
+        actions: (u(&[b, t], rng) * a as f64)
+            .to_kind(Kind::Int64)
+            .clamp_max(a - 1)
+            .one_hot(a)
+            .to_kind(Kind::Float),
+        rewards: rng.normal(&[b, t], Device::Cpu),
+        is_first,
+        is_terminal: Tensor::zeros([b, t], (Kind::Float, Device::Cpu)),
+    }
+}
+
+/// fp32 matmul GFLOP/s: the best of a few timed runs of n × n · n × n products.
+fn matmul_rate(device: Device) -> f64 {
+    let n: i64 = if device.is_cuda() { 8192 } else { 1024 };
+    let x = Tensor::randn([n, n], (Kind::Float, device));
+    let y = Tensor::randn([n, n], (Kind::Float, device));
+    let reps = if device.is_cuda() { 20 } else { 8 };
+    let _ = x.matmul(&y);
+    let mut best = 0.0f64;
+    for _ in 0..5 {
+        sync(device);
+        let start = Instant::now();
+        for _ in 0..reps {
+            let _ = x.matmul(&y);
+        }
+        sync(device);
+        let secs = start.elapsed().as_secs_f64();
+        best = best.max(2.0 * (n * n * n) as f64 * reps as f64 / secs / 1e9);
+    }
+    best
+}
+
+/// The process's peak resident set (VmHWM), in MiB; `None` where /proc is not available.
+pub fn peak_rss_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// Runs the measurement.
+pub fn run(plan: &Plan) -> Result<Report> {
+    let mut cfg = plan.cfg.clone();
+    if plan.mode == Mode::Dreamerv3 {
+        cfg.wm = cfg.wm.plain_dreamerv3();
+    }
+    cfg.validate()?;
+    let space = ActionSpace::Discrete { n: 6 };
+    let a = space.dim();
+    let device = plan.device;
+    let mut agent =
+        Agent::new(&cfg, &space, device, cfg.train.seed).context("building the agent")?;
+    let (b, t) = (cfg.train.batch_size, cfg.train.batch_length);
+    let mut rng = Rng::new(cfg.train.seed);
+    let batch = random_batch(b, t, a, cfg.wm.image_size, &mut rng);
+    let frame = (rng.uniform(&[1, 3, cfg.wm.image_size, cfg.wm.image_size], Device::Cpu) * 255.0)
+        .to_kind(Kind::Uint8);
+    let not_first = Tensor::zeros([1], (Kind::Float, Device::Cpu));
+
+    // Warm-up: allocator, kernel selection, oneDNN primitive caches.
+    for _ in 0..2 {
+        agent.update(&batch, &mut rng)?;
+    }
+    let (_, mut carry) = agent.act(&frame, &not_first.ones_like(), None, true, &mut rng);
+    for _ in 0..5 {
+        carry = agent
+            .act(&frame, &not_first, Some(&carry), true, &mut rng)
+            .1;
+    }
+
+    let (mut wm_t, mut ac_t, mut up_t, mut act_t) = (vec![], vec![], vec![], vec![]);
+    for _ in 0..plan.rounds.max(1) {
+        let mut starts = None;
+        wm_t.push(time(device, || {
+            starts = Some(agent.train_world_model(&batch, &mut rng)?.starts);
+            Ok(())
+        })?);
+        let starts = starts.context("world-model step returned no states")?;
+        ac_t.push(time(device, || {
+            agent.train_behavior(&starts, &mut rng);
+            Ok(())
+        })?);
+        up_t.push(time(device, || {
+            Ok(agent.update(&batch, &mut rng).map(|_| ())?)
+        })?);
+        let steps = plan.act_steps.max(1);
+        let secs = time(device, || {
+            for _ in 0..steps {
+                let (action, c) = agent.act(&frame, &not_first, Some(&carry), true, &mut rng);
+                // The trainer reads every action back to the host; so does the benchmark.
+                let _ = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu))?;
+                carry = c;
+            }
+            Ok(())
+        })?;
+        act_t.push(secs / steps as f64);
+    }
+
+    let flops = agent.update_flops(b, t);
+    let params = agent.param_counts();
+    let world_model = Timing::of(wm_t);
+    let update = Timing::of(up_t);
+    let matmul = matmul_rate(device);
+    let gflops_wm = flops.world_model / world_model.median_s / 1e9;
+    Ok(Report {
+        preset: plan.preset.clone(),
+        mode: plan.mode,
+        device: format!("{device:?}"),
+        threads: tch::get_num_threads() as i64,
+        batch_size: b,
+        batch_length: t,
+        horizon: cfg.behavior.horizon,
+        action_dim: a,
+        params_world_model: params.world_model.total,
+        params_total: params.total,
+        rounds: plan.rounds.max(1),
+        world_model,
+        actor_critic: Timing::of(ac_t),
+        update,
+        act: Timing::of(act_t),
+        gflop_world_model: flops.world_model / 1e9,
+        gflop_actor_critic: flops.actor_critic / 1e9,
+        gflop_update: flops.total() / 1e9,
+        gflops_world_model: gflops_wm,
+        gflops_update: flops.total() / update.median_s / 1e9,
+        matmul_gflops: matmul,
+        world_model_fraction_of_matmul: gflops_wm / matmul,
+        peak_rss_mib: peak_rss_mib(),
+    })
+}
+
+/// The report as a few readable lines.
+pub fn print(r: &Report) {
+    println!(
+        "mawm bench update: preset {}, mode {:?}, device {}, {} threads; batch {} × {}, imagination {} from {} starts, A = {}",
+        r.preset,
+        r.mode,
+        r.device,
+        r.threads,
+        r.batch_size,
+        r.batch_length,
+        r.horizon,
+        r.batch_size * r.batch_length,
+        r.action_dim
+    );
+    println!(
+        "parameters: world model {}, trained total {}; median of {} rounds",
+        r.params_world_model, r.params_total, r.rounds
+    );
+    println!("  step            median        min      GFLOP    GFLOP/s");
+    let row = |name: &str, t: &Timing, gflop: f64| {
+        println!(
+            "  {name:<14} {:>8.4} s {:>8.4} s {:>10.2} {:>10.1}",
+            t.median_s,
+            t.min_s,
+            gflop,
+            gflop / t.median_s
+        );
+    };
+    row("world model", &r.world_model, r.gflop_world_model);
+    row("actor-critic", &r.actor_critic, r.gflop_actor_critic);
+    row("update (both)", &r.update, r.gflop_update);
+    println!(
+        "  act (B = 1)    {:>8.3} ms {:>7.3} ms",
+        r.act.median_s * 1e3,
+        r.act.min_s * 1e3
+    );
+    println!(
+        "fp32 matmul rate here: {:.1} GFLOP/s → world-model step at {:.0} % of it",
+        r.matmul_gflops,
+        r.world_model_fraction_of_matmul * 100.0
+    );
+    if let Some(m) = r.peak_rss_mib {
+        println!("peak RSS: {m:.0} MiB");
+    }
+}

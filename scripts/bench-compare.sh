@@ -1,0 +1,75 @@
+#!/usr/bin/env bash
+# Side-by-side speed comparison of an earlier commit and the working tree, in one sitting.
+#
+#   scripts/bench-compare.sh BASE_REV [--pairs N] [-- BENCH_ARGS...]
+#
+# These machines drift by up to 2x from one day (or hour) to the next, so absolute times
+# taken at different moments mean nothing: every speed claim is a ratio of two binaries run
+# alternately on the same machine. This script
+#   1. checks BASE_REV out into a git worktree (target/bench-base/src) and builds its release
+#      `mawm` there (own target directory, sharing the project's .venv);
+#   2. builds the working tree's release `mawm`;
+#   3. runs `mawm bench update --json BENCH_ARGS` with each binary N times (default 3),
+#      alternating base, new, base, new, ..., and prints the medians and the ratio base/new for
+#      every step kind.
+# BASE_REV must have `mawm bench update` (any commit from the one that added it on).
+# Example: scripts/bench-compare.sh HEAD~1 --pairs 3 -- --preset small --threads 2
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$(pwd)
+
+[ $# -ge 1 ] || { echo "usage: $0 BASE_REV [--pairs N] [-- BENCH_ARGS...]" >&2; exit 2; }
+base_rev=$1
+shift
+pairs=3
+if [ "${1:-}" = "--pairs" ]; then
+    pairs=$2
+    shift 2
+fi
+[ "${1:-}" = "--" ] && shift
+[ -x .venv/bin/python ] || { echo "run 'make setup' first" >&2; exit 2; }
+
+work="$root/target/bench-base"
+src="$work/src"
+sha=$(git rev-parse --verify "$base_rev^{commit}")
+mkdir -p "$work"
+if [ -d "$src" ]; then
+    git -C "$src" checkout --quiet --detach "$sha"
+else
+    git worktree add --quiet --detach "$src" "$sha"
+fi
+ln -sfn "$root/.venv" "$src/.venv"
+echo "bench-compare: building base $(git log -1 --format='%h %s' "$sha" | cut -c1-70)" >&2
+(cd "$src" && CARGO_TARGET_DIR="$work/target" cargo build --release --quiet -p mawm-cli)
+echo "bench-compare: building the working tree" >&2
+cargo build --release --quiet -p mawm-cli
+
+base_bin="$work/target/release/mawm"
+new_bin="$root/target/release/mawm"
+out=$(mktemp -d)
+for i in $(seq 1 "$pairs"); do
+    echo "bench-compare: pair $i/$pairs" >&2
+    "$base_bin" bench update --json "$@" >"$out/base-$i.json"
+    "$new_bin" bench update --json "$@" >"$out/new-$i.json"
+done
+.venv/bin/python - "$out" "$pairs" "$sha" <<'EOF'
+import json, statistics, sys
+out, pairs, sha = sys.argv[1], int(sys.argv[2]), sys.argv[3][:10]
+runs = {k: [json.load(open(f"{out}/{k}-{i}.json")) for i in range(1, pairs + 1)] for k in ("base", "new")}
+r0 = runs["new"][0]
+print(f"preset {r0['preset']}, mode {r0['mode']}, device {r0['device']}, {r0['threads']} threads, "
+      f"batch {r0['batch_size']} x {r0['batch_length']}; {pairs} alternating pairs, medians (base = {sha})")
+print(f"{'step':<16}{'base':>12}{'new':>12}{'base/new':>10}")
+for key, name, unit in [("world_model", "world model", 1), ("actor_critic", "actor-critic", 1),
+                        ("update", "update (both)", 1), ("act", "act (B = 1)", 1000)]:
+    b = statistics.median(r[key]["median_s"] for r in runs["base"]) * unit
+    n = statistics.median(r[key]["median_s"] for r in runs["new"]) * unit
+    u = "ms" if unit == 1000 else "s"
+    print(f"{name:<16}{b:>10.4f} {u:<1}{n:>10.4f} {u:<1}{b / n:>9.2f}x")
+for k in ("base", "new"):
+    mm = statistics.median(r["matmul_gflops"] for r in runs[k])
+    wm = statistics.median(r["world_model_fraction_of_matmul"] for r in runs[k])
+    rss = statistics.median(r["peak_rss_mib"] or 0 for r in runs[k])
+    print(f"{k}: matmul {mm:.0f} GFLOP/s, world model at {wm * 100:.0f} % of it, peak RSS {rss:.0f} MiB")
+EOF
+rm -rf "$out"
