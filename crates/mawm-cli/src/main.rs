@@ -269,6 +269,7 @@ fn print_eval(label: &str, e: &EvalStats) {
 
 fn train(a: TrainArgs) -> Result<ExitCode> {
     let device = resolve_device(&a.device)?;
+    mawm_core::runtime::tune_process(device);
     // Resolve everything that can be wrong before anything is written.
     let (mut trainer, dir, env_id, log_name) = if let Some(dir) = &a.resume {
         let run = read_run_info(dir)?;
@@ -625,6 +626,7 @@ fn envs(json_out: bool) -> Result<ExitCode> {
 
 fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
     let device = resolve_device(&a.device)?;
+    mawm_core::runtime::tune_process(device);
     let (mut cfg, preset) = resolve_config(&a.config, Preset::Tiny)?;
     cfg.train.steps = a.steps;
     cfg.train.eval_every = 0;
@@ -658,6 +660,7 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    mawm_core::runtime::tune_allocator();
     let r = match cli.command {
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),

@@ -12,7 +12,7 @@ use mawm_core::{ActionSpace, Batch, DeviceSpec, Preset, WorldModel};
 use tch::{nn, Kind, Tensor};
 
 fn batch(b: i64, t: i64, a: i64, device: tch::Device) -> Batch {
-    let mut is_first = Tensor::zeros([b, t], (Kind::Float, device));
+    let is_first = Tensor::zeros([b, t], (Kind::Float, device));
     let _ = is_first.narrow(1, 0, 1).fill_(1.0);
     Batch {
         frames: Tensor::randint(256, [b, t, 3, 64, 64], (Kind::Uint8, device)),

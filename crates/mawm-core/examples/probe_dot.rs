@@ -38,10 +38,9 @@ fn main() {
             let mut actions = Vec::new();
             let mut rewards = Vec::new();
             for t in 0..64 {
-                let first = Tensor::from_slice(&[(t == 0) as u8 as f32]);
                 let (_, mut c) = agent.act(
                     &frame_tensor(&frame),
-                    &first,
+                    &[t == 0],
                     carry.as_ref(),
                     true,
                     &mut rng,

@@ -110,9 +110,8 @@ fn main() {
         let step = wm.train_step(&b, &mut opt, &mut rng).unwrap();
         if [1usize, 50, 500, 1000, 1500, 2000].contains(&u) {
             let mut norms: std::collections::BTreeMap<String, f64> = Default::default();
-            for (n, t) in vs.variables() {
-                let g = t.grad();
-                if g.defined() {
+            for (n, g) in opt.last_grads() {
+                {
                     let key = n.split('.').take(2).collect::<Vec<_>>().join(".");
                     *norms.entry(key).or_default() += g.square().sum(Kind::Float).double_value(&[]);
                 }

@@ -169,13 +169,15 @@ impl Agent {
 
     /// One acting step for E environments (spec §5.8): encode o_t, filter with the sampled
     /// posterior from the carried state (reset where `is_first`), then sample the actor
-    /// (`explore`) or take its mode.
+    /// (`explore`) or take its mode. `is_first` is read on the host, so a step where no
+    /// environment starts an episode skips the reset arithmetic (its result is the carried state
+    /// exactly) and never copies the flags to the device.
     /// # Shapes
-    /// frames (E, 3, 64, 64) u8, is_first (E) → actions (E, A) and the new carry.
+    /// frames (E, 3, 64, 64) u8, is_first: E flags → actions (E, A) and the new carry.
     pub fn act(
         &self,
         frames: &Tensor,
-        is_first: &Tensor,
+        is_first: &[bool],
         carry: Option<&ActCarry>,
         explore: bool,
         rng: &mut Rng,
@@ -184,23 +186,24 @@ impl Agent {
             let dev = self.device();
             let frames = frames.to_device(dev);
             let e = frames.size()[0];
+            debug_assert_eq!(is_first.len() as i64, e, "one is_first flag per frame");
             let embed = self.wm.encoder.forward(&WorldModel::preprocess(&frames));
-            let (prev, prev_action, first) = match carry {
-                Some(c) => (
-                    c.state.detach(),
-                    c.action.shallow_clone(),
-                    is_first.to_device(dev).to_kind(Kind::Float),
-                ),
-                None => (
-                    self.wm.rssm.initial(e),
-                    Tensor::zeros([e, self.space.dim()], (Kind::Float, dev)),
-                    Tensor::ones([e], (Kind::Float, dev)),
-                ),
+            let rssm = &self.wm.rssm;
+            let post = match carry {
+                Some(c) if !is_first.iter().any(|f| *f) => {
+                    rssm.filter_step(&c.state, &c.action, &embed, rng).1
+                }
+                Some(c) => {
+                    let flags: Vec<f32> = is_first.iter().map(|f| *f as u8 as f32).collect();
+                    let first = Tensor::from_slice(&flags).to_device(dev);
+                    rssm.obs_step(&c.state, &c.action, &embed, &first, rng).1
+                }
+                None => {
+                    let init = rssm.initial(e);
+                    let action = Tensor::zeros([e, self.space.dim()], (Kind::Float, dev));
+                    rssm.filter_step(&init, &action, &embed, rng).1
+                }
             };
-            let (_, post) = self
-                .wm
-                .rssm
-                .obs_step(&prev, &prev_action, &embed, &first, rng);
             let policy = self.ac.actor.policy(&post.feat());
             let action = if explore {
                 policy.sample(rng)
@@ -312,6 +315,60 @@ mod tests {
         )
         .unwrap();
         assert_eq!(a.param_counts().total, 45_425_531);
+    }
+
+    /// `act` skips the reset when no flag is set; it must match the original formulation,
+    /// which always ran `obs_step` with the flags as a tensor.
+    #[test]
+    fn act_matches_the_always_reset_formulation() {
+        let cfg = Config::preset(Preset::Tiny);
+        let space = ActionSpace::Discrete { n: 4 };
+        let a = Agent::new(&cfg, &space, Device::Cpu, 3).unwrap();
+        tch::no_grad(|| {
+            let w = a.vs.variables()["wm.rssm.initial"].shallow_clone();
+            let _ = w.shallow_clone().copy_(&Tensor::randn(
+                [cfg.wm.rssm.deter],
+                (Kind::Float, Device::Cpu),
+            ));
+        });
+        let flags = [true, false, false, true, false, false];
+        let frames: Vec<Tensor> = (0..flags.len())
+            .map(|_| Tensor::randint(256, [1, 3, 64, 64], (Kind::Uint8, Device::Cpu)))
+            .collect();
+        let reference = || -> Vec<Tensor> {
+            let mut rng = Rng::new(11);
+            let mut carry: Option<ActCarry> = None;
+            let mut out = Vec::new();
+            tch::no_grad(|| {
+                for (f, first) in frames.iter().zip(flags) {
+                    let embed = a.wm.encoder.forward(&WorldModel::preprocess(f));
+                    let (prev, act) = match &carry {
+                        Some(c) => (c.state.detach(), c.action.shallow_clone()),
+                        None => (
+                            a.wm.rssm.initial(1),
+                            Tensor::zeros([1, 4], (Kind::Float, Device::Cpu)),
+                        ),
+                    };
+                    let flag = Tensor::from_slice(&[(first || carry.is_none()) as u8 as f32]);
+                    let (_, post) = a.wm.rssm.obs_step(&prev, &act, &embed, &flag, &mut rng);
+                    let action = a.ac.actor.policy(&post.feat()).sample(&mut rng);
+                    out.push(Tensor::cat(&[post.feat(), action.shallow_clone()], -1));
+                    carry = Some(ActCarry {
+                        state: post,
+                        action,
+                    });
+                }
+            });
+            out
+        };
+        let mut rng = Rng::new(11);
+        let mut carry: Option<ActCarry> = None;
+        for ((f, first), want) in frames.iter().zip(flags).zip(reference()) {
+            let (action, c) = a.act(f, &[first], carry.as_ref(), true, &mut rng);
+            let got = Tensor::cat(&[c.state.feat(), action], -1);
+            assert!(got.allclose(&want, 1e-6, 1e-6, false));
+            carry = Some(c);
+        }
     }
 
     #[test]

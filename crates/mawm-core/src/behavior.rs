@@ -206,7 +206,9 @@ impl ActorCritic {
     }
 
     /// One actor-critic update on imagined rollouts from `starts` (spec §5.7 order). The world
-    /// model's variables `wm_vars` are frozen meanwhile, so no gradient reaches them.
+    /// model stays frozen: gradients are taken for the actor's and the critic's parameters only
+    /// ([`AdamW::backward_step`] differentiates with respect to its own parameters), so none
+    /// reaches `wm_vars`, whose `requires_grad` is never touched.
     pub fn train(
         &mut self,
         wm: &WorldModel,
@@ -214,37 +216,42 @@ impl ActorCritic {
         starts: &RssmState,
         rng: &mut Rng,
     ) -> AcReport {
+        debug_assert!(wm_vars.iter().all(|(_, t)| t.requires_grad()));
         ema_update(
             &self.slow_vars,
             &self.critic_vars,
             self.cfg.critic.slow_fraction,
         );
-        for (_, t) in wm_vars {
-            let _ = t.set_requires_grad(false);
-        }
-        let report = self.train_frozen(wm, starts, rng);
-        for (_, t) in wm_vars {
-            let _ = t.set_requires_grad(true);
-        }
-        report
+        self.train_frozen(wm, starts, rng)
     }
 
     fn train_frozen(&mut self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> AcReport {
         let c = self.cfg;
-        let (feats, actions) = if self.reinforce {
-            tch::no_grad(|| self.imagine(wm, starts, rng))
-        } else {
-            self.imagine(wm, starts, rng)
-        };
         let h = c.horizon;
-        // Rewards, continuation and values of every imagined state (spec §5.2).
-        let reward = wm.reward.predict(&feats);
-        let cont = wm.cont.prob(&feats);
-        let value = if self.reinforce {
-            tch::no_grad(|| self.critic.predict(&feats))
+        // REINFORCE needs no gradient through imagination, rewards, continuation or values:
+        // all of it runs without a graph, and the critic runs once over every imagined state
+        // (its logits of states 0…H−2 train it, their decoded values are the baselines).
+        // Dynamics backpropagation differentiates the returns through the world model.
+        let (feats, actions, reward, cont, value, critic_logits) = if self.reinforce {
+            let (feats, actions, reward, cont) = tch::no_grad(|| {
+                let (feats, actions) = self.imagine(wm, starts, rng);
+                let reward = wm.reward.predict(&feats);
+                let cont = wm.cont.prob(&feats);
+                (feats, actions, reward, cont)
+            });
+            let logits = self.critic.logits(&feats);
+            let value = self.critic.two_hot.decode(&logits.detach());
+            let train_logits = logits.narrow(0, 0, h - 1);
+            (feats, actions, reward, cont, value, train_logits)
         } else {
-            self.critic.predict(&feats)
+            let (feats, actions) = self.imagine(wm, starts, rng);
+            let reward = wm.reward.predict(&feats);
+            let cont = wm.cont.prob(&feats);
+            let value = self.critic.predict(&feats);
+            let logits = self.critic.logits(&feats.narrow(0, 0, h - 1).detach());
+            (feats, actions, reward, cont, value, logits)
         };
+        // Rewards, continuation and values of every imagined state (spec §5.2).
         let discount = cont * c.gamma;
         let weights = Tensor::cat(
             &[
@@ -278,12 +285,11 @@ impl ActorCritic {
 
         // Critic (spec §5.6): two-hot NLL of sg(R) plus the slow-critic regulariser, weighted.
         let f = feats.narrow(0, 0, h - 1).detach();
-        let logits = self.critic.logits(&f);
         let slow_v = tch::no_grad(|| self.slow.predict(&f));
         let two_hot = &self.critic.two_hot;
         let critic_loss = (&w
-            * (two_hot.nll(&logits, &returns.detach())
-                + two_hot.nll(&logits, &slow_v) * c.critic.slow_reg))
+            * (two_hot.nll(&critic_logits, &returns.detach())
+                + two_hot.nll(&critic_logits, &slow_v) * c.critic.slow_reg))
             .mean(Kind::Float);
 
         let actor_stats = self.actor_opt.backward_step(&actor_loss);

@@ -73,10 +73,11 @@ impl ConvDecoder {
     /// Maps of every stage, for shape checks: fc (reshaped) → deconv1…deconv4.
     pub fn stages(&self, x: &Tensor) -> Vec<Tensor> {
         let mut out = Vec::new();
-        let mut h = self
+        let h = self
             .fc
             .forward(x)
             .reshape([-1, 8 * self.depth, self.side, self.side]);
+        let mut h = crate::layers::channels_last(&h);
         out.push(h.shallow_clone());
         for s in &self.stages {
             h = s.norm.forward_channels(&s.conv.forward(&h)).silu();

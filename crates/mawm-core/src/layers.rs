@@ -85,6 +85,19 @@ impl Linear {
     }
 }
 
+const SMALL_NORM: i64 = 16;
+
+/// The same (N, C, H, W) tensor in channels-last memory order (NHWC strides); no copy if it
+/// already is.
+pub fn channels_last(x: &Tensor) -> Tensor {
+    let nhwc = x.permute([0, 2, 3, 1]);
+    if nhwc.is_contiguous() {
+        x.shallow_clone()
+    } else {
+        nhwc.contiguous().permute([0, 3, 1, 2])
+    }
+}
+
 /// LayerNorm over the last dimension, learnable gain (1) and bias (0), ε = 1e-3.
 #[derive(Debug)]
 pub struct Norm {
@@ -114,9 +127,22 @@ impl Norm {
     }
 
     /// Per-pixel LayerNorm over the channels of a feature map (spec §12.3):
-    /// (N, C, H, W) → (N, C, H, W).
+    /// (N, C, H, W) → (N, C, H, W), returned in channels-last memory order.
     pub fn forward_channels(&self, x: &Tensor) -> Tensor {
-        self.forward(&x.permute([0, 2, 3, 1])).permute([0, 3, 1, 2])
+        let nhwc = channels_last(x).permute([0, 2, 3, 1]);
+        let y = if self.dim < SMALL_NORM {
+            nhwc.layer_norm::<&Tensor>([self.dim], None, None, LN_EPS, true) * &self.weight
+                + &self.bias
+        } else {
+            nhwc.layer_norm(
+                [self.dim],
+                Some(&self.weight),
+                Some(&self.bias),
+                LN_EPS,
+                true,
+            )
+        };
+        y.permute([0, 3, 1, 2])
     }
 }
 
@@ -137,7 +163,21 @@ impl DenseNormAct {
 
     /// (…, in) → (…, out).
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        self.norm.forward(&self.linear.forward(x)).silu()
+        self.activate(&self.linear.forward(x))
+    }
+
+    /// The weight's columns [start, start + len): the part of the affine map that reads one
+    /// slice of a concatenated input. Take it once and reuse it across steps (one gradient
+    /// node for all uses).
+    pub fn weight_columns(&self, start: i64, len: i64) -> Tensor {
+        self.linear.weight.narrow(1, start, len)
+    }
+
+    /// LayerNorm then SiLU of a pre-activation. With `pre` = Σ_k x_k·W_kᵀ over the parts of a
+    /// concatenated input (see [`DenseNormAct::weight_columns`]) this equals `forward` of the
+    /// concatenation up to float rounding.
+    pub fn activate(&self, pre: &Tensor) -> Tensor {
+        self.norm.forward(pre).silu()
     }
 }
 
@@ -233,8 +273,11 @@ impl Conv {
         }
     }
 
-    /// (N, C_in, H, W) → (N, C_out, H', W').
+    /// (N, C_in, H, W) → (N, C_out, H', W'). The input is taken in channels-last memory order
+    /// (converted if it is not), the order oneDNN's CPU kernels run without reorders; the
+    /// output comes in the same order.
     pub fn forward(&self, x: &Tensor) -> Tensor {
+        let x = channels_last(x);
         let s = [self.stride, self.stride];
         let pad = [self.padding, self.padding];
         if self.transposed {
@@ -295,6 +338,63 @@ mod tests {
         assert_eq!(y.size(), vec![2, 4, 3, 5]);
         let expect = (1.0 - 2.5) / (1.25f64 + 1e-3).sqrt();
         assert!((y.double_value(&[1, 0, 2, 4]) - expect).abs() < 1e-5);
+    }
+
+    /// The per-pixel norm in its original form: permute to NHWC, LayerNorm with the affine
+    /// inside, permute back.
+    fn channel_norm_reference(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
+        let c = x.size()[1];
+        x.permute([0, 2, 3, 1])
+            .layer_norm([c], Some(w), Some(b), LN_EPS, true)
+            .permute([0, 3, 1, 2])
+    }
+
+    #[test]
+    fn channel_norm_equals_the_reference_with_gradients() {
+        // Both code paths (affine outside LayerNorm for small C, inside for large C), inputs in
+        // either memory order; outputs and the gradients of x, gain and bias must agree.
+        for c in [3, 8, 16, 31, 32, 64] {
+            for cl in [false, true] {
+                let vs = nn::VarStore::new(Device::Cpu);
+                let n = Norm::new(&vs.root(), c);
+                tch::no_grad(|| {
+                    let _ = n
+                        .weight
+                        .shallow_clone()
+                        .copy_(&Tensor::randn([c], (Kind::Float, Device::Cpu)));
+                    let _ = n
+                        .bias
+                        .shallow_clone()
+                        .copy_(&Tensor::randn([c], (Kind::Float, Device::Cpu)));
+                });
+                let base = Tensor::randn([3, c, 5, 7], (Kind::Float, Device::Cpu)) * 2.0 + 0.5;
+                let base = if cl { channels_last(&base) } else { base };
+                let up = Tensor::randn([3, c, 5, 7], (Kind::Float, Device::Cpu));
+                let run = |f: &dyn Fn(&Tensor) -> Tensor| {
+                    let x = base.detach().set_requires_grad(true);
+                    let y = f(&x);
+                    let g = Tensor::run_backward(
+                        &[(&y * &up).sum(Kind::Float)],
+                        &[&x, &n.weight, &n.bias],
+                        false,
+                        false,
+                    );
+                    (y.detach().contiguous(), g)
+                };
+                let (ya, ga) = run(&|x| n.forward_channels(x));
+                let (yb, gb) = run(&|x| channel_norm_reference(x, &n.weight, &n.bias));
+                assert!(
+                    ya.allclose(&yb, 1e-5, 1e-5, false),
+                    "C = {c}, channels-last {cl}"
+                );
+                for (k, (a, b)) in ga.iter().zip(&gb).enumerate() {
+                    assert!(
+                        a.allclose(b, 1e-4, 1e-4, false),
+                        "gradient {k}, C = {c}, channels-last {cl}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

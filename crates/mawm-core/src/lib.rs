@@ -48,6 +48,7 @@ pub mod replay;
 pub mod returns;
 pub mod rng;
 pub mod rssm;
+pub mod runtime;
 pub mod scores;
 pub mod space;
 pub mod synthetic;

@@ -9,16 +9,21 @@ use crate::dist::{kl_latent, OneHotCategorical};
 
 /// Eq. 4 (the standard two-sided focal loss, spec §4.3), per pixel:
 /// FL = −α_t·(1 − p_t)^γ·ln p_t with p = σ(logit), p_t = p, α_t = α on foreground (m = 1) and
-/// p_t = 1 − p, α_t = 1 − α on background. Computed from logits with log-sigmoid.
+/// p_t = 1 − p, α_t = 1 − α on background. `target` is a {0, 1} mask.
 /// `logits`, `target` of the same shape → same shape.
+///
+/// For a {0, 1} target, −ln p_t is exactly the binary cross-entropy of the logit, so the loss
+/// is computed as α_t·(1 − e^{−bce})^γ·bce with PyTorch's fused, numerically stable
+/// `binary_cross_entropy_with_logits` (one pass forward and backward instead of the eight
+/// element-wise ops of the textbook form; the test checks both agree).
 pub fn focal_loss(logits: &Tensor, target: &Tensor, alpha: f64, gamma: f64) -> Tensor {
     let m = target.to_kind(Kind::Float);
-    let bg = -&m + 1.0;
-    let p = logits.sigmoid();
-    let p_t = &m * &p + &bg * (-&p + 1.0);
-    let log_p_t = &m * logits.log_sigmoid() + &bg * (-logits).log_sigmoid();
-    let alpha_t = &m * alpha + &bg * (1.0 - alpha);
-    -(alpha_t * (-p_t + 1.0).pow_tensor_scalar(gamma) * log_p_t)
+    let bce =
+        logits.binary_cross_entropy_with_logits::<&Tensor>(&m, None, None, tch::Reduction::None);
+    // α_t = α on foreground, 1 − α on background.
+    let alpha_t = &m * (2.0 * alpha - 1.0) + (1.0 - alpha);
+    let one_minus_p_t = -(-&bce).exp() + 1.0;
+    alpha_t * one_minus_p_t.pow_tensor_scalar(gamma) * bce
 }
 
 /// Eq. 5, AMAS: with n = Σ_ij m_ij and θ = r_dizzy·h·w, 1[n ≤ θ] (`AtMost`, default) or
@@ -175,6 +180,39 @@ mod tests {
         let want = [1.580408e-6, 1.284117, 8.955644e-6, 0.006498, 0.036823];
         for (a, b) in v.iter().zip(want) {
             close(*a as f64, b, 2e-4);
+        }
+    }
+
+    /// The textbook form of eq. 4 (log-sigmoid of ±logit), as this crate first computed it.
+    fn focal_loss_textbook(logits: &Tensor, target: &Tensor, alpha: f64, gamma: f64) -> Tensor {
+        let m = target.to_kind(Kind::Float);
+        let bg = -&m + 1.0;
+        let p = logits.sigmoid();
+        let p_t = &m * &p + &bg * (-&p + 1.0);
+        let log_p_t = &m * logits.log_sigmoid() + &bg * (-logits).log_sigmoid();
+        let alpha_t = &m * alpha + &bg * (1.0 - alpha);
+        -(alpha_t * (-p_t + 1.0).pow_tensor_scalar(gamma) * log_p_t)
+    }
+
+    #[test]
+    fn focal_loss_equals_the_textbook_form_with_gradients() {
+        let logits = (Tensor::randn([4, 3, 16, 16], (Kind::Float, Device::Cpu)) * 4.0)
+            .set_requires_grad(true);
+        let mask = Tensor::rand([4, 3, 16, 16], (Kind::Float, Device::Cpu))
+            .gt(0.8)
+            .to_kind(Kind::Uint8);
+        let up = Tensor::randn([4, 3, 16, 16], (Kind::Float, Device::Cpu));
+        let grad = |f: &dyn Fn(&Tensor) -> Tensor| {
+            let x = logits.detach().set_requires_grad(true);
+            let y = f(&x);
+            (&y * &up).sum(Kind::Float).backward();
+            (y.detach(), x.grad())
+        };
+        for gamma in [0.0, 2.0, 4.0] {
+            let (ya, ga) = grad(&|x| focal_loss(x, &mask, 0.15, gamma));
+            let (yb, gb) = grad(&|x| focal_loss_textbook(x, &mask, 0.15, gamma));
+            assert!(ya.allclose(&yb, 1e-5, 1e-6, false), "value, γ = {gamma}");
+            assert!(ga.allclose(&gb, 1e-4, 1e-6, false), "gradient, γ = {gamma}");
         }
     }
 

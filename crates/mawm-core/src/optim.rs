@@ -59,17 +59,35 @@ pub struct StepStats {
     pub grad_norm: f64,
 }
 
+/// A loss's gradient for one optimiser, flat (see [`AdamW::flat_grad`]).
+pub struct FlatGrad {
+    /// All parameters' gradients concatenated in the optimiser's order.
+    pub flat: Tensor,
+    /// Whether the loss depends on each parameter.
+    pub used: Vec<bool>,
+}
+
 struct Slot {
     name: String,
     param: Tensor,
-    m: Tensor,
-    v: Tensor,
 }
 
 /// AdamW over a fixed, named list of parameters.
+///
+/// The moments of all parameters live in two flat buffers, so an update is a handful of
+/// tensor ops whatever the number of parameters: gradients come from
+/// [`Tensor::run_backward`] for exactly this optimiser's parameters (nothing accumulates in
+/// `.grad`, nothing else receives a gradient), are concatenated once, and the global norm,
+/// clipping and the moment updates run on the flat vector.
 pub struct AdamW {
     pub cfg: OptimConfig,
     slots: Vec<Slot>,
+    sizes: Vec<i64>,
+    /// First and second moments of all parameters, concatenated in slot order.
+    m: Tensor,
+    v: Tensor,
+    /// The last step's (unclipped) gradient, flat; empty before the first step.
+    last_grad: Option<Tensor>,
     step: i64,
 }
 
@@ -85,19 +103,27 @@ impl AdamW {
         Self::from_vars(vars, cfg)
     }
 
-    /// Over an explicit list of (name, parameter); parameters must require gradients.
+    /// Over an explicit list of (name, parameter); parameters must require gradients and share
+    /// one device.
     pub fn from_vars(vars: Vec<(String, Tensor)>, cfg: OptimConfig) -> Self {
+        let sizes: Vec<i64> = vars.iter().map(|(_, t)| t.numel() as i64).collect();
+        let total: i64 = sizes.iter().sum();
+        let device = vars
+            .first()
+            .map(|(_, t)| t.device())
+            .unwrap_or(tch::Device::Cpu);
+        let zeros = || Tensor::zeros([total], (Kind::Float, device));
         let slots = vars
             .into_iter()
-            .map(|(name, param)| {
-                let m = param.zeros_like().detach();
-                let v = param.zeros_like().detach();
-                Slot { name, param, m, v }
-            })
+            .map(|(name, param)| Slot { name, param })
             .collect();
         Self {
             cfg,
             slots,
+            sizes,
+            m: zeros(),
+            v: zeros(),
+            last_grad: None,
             step: 0,
         }
     }
@@ -107,49 +133,79 @@ impl AdamW {
         self.step
     }
 
-    /// Clears every parameter's gradient.
-    pub fn zero_grad(&mut self) {
-        for s in &mut self.slots {
-            let mut g = s.param.grad();
-            if g.defined() {
-                let _ = g.zero_();
-            }
-        }
+    fn params(&self) -> Vec<&Tensor> {
+        self.slots.iter().map(|s| &s.param).collect()
     }
 
-    /// Global L2 norm of the current gradients.
-    pub fn grad_norm(&self) -> f64 {
-        let mut total = 0.0;
-        for s in &self.slots {
-            let g = s.param.grad();
-            if g.defined() {
-                total += g.square().sum(Kind::Double).double_value(&[]);
-            }
-        }
-        total.sqrt()
-    }
-
-    /// Scales all gradients by min(1, max_norm / (norm + 1e-6)) (PyTorch's `clip_grad_norm_`);
-    /// returns the norm before clipping.
-    pub fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
-        let norm = self.grad_norm();
-        let coef = max_norm / (norm + 1e-6);
-        if coef < 1.0 {
-            for s in &mut self.slots {
-                let mut g = s.param.grad();
+    /// Gradients of `loss` for this optimiser's parameters, concatenated, and which
+    /// parameters `loss` depends on at all (the others get zeros here and are left untouched
+    /// by [`AdamW::step_with`], as PyTorch skips parameters without a gradient).
+    pub fn flat_grad(&self, loss: &Tensor) -> FlatGrad {
+        let grads = Tensor::run_backward(&[loss], &self.params(), false, false);
+        let used: Vec<bool> = grads.iter().map(|g| g.defined()).collect();
+        let flat: Vec<Tensor> = grads
+            .iter()
+            .zip(&self.slots)
+            .map(|(g, s)| {
                 if g.defined() {
-                    let _ = g.g_mul_scalar_(coef);
+                    g.reshape([-1])
+                } else {
+                    s.param.zeros_like().detach().reshape([-1])
                 }
-            }
+            })
+            .collect();
+        FlatGrad {
+            flat: Tensor::cat(&flat, 0),
+            used,
         }
-        norm
     }
 
-    /// Clips (if configured) and applies one AdamW update with the current gradients.
-    pub fn step(&mut self) -> StepStats {
-        let grad_norm = match self.cfg.clip {
-            Some(c) => self.clip_grad_norm(c),
-            None => self.grad_norm(),
+    /// The flat tensor `flat` split into one tensor per parameter, shaped like it.
+    fn unflatten(&self, flat: &Tensor) -> Vec<Tensor> {
+        flat.split_with_sizes(&self.sizes, 0)
+            .into_iter()
+            .zip(&self.slots)
+            .map(|(t, s)| t.view_as(&s.param))
+            .collect()
+    }
+
+    /// The last step's gradients (before clipping) by parameter name; empty before the first
+    /// step.
+    pub fn last_grads(&self) -> Vec<(String, Tensor)> {
+        match &self.last_grad {
+            Some(g) => self
+                .slots
+                .iter()
+                .map(|s| s.name.clone())
+                .zip(self.unflatten(g))
+                .collect(),
+            None => Vec::new(),
+        }
+    }
+
+    /// Clips `grad` (flat) to the configured global norm (PyTorch's `clip_grad_norm_`: scale
+    /// by min(1, max_norm / (norm + 1e-6))) and applies one AdamW update with it. Returns the
+    /// norm before clipping.
+    pub fn step_with(&mut self, grad: FlatGrad) -> StepStats {
+        let FlatGrad { flat: grad, used } = grad;
+        let all_used = used.iter().all(|u| *u);
+        // Moments of unused parameters are restored after the flat update.
+        let kept: Vec<(usize, Tensor, Tensor)> = if all_used {
+            Vec::new()
+        } else {
+            let (m, v) = (self.unflatten(&self.m), self.unflatten(&self.v));
+            m.into_iter()
+                .zip(v)
+                .enumerate()
+                .filter(|(i, _)| !used[*i])
+                .map(|(i, (m, v))| (i, m.copy(), v.copy()))
+                .collect()
+        };
+        // Squares summed in f64: a float `norm()` over ~10⁶ entries drifts by ~1e-4 relative.
+        let grad_norm = grad.square().sum(Kind::Double).double_value(&[]).sqrt();
+        let g = match self.cfg.clip {
+            Some(c) if c / (grad_norm + 1e-6) < 1.0 => &grad * (c / (grad_norm + 1e-6)),
+            _ => grad.shallow_clone(),
         };
         self.step += 1;
         let OptimConfig {
@@ -163,39 +219,47 @@ impl AdamW {
         let bc1 = 1.0 - beta1.powi(self.step as i32);
         let bc2 = 1.0 - beta2.powi(self.step as i32);
         tch::no_grad(|| {
-            for s in &mut self.slots {
-                let g = s.param.grad();
-                if !g.defined() {
+            let _ = self.m.lerp_(&g, 1.0 - beta1);
+            let _ = self.v.g_mul_scalar_(beta2);
+            let _ = self.v.addcmul_(&(&g * (1.0 - beta2)), &g);
+            // lr·(m/bc1)/(√(v/bc2) + ε), the same quantity PyTorch's AdamW computes.
+            let denom = (&self.v / bc2).sqrt() + eps;
+            let update = (&self.m / denom) * (lr / bc1);
+            for (i, (s, u)) in self.slots.iter().zip(self.unflatten(&update)).enumerate() {
+                if !used[i] {
                     continue;
                 }
+                let mut p = s.param.shallow_clone();
                 if weight_decay != 0.0 {
-                    let _ = s.param.g_mul_scalar_(1.0 - lr * weight_decay);
+                    let _ = p.g_mul_scalar_(1.0 - lr * weight_decay);
                 }
-                let _ = s.m.g_mul_scalar_(beta1);
-                let _ = s.m.g_add_(&(&g * (1.0 - beta1)));
-                let _ = s.v.g_mul_scalar_(beta2);
-                let _ = s.v.g_add_(&(g.square() * (1.0 - beta2)));
-                let denom = (&s.v / bc2).sqrt() + eps;
-                let update = (&s.m / bc1) / denom * lr;
-                let _ = s.param.g_sub_(&update);
+                let _ = p.g_sub_(&u);
+            }
+            if !kept.is_empty() {
+                let (m, v) = (self.unflatten(&self.m), self.unflatten(&self.v));
+                for (i, km, kv) in &kept {
+                    let _ = m[*i].shallow_clone().copy_(km);
+                    let _ = v[*i].shallow_clone().copy_(kv);
+                }
             }
         });
+        self.last_grad = Some(grad);
         StepStats { grad_norm }
     }
 
-    /// Zeroes gradients, back-propagates `loss`, and steps.
+    /// Back-propagates `loss` to this optimiser's parameters and steps.
     pub fn backward_step(&mut self, loss: &Tensor) -> StepStats {
-        self.zero_grad();
-        loss.backward();
-        self.step()
+        let g = self.flat_grad(loss);
+        self.step_with(g)
     }
 
     /// The optimiser state as named tensors: `m/<param>`, `v/<param>` and `step`.
     pub fn state_tensors(&self) -> Vec<(String, Tensor)> {
         let mut out = Vec::with_capacity(2 * self.slots.len() + 1);
-        for s in &self.slots {
-            out.push((format!("m/{}", s.name), s.m.shallow_clone()));
-            out.push((format!("v/{}", s.name), s.v.shallow_clone()));
+        let (m, v) = (self.unflatten(&self.m), self.unflatten(&self.v));
+        for ((s, m), v) in self.slots.iter().zip(m).zip(v) {
+            out.push((format!("m/{}", s.name), m));
+            out.push((format!("v/{}", s.name), v));
         }
         out.push(("step".to_string(), Tensor::from_slice(&[self.step])));
         out
@@ -209,8 +273,9 @@ impl AdamW {
                 .get(key)
                 .ok_or_else(|| MawmError::Shape(format!("optimiser state lacks `{key}`")))
         };
-        for s in &mut self.slots {
-            for (which, dst) in [("m", &mut s.m), ("v", &mut s.v)] {
+        let (m, v) = (self.unflatten(&self.m), self.unflatten(&self.v));
+        for ((s, m), v) in self.slots.iter().zip(m).zip(v) {
+            for (which, mut dst) in [("m", m), ("v", v)] {
                 let key = format!("{which}/{}", s.name);
                 let src = get(&key)?;
                 if src.size() != dst.size() {
@@ -278,19 +343,125 @@ mod tests {
             &vs,
             OptimConfig {
                 clip: Some(1.0),
+                weight_decay: 0.0,
                 ..OptimConfig::default()
             },
         );
-        // Gradients (3, 0) and (4): global norm 5.
+        // Gradients (3, 0) and (4): global norm 5, clipped to (0.6, 0) and (0.8).
         let loss = (&a * Tensor::from_slice(&[3.0f32, 0.0])).sum(Kind::Float)
             + (&b * 4.0).sum(Kind::Float);
-        opt.zero_grad();
-        loss.backward();
-        let norm = opt.clip_grad_norm(1.0);
-        close(norm, 5.0, 1e-6);
-        close(opt.grad_norm(), 1.0, 1e-5);
-        close(a.grad().double_value(&[0]), 0.6, 1e-5);
-        close(b.grad().double_value(&[0]), 0.8, 1e-5);
+        let stats = opt.backward_step(&loss);
+        close(stats.grad_norm, 5.0, 1e-6);
+        // The reported gradients are the unclipped ones; the first moment m = (1 − β1)·g_clipped.
+        let grads: HashMap<String, Tensor> = opt.last_grads().into_iter().collect();
+        close(grads["a"].double_value(&[0]), 3.0, 1e-6);
+        let st: HashMap<String, Tensor> = opt.state_tensors().into_iter().collect();
+        close(st["m/a"].double_value(&[0]), 0.1 * 0.6, 1e-6);
+        close(st["m/b"].double_value(&[0]), 0.1 * 0.8, 1e-6);
+        assert!(
+            a.grad().defined() == false || a.grad().abs().sum(Kind::Float).double_value(&[]) == 0.0
+        );
+    }
+
+    /// The per-parameter AdamW loop this crate used before the flat optimiser (clipping by the
+    /// global norm computed in f64, then p ← p·(1 − lr·wd) − lr·m̂/(√v̂ + ε)); the flat one must
+    /// follow it up to float rounding.
+    fn reference_steps(
+        params: &[Tensor],
+        grads_of: &dyn Fn(&[Tensor]) -> Vec<Tensor>,
+        cfg: OptimConfig,
+        steps: usize,
+    ) -> Vec<Tensor> {
+        let p: Vec<Tensor> = params.iter().map(|t| t.detach().copy()).collect();
+        let mut m: Vec<Tensor> = p.iter().map(|t| t.zeros_like()).collect();
+        let mut v: Vec<Tensor> = p.iter().map(|t| t.zeros_like()).collect();
+        for step in 1..=steps {
+            let mut g = grads_of(&p);
+            let norm = g
+                .iter()
+                .map(|g| g.square().sum(Kind::Double).double_value(&[]))
+                .sum::<f64>()
+                .sqrt();
+            if let Some(c) = cfg.clip {
+                let coef = c / (norm + 1e-6);
+                if coef < 1.0 {
+                    g = g.iter().map(|g| g * coef).collect();
+                }
+            }
+            let bc1 = 1.0 - cfg.beta1.powi(step as i32);
+            let bc2 = 1.0 - cfg.beta2.powi(step as i32);
+            for i in 0..p.len() {
+                let mut pi = p[i].shallow_clone();
+                let _ = pi.g_mul_scalar_(1.0 - cfg.lr * cfg.weight_decay);
+                m[i] = &m[i] * cfg.beta1 + &g[i] * (1.0 - cfg.beta1);
+                v[i] = &v[i] * cfg.beta2 + g[i].square() * (1.0 - cfg.beta2);
+                let update = (&m[i] / bc1) / ((&v[i] / bc2).sqrt() + cfg.eps) * cfg.lr;
+                let _ = pi.g_sub_(&update);
+            }
+        }
+        p
+    }
+
+    #[test]
+    fn flat_optimiser_matches_the_per_parameter_reference() {
+        // Three parameters of different shapes, a quadratic loss with random curvature, five
+        // steps, clipping active on the first steps.
+        let shapes: [&[i64]; 3] = [&[4, 3], &[7], &[2, 2, 2]];
+        let init: Vec<Tensor> = shapes
+            .iter()
+            .map(|s| Tensor::randn(*s, (Kind::Float, Device::Cpu)))
+            .collect();
+        let curv: Vec<Tensor> = shapes
+            .iter()
+            .map(|s| Tensor::rand(*s, (Kind::Float, Device::Cpu)) * 20.0)
+            .collect();
+        let cfg = OptimConfig {
+            lr: 0.01,
+            weight_decay: 0.1,
+            clip: Some(5.0),
+            ..OptimConfig::default()
+        };
+        let loss_of = |p: &[Tensor]| -> Tensor {
+            p.iter()
+                .zip(&curv)
+                .map(|(p, c)| (c * p.square()).sum(Kind::Float))
+                .fold(Tensor::zeros([], (Kind::Float, Device::Cpu)), |a, b| a + b)
+        };
+        let grads_of = |p: &[Tensor]| -> Vec<Tensor> {
+            p.iter().zip(&curv).map(|(p, c)| c * p * 2.0).collect()
+        };
+        let want = reference_steps(&init, &grads_of, cfg, 5);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let vars: Vec<Tensor> = init
+            .iter()
+            .enumerate()
+            .map(|(i, t)| vs.root().var_copy(&format!("p{i}"), t))
+            .collect();
+        let mut opt = AdamW::new(&vs, cfg);
+        let mut first_norm = 0.0;
+        for k in 0..5 {
+            let s = opt.backward_step(&loss_of(&vars));
+            if k == 0 {
+                first_norm = s.grad_norm;
+            }
+        }
+        assert!(first_norm > 5.0, "clipping must be exercised: {first_norm}");
+        for (got, want) in vars.iter().zip(&want) {
+            assert!(got.allclose(want, 1e-5, 1e-6, false), "{got:?} vs {want:?}");
+        }
+    }
+
+    #[test]
+    fn parameters_without_a_gradient_are_left_alone() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let a = vs.root().var_copy("a", &Tensor::from_slice(&[1.0f32]));
+        let b = vs.root().var_copy("b", &Tensor::from_slice(&[2.0f32]));
+        let mut opt = AdamW::new(&vs, OptimConfig::default());
+        opt.backward_step(&(&a * 3.0).sum(Kind::Float));
+        assert_eq!(b.double_value(&[0]), 2.0, "no weight decay either");
+        assert!(a.double_value(&[0]) < 1.0);
+        let st: HashMap<String, Tensor> = opt.state_tensors().into_iter().collect();
+        assert_eq!(st["m/b"].double_value(&[0]), 0.0);
     }
 
     #[test]

@@ -21,6 +21,15 @@ pub struct RssmState {
 }
 
 impl RssmState {
+    /// Another handle on the same tensors (no copy; gradients still flow).
+    pub fn shallow_clone(&self) -> Self {
+        Self {
+            deter: self.deter.shallow_clone(),
+            stoch: self.stoch.shallow_clone(),
+            logits: self.logits.shallow_clone(),
+        }
+    }
+
     /// s = [z ; h], (B, N_stoch + N_deter) — stochastic part first.
     pub fn feat(&self) -> Tensor {
         Tensor::cat(&[&self.stoch, &self.deter], -1)
@@ -220,8 +229,20 @@ impl Rssm {
             stoch: &prev.stoch * &keep + &init.stoch * &first,
             logits: prev.logits.shallow_clone(),
         };
-        let action = action * &keep;
-        let prior = self.img_step(&prev, &action, Some(&mut *rng));
+        self.filter_step(&prev, &(action * &keep), embed, rng)
+    }
+
+    /// [`Rssm::obs_step`] where no row starts an episode: the reset is the identity there
+    /// (h·1 + h₀·0 = h exactly), so this computes the same values without building the
+    /// initial state. Returns (prior, posterior).
+    pub fn filter_step(
+        &self,
+        prev: &RssmState,
+        action: &Tensor,
+        embed: &Tensor,
+        rng: &mut Rng,
+    ) -> (RssmState, RssmState) {
+        let prior = self.img_step(prev, action, Some(&mut *rng));
         let logits = self.post_logits(&prior.deter, embed);
         let stoch = self.dist(&logits).sample(rng).flatten(-2, -1);
         let post = RssmState {
@@ -234,6 +255,11 @@ impl Rssm {
 
     /// The posterior pass over a sequence, starting from the initial state (every chunk has
     /// is_first at index 0; it resets wherever is_first is set).
+    ///
+    /// Computes the same steps as [`Rssm::obs_step`] with the work that does not depend on the
+    /// recurrence hoisted out of the loop: the initial state once per sequence, and the
+    /// action and embedding parts of the input layers (`img_in`, `posterior/hidden`) as one
+    /// matrix product over all B·T steps instead of a concatenation and a product per step.
     /// # Shapes
     /// embed (B, T, E), actions (B, T, A) — a_{t−1} stored at t —, is_first (B, T) → [`Observed`].
     pub fn observe(
@@ -246,22 +272,46 @@ impl Rssm {
         let (b, t) = (embed.size()[0], embed.size()[1]);
         debug_assert_eq!(actions.size()[..2], [b, t], "actions must be (B, T, A)");
         debug_assert_eq!(is_first.size(), [b, t], "is_first must be (B, T)");
-        let mut state = self.initial(b);
+        let (s, d) = (self.cfg.stoch_dim(), self.cfg.deter);
+        let first_all = is_first.to_kind(Kind::Float).unsqueeze(-1);
+        let keep_all = -&first_all + 1.0;
+        let init = self.initial(b);
+        // x·Wᵀ of a concatenation [x₁ ; x₂] is x₁·W₁ᵀ + x₂·W₂ᵀ over the weight's column blocks.
+        let w_img_stoch = self.img_in.weight_columns(0, s);
+        let w_img_action = self.img_in.weight_columns(s, self.action_dim);
+        let w_post_deter = self.post_hidden.weight_columns(0, d);
+        let w_post_embed = self.post_hidden.weight_columns(d, embed.size()[2]);
+        // Actions are zeroed at resets, as in `obs_step`.
+        let action_part = (actions * &keep_all).linear::<&Tensor>(&w_img_action, None);
+        let embed_part = embed.linear::<&Tensor>(&w_post_embed, None);
+        let mut state = init.shallow_clone();
         let (mut deter, mut pl, mut ps, mut ql, mut qs) = (vec![], vec![], vec![], vec![], vec![]);
         for i in 0..t {
-            let (prior, post) = self.obs_step(
-                &state,
-                &actions.select(1, i),
-                &embed.select(1, i),
-                &is_first.select(1, i),
-                rng,
+            let first = first_all.select(1, i);
+            let keep = keep_all.select(1, i);
+            let prev_deter = &state.deter * &keep + &init.deter * &first;
+            let prev_stoch = &state.stoch * &keep + &init.stoch * &first;
+            let u = self.img_in.activate(
+                &(prev_stoch.linear::<&Tensor>(&w_img_stoch, None) + action_part.select(1, i)),
             );
-            deter.push(post.deter.shallow_clone());
-            pl.push(prior.logits);
-            ps.push(prior.stoch);
-            ql.push(post.logits.shallow_clone());
-            qs.push(post.stoch.shallow_clone());
-            state = post;
+            let h = self.gru_step(&u, &prev_deter);
+            let prior_logits = self.prior_logits(&h);
+            let prior_stoch = self.dist(&prior_logits).sample(rng).flatten(-2, -1);
+            let x = self
+                .post_hidden
+                .activate(&(h.linear::<&Tensor>(&w_post_deter, None) + embed_part.select(1, i)));
+            let post_logits = self.reshape_logits(&self.post_logits.forward(&x));
+            let post_stoch = self.dist(&post_logits).sample(rng).flatten(-2, -1);
+            deter.push(h.shallow_clone());
+            pl.push(prior_logits);
+            ps.push(prior_stoch);
+            ql.push(post_logits.shallow_clone());
+            qs.push(post_stoch.shallow_clone());
+            state = RssmState {
+                deter: h,
+                stoch: post_stoch,
+                logits: post_logits,
+            };
         }
         Observed {
             deter: Tensor::stack(&deter, 1),
@@ -311,6 +361,104 @@ mod tests {
             + (&p[2] - 1.0).sigmoid() * (p[0].sigmoid() * &p[1]).tanh();
         let got = r.gru_step(&u, &h1);
         assert!(got.allclose(&want, 1e-6, 1e-6, false));
+    }
+
+    /// `observe` hoists work out of the loop; it must compute what calling `obs_step` step by
+    /// step computes (the original formulation), values and gradients, up to float rounding.
+    #[test]
+    fn observe_equals_the_step_by_step_filter() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = RssmConfig {
+            deter: 16,
+            hidden: 12,
+            z_num: 4,
+            z_class: 5,
+            unimix: 0.01,
+        };
+        let r = Rssm::new(&vs.root(), &cfg, 3, 10);
+        // Give the learned initial state a non-zero value so that resets matter.
+        tch::no_grad(|| {
+            let _ = r
+                .initial
+                .shallow_clone()
+                .copy_(&Tensor::randn([16], (Kind::Float, Device::Cpu)));
+        });
+        let (b, t) = (3, 6);
+        let embed = Tensor::randn([b, t, 10], (Kind::Float, Device::Cpu));
+        let actions = Tensor::randn([b, t, 3], (Kind::Float, Device::Cpu));
+        let first = Tensor::zeros([b, t], (Kind::Float, Device::Cpu));
+        let _ = first.narrow(1, 0, 1).fill_(1.0);
+        let _ = first.get(1).narrow(0, 3, 1).fill_(1.0);
+        let weights: Vec<Tensor> = (0..5)
+            .map(|_| Tensor::randn([b, t, 20], (Kind::Float, Device::Cpu)))
+            .collect();
+        let reference = |e: &Tensor, a: &Tensor| -> Observed {
+            let mut rng = Rng::new(3);
+            let mut state = r.initial(b);
+            let mut parts: Vec<Vec<Tensor>> = (0..5).map(|_| Vec::new()).collect();
+            for i in 0..t {
+                let (prior, post) = r.obs_step(
+                    &state,
+                    &a.select(1, i),
+                    &e.select(1, i),
+                    &first.select(1, i),
+                    &mut rng,
+                );
+                parts[0].push(post.deter.shallow_clone());
+                parts[1].push(prior.logits);
+                parts[2].push(prior.stoch);
+                parts[3].push(post.logits.shallow_clone());
+                parts[4].push(post.stoch.shallow_clone());
+                state = post;
+            }
+            let st = |k: usize| Tensor::stack(&parts[k], 1);
+            Observed {
+                deter: st(0),
+                prior_logits: st(1),
+                prior_stoch: st(2),
+                post_logits: st(3),
+                post_stoch: st(4),
+            }
+        };
+        let run = |f: &dyn Fn(&Tensor, &Tensor) -> Observed| {
+            let e = embed.shallow_clone().set_requires_grad(true);
+            let a = actions.shallow_clone().set_requires_grad(true);
+            let o = f(&e, &a);
+            let outs = [
+                o.deter.pad([0, 4], "constant", 0.0),
+                o.prior_logits.flatten(2, 3),
+                o.prior_stoch,
+                o.post_logits.flatten(2, 3),
+                o.post_stoch,
+            ];
+            let loss = outs
+                .iter()
+                .zip(&weights)
+                .map(|(x, w)| (x * w).sum(Kind::Float))
+                .fold(Tensor::zeros([], (Kind::Float, Device::Cpu)), |a, b| a + b);
+            let mut inputs = vec![e.shallow_clone(), a.shallow_clone()];
+            let mut names = vec!["embed".to_string(), "actions".to_string()];
+            let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+            vars.sort_by(|x, y| x.0.cmp(&y.0));
+            for (n, v) in vars {
+                names.push(n);
+                inputs.push(v);
+            }
+            let grads = Tensor::run_backward(&[&loss], &inputs, false, false);
+            (
+                outs.iter().map(|x| x.detach()).collect::<Vec<_>>(),
+                names,
+                grads,
+            )
+        };
+        let (want, names, gw) = run(&reference);
+        let (got, _, gg) = run(&|e, a| r.observe(e, a, &first, &mut Rng::new(3)));
+        for (k, (x, y)) in got.iter().zip(&want).enumerate() {
+            assert!(x.allclose(y, 1e-5, 1e-5, false), "output {k} differs");
+        }
+        for ((n, x), y) in names.iter().zip(&gg).zip(&gw) {
+            assert!(x.allclose(y, 1e-4, 1e-5, false), "gradient of {n} differs");
+        }
     }
 
     #[test]

@@ -226,8 +226,7 @@ pub fn evaluate_agent(
         let mut total = 0.0;
         loop {
             crate::env::check_frame(&frame)?;
-            let f = Tensor::from_slice(&[first as u8 as f32]);
-            let (a, c) = agent.act(&frame_tensor(&frame), &f, carry.as_ref(), false, rng);
+            let (a, c) = agent.act(&frame_tensor(&frame), &[first], carry.as_ref(), false, rng);
             carry = Some(c);
             let action = Action::from_vec(
                 &Vec::<f32>::try_from(a.squeeze_dim(0).to_device(Device::Cpu))?,
@@ -308,6 +307,7 @@ impl Trainer {
         device: Device,
     ) -> Result<Self> {
         cfg.validate()?;
+        crate::runtime::tune_allocator();
         let space = env.action_space();
         let agent = Agent::new(&cfg, &space, device, cfg.train.seed)?;
         let root = Rng::new(cfg.train.seed);
@@ -409,10 +409,9 @@ impl Trainer {
         let action = if self.counters.env_steps < self.cfg.train.prefill {
             self.random_action()
         } else {
-            let first = Tensor::from_slice(&[self.first as u8 as f32]);
             let (a, carry) = self.agent.act(
                 &frame_tensor(&self.frame),
-                &first,
+                &[self.first],
                 self.carry.as_ref(),
                 true,
                 &mut self.policy_rng,

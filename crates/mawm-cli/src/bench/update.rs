@@ -170,17 +170,14 @@ pub fn run(plan: &Plan) -> Result<Report> {
     let batch = random_batch(b, t, a, cfg.wm.image_size, &mut rng);
     let frame = (rng.uniform(&[1, 3, cfg.wm.image_size, cfg.wm.image_size], Device::Cpu) * 255.0)
         .to_kind(Kind::Uint8);
-    let not_first = Tensor::zeros([1], (Kind::Float, Device::Cpu));
 
     // Warm-up: allocator, kernel selection, oneDNN primitive caches.
     for _ in 0..2 {
         agent.update(&batch, &mut rng)?;
     }
-    let (_, mut carry) = agent.act(&frame, &not_first.ones_like(), None, true, &mut rng);
+    let (_, mut carry) = agent.act(&frame, &[true], None, true, &mut rng);
     for _ in 0..5 {
-        carry = agent
-            .act(&frame, &not_first, Some(&carry), true, &mut rng)
-            .1;
+        carry = agent.act(&frame, &[false], Some(&carry), true, &mut rng).1;
     }
 
     let (mut wm_t, mut ac_t, mut up_t, mut act_t) = (vec![], vec![], vec![], vec![]);
@@ -201,7 +198,7 @@ pub fn run(plan: &Plan) -> Result<Report> {
         let steps = plan.act_steps.max(1);
         let secs = time(device, || {
             for _ in 0..steps {
-                let (action, c) = agent.act(&frame, &not_first, Some(&carry), true, &mut rng);
+                let (action, c) = agent.act(&frame, &[false], Some(&carry), true, &mut rng);
                 // The trainer reads every action back to the host; so does the benchmark.
                 let _ = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu))?;
                 carry = c;

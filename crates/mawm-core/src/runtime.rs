@@ -1,0 +1,86 @@
+//! Process-wide settings that decide how fast an update runs on a CPU, chosen by measurement
+//! (`mawm bench update`; the numbers are in the issue notes):
+//!
+//! - [`tune_allocator`]: glibc returns every freed block above 32 MiB (its default mmap
+//!   threshold grows only up to that) and trims the heap top, so each update's large activation
+//!   tensors are fresh mappings whose pages fault in again on first touch — 10–15 % of a `tiny`
+//!   update was kernel page-fault time. Raising the mmap and trim thresholds keeps that memory
+//!   in the process for reuse.
+//! - [`cpu_threads`]: libtorch's intra-op threads for a preset's sizes.
+//!
+//! [`crate::Trainer::new`] applies the allocator setting; the `mawm` binary applies both
+//! ([`tune_process`]); an embedder that builds an [`crate::Agent`] directly can call either.
+
+use std::sync::OnceLock;
+
+use tch::Device;
+
+/// Blocks up to this size come from the heap, not from their own mapping.
+pub const MMAP_THRESHOLD: usize = 256 << 20;
+/// Free memory at the top of the heap is returned to the OS only above this.
+pub const TRIM_THRESHOLD: usize = 1 << 30;
+
+/// Raises glibc's mmap and trim thresholds once per process (no-op elsewhere). Returns
+/// whether the allocator accepted the settings.
+pub fn tune_allocator() -> bool {
+    static OK: OnceLock<bool> = OnceLock::new();
+    *OK.get_or_init(|| {
+        #[cfg(all(target_os = "linux", target_env = "gnu"))]
+        {
+            // SAFETY: mallopt only adjusts allocator parameters; glibc serialises it with
+            // allocations internally.
+            let (a, b) = unsafe {
+                (
+                    libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD as libc::c_int),
+                    libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD as libc::c_int),
+                )
+            };
+            a == 1 && b == 1
+        }
+        #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+        {
+            false
+        }
+    })
+}
+
+/// libtorch intra-op threads for a CPU run: `MAWM_THREADS` if set, else one per core (the
+/// update's convolutions and large element-wise ops split well: one thread was 1.4–1.7×
+/// slower at `tiny` and `small`). `None` for a GPU, where libtorch's choice stands.
+pub fn cpu_threads(device: Device) -> Option<i32> {
+    if device != Device::Cpu {
+        return None;
+    }
+    if let Some(n) = std::env::var("MAWM_THREADS")
+        .ok()
+        .and_then(|v| v.trim().parse::<i32>().ok())
+        .filter(|n| *n > 0)
+    {
+        return Some(n);
+    }
+    std::thread::available_parallelism()
+        .ok()
+        .map(|n| n.get() as i32)
+}
+
+/// [`tune_allocator`], then the thread count of [`cpu_threads`]. For programs that own the
+/// process (the CLI, benchmarks); a library caller that manages threads itself calls
+/// [`tune_allocator`] only.
+pub fn tune_process(device: Device) {
+    tune_allocator();
+    if let Some(n) = cpu_threads(device) {
+        if tch::get_num_threads() != n {
+            tch::set_num_threads(n);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    fn glibc_accepts_the_thresholds() {
+        assert!(super::tune_allocator());
+        assert!(super::tune_allocator(), "idempotent");
+    }
+}
