@@ -6,7 +6,7 @@ use tch::{nn, Tensor};
 
 use crate::dist::{BoundedNormal, BoundedNormalConfig, OneHotCategorical};
 use crate::layers::Mlp;
-use crate::rng::Rng;
+use crate::rng::{Noise, Rng};
 use crate::space::ActionSpace;
 
 /// Actor network settings ([T] `configs.yaml: actor`).
@@ -53,6 +53,26 @@ impl Policy {
         }
     }
 
+    /// Uniforms one [`Policy::sample`] consumes.
+    pub fn noise_len(&self) -> i64 {
+        match self {
+            Policy::Discrete(d) => d.noise_len(),
+            Policy::Continuous(d) => d.noise_len(),
+        }
+    }
+
+    /// [`Policy::sample`] from the next [`Policy::noise_len`] uniforms of a tape (the same
+    /// numbers as sampling from the tape's `Rng` directly, on the CPU).
+    pub fn sample_from(&self, noise: &mut Noise) -> Tensor {
+        match self {
+            Policy::Discrete(d) => {
+                let size = d.probs().size();
+                d.sample_with(&noise.uniform(&size[..size.len() - 1]))
+            }
+            Policy::Continuous(d) => d.sample_with(&noise.normal(&d.mean().size())),
+        }
+    }
+
     /// The mode (argmax one-hot / tanh mean), (…, A).
     pub fn mode(&self) -> Tensor {
         match self {
@@ -95,6 +115,15 @@ impl Actor {
             mlp: Mlp::new(p, feat_dim, cfg.units, cfg.layers, out, cfg.out_scale),
             space: space.clone(),
             cfg: *cfg,
+        }
+    }
+
+    /// Uniforms one sample for `rows` feature rows consumes (see [`Policy::noise_len`]).
+    pub fn noise_len(&self, rows: i64) -> i64 {
+        if self.space.is_discrete() {
+            rows
+        } else {
+            2 * rows * self.space.dim()
         }
     }
 

@@ -12,7 +12,7 @@ use crate::error::{MawmError, Result};
 use crate::layers::count_params;
 use crate::losses::LossReport;
 use crate::optim::AdamW;
-use crate::rng::{with_init_seed, Rng};
+use crate::rng::{with_init_seed, Noise, Rng};
 use crate::rssm::RssmState;
 use crate::space::ActionSpace;
 use crate::world_model::{Batch, WmParamCounts, WmStep, WorldModel};
@@ -132,26 +132,57 @@ impl Agent {
     }
 
     /// One world-model update on `batch`, then one actor-critic update from its posterior
-    /// states (spec §2.6).
+    /// states (spec §2.6). Every reported value stays on the device until the end, where all
+    /// of them are read back at once: on a GPU this is the update's only synchronisation.
+    /// A non-finite loss or gradient skips that step on the device and is reported as
+    /// [`MawmError::NonFinite`] here.
     pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateReport> {
-        let step = self.train_world_model(batch, rng)?;
-        let ac = self.train_behavior(&step.starts, rng);
+        let batch = batch.to_device(self.device());
+        let wm = self
+            .wm
+            .train_step_on_device(&batch, &mut self.wm_opt, rng)?;
+        // The actor-critic step counts only if the world model's did.
+        let wm_ok = wm.finite.gt(0.5);
+        let ac = self
+            .ac
+            .train_on_device(&self.wm, &self.wm_vars, &wm.starts, &wm_ok, rng);
+        let mut all: Vec<&Tensor> = Vec::new();
+        let _ = wm.report.map(|t| all.push(t));
+        all.extend([&wm.grad_norm, &wm.finite]);
+        let _ = ac.report.map(|t| all.push(t));
+        all.extend([&ac.finite, &ac.norm.lo, &ac.norm.hi]);
+        let values = crate::readback::read_scalars(&all)?;
+        let mut it = values.into_iter();
+        let mut next = || it.next().unwrap_or(f64::NAN);
+        let wm_report = wm.report.map(|_| next());
+        let (wm_grad_norm, wm_finite) = (next(), next());
+        let ac_report = ac.report.map(|_| next());
+        let (ac_finite, lo, hi) = (next(), next(), next());
+        if wm_finite == 0.0 {
+            // The actor-critic step was skipped with it (guarded by the same flag).
+            self.wm_opt.uncount_step();
+            self.ac.actor_opt.uncount_step();
+            self.ac.critic_opt.uncount_step();
+            return Err(crate::world_model::non_finite("world-model", &wm_report));
+        }
+        self.ac.finish(&ac_report, ac_finite, lo, hi)?;
         Ok(UpdateReport {
-            wm: step.report,
-            wm_grad_norm: step.grad_norm,
-            ac,
+            wm: wm_report,
+            wm_grad_norm,
+            ac: ac_report,
         })
     }
 
-    /// The world-model half of [`Agent::update`] (Algorithm 1, "update θ").
+    /// The world-model half of [`Agent::update`] (Algorithm 1, "update θ"), read back on its
+    /// own.
     pub fn train_world_model(&mut self, batch: &Batch, rng: &mut Rng) -> Result<WmStep> {
         let batch = batch.to_device(self.device());
         self.wm.train_step(&batch, &mut self.wm_opt, rng)
     }
 
     /// The actor-critic half of [`Agent::update`] (Algorithm 1, "update ψ, ξ"): imagination
-    /// from `starts` with the world model frozen.
-    pub fn train_behavior(&mut self, starts: &RssmState, rng: &mut Rng) -> AcReport {
+    /// from `starts` with the world model frozen, read back on its own.
+    pub fn train_behavior(&mut self, starts: &RssmState, rng: &mut Rng) -> Result<AcReport> {
         self.ac.train(&self.wm, &self.wm_vars, starts, rng)
     }
 
@@ -189,24 +220,42 @@ impl Agent {
             debug_assert_eq!(is_first.len() as i64, e, "one is_first flag per frame");
             let embed = self.wm.encoder.forward(&WorldModel::preprocess(&frames));
             let rssm = &self.wm.rssm;
+            // Prior and posterior samples, then the action: one noise tape per step.
+            let z = self.wm.config().rssm.z_num;
+            let actor_noise = if explore {
+                self.ac.actor.noise_len(e)
+            } else {
+                0
+            };
+            let mut noise = Noise::draw(rng, 2 * e * z + actor_noise, dev);
             let post = match carry {
                 Some(c) if !is_first.iter().any(|f| *f) => {
-                    rssm.filter_step(&c.state, &c.action, &embed, rng).1
+                    rssm.filter_step_from(&c.state, &c.action, &embed, &mut noise)
+                        .1
                 }
                 Some(c) => {
+                    // Reset the rows that start an episode (only here are the flags uploaded).
                     let flags: Vec<f32> = is_first.iter().map(|f| *f as u8 as f32).collect();
-                    let first = Tensor::from_slice(&flags).to_device(dev);
-                    rssm.obs_step(&c.state, &c.action, &embed, &first, rng).1
+                    let first = Tensor::from_slice(&flags).to_device(dev).unsqueeze(-1);
+                    let keep = -&first + 1.0;
+                    let init = rssm.initial(e);
+                    let prev = RssmState {
+                        deter: &c.state.deter * &keep + &init.deter * &first,
+                        stoch: &c.state.stoch * &keep + &init.stoch * &first,
+                        logits: c.state.logits.shallow_clone(),
+                    };
+                    rssm.filter_step_from(&prev, &(&c.action * &keep), &embed, &mut noise)
+                        .1
                 }
                 None => {
                     let init = rssm.initial(e);
                     let action = Tensor::zeros([e, self.space.dim()], (Kind::Float, dev));
-                    rssm.filter_step(&init, &action, &embed, rng).1
+                    rssm.filter_step_from(&init, &action, &embed, &mut noise).1
                 }
             };
             let policy = self.ac.actor.policy(&post.feat());
             let action = if explore {
-                policy.sample(rng)
+                policy.sample_from(&mut noise)
             } else {
                 policy.mode()
             }
@@ -315,6 +364,65 @@ mod tests {
         )
         .unwrap();
         assert_eq!(a.param_counts().total, 45_425_531);
+    }
+
+    fn random_batch(cfg: &Config, a: i64) -> Batch {
+        let (b, t) = (cfg.train.batch_size, cfg.train.batch_length);
+        let is_first = Tensor::zeros([b, t], (Kind::Float, Device::Cpu));
+        let _ = is_first.narrow(1, 0, 1).fill_(1.0);
+        Batch {
+            frames: Tensor::randint(256, [b, t, 3, 64, 64], (Kind::Uint8, Device::Cpu)),
+            masks: Tensor::rand([b, t, 64, 64], (Kind::Float, Device::Cpu))
+                .gt(0.98)
+                .to_kind(Kind::Uint8),
+            actions: Tensor::randint(a, [b, t], (Kind::Int64, Device::Cpu))
+                .one_hot(a)
+                .to_kind(Kind::Float),
+            rewards: Tensor::randn([b, t], (Kind::Float, Device::Cpu)),
+            is_first,
+            is_terminal: Tensor::zeros([b, t], (Kind::Float, Device::Cpu)),
+        }
+    }
+
+    #[test]
+    fn an_update_reads_back_once() {
+        let cfg = Config::preset(Preset::Tiny);
+        let mut a = Agent::new(&cfg, &ActionSpace::Discrete { n: 3 }, Device::Cpu, 0).unwrap();
+        let batch = random_batch(&cfg, 3);
+        let before = crate::readback::reads();
+        let r = a.update(&batch, &mut Rng::new(0)).unwrap();
+        assert_eq!(
+            crate::readback::reads() - before,
+            1,
+            "one synchronisation per update"
+        );
+        assert!(r.wm.total.is_finite() && r.ac.actor_loss.is_finite() && r.wm_grad_norm > 0.0);
+    }
+
+    #[test]
+    fn a_non_finite_update_is_an_error_and_changes_no_parameter() {
+        let cfg = Config::preset(Preset::Tiny);
+        let mut a = Agent::new(&cfg, &ActionSpace::Discrete { n: 3 }, Device::Cpu, 0).unwrap();
+        let mut rng = Rng::new(0);
+        a.update(&random_batch(&cfg, 3), &mut rng).unwrap();
+        let snapshot: Vec<(String, Tensor)> = a
+            .state_tensors()
+            .into_iter()
+            .map(|(k, t)| (k, t.copy()))
+            .collect();
+        let mut bad = random_batch(&cfg, 3);
+        bad.rewards = bad.rewards.full_like(f64::NAN);
+        let err = a.update(&bad, &mut rng).unwrap_err();
+        assert!(matches!(err, MawmError::NonFinite(_)), "{err}");
+        assert!(err.to_string().contains("world-model"), "{err}");
+        let now: HashMap<String, Tensor> = a.state_tensors().into_iter().collect();
+        for (k, t) in &snapshot {
+            assert!(now[k].equal(t), "{k} changed");
+        }
+        assert_eq!(a.wm_opt.steps(), 1);
+        // Training goes on normally afterwards.
+        a.update(&random_batch(&cfg, 3), &mut rng).unwrap();
+        assert_eq!(a.wm_opt.steps(), 2);
     }
 
     /// `act` skips the reset when no flag is set; it must match the original formulation,

@@ -8,10 +8,10 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
 use crate::actor::{Actor, ActorConfig};
-use crate::critic::{ema_update, value_net, CriticConfig, ValueNet};
+use crate::critic::{ema_update_if, value_net, CriticConfig, ValueNet};
 use crate::optim::{AdamW, OptimConfig};
 use crate::returns::{lambda_returns, ReturnNormConfig, ReturnNormalizer};
-use crate::rng::Rng;
+use crate::rng::{Noise, Rng};
 use crate::rssm::RssmState;
 use crate::space::ActionSpace;
 use crate::twohot::TwoHotConfig;
@@ -68,22 +68,50 @@ impl Default for BehaviorConfig {
     }
 }
 
-/// Metrics of one actor-critic update.
+/// Metrics of one actor-critic update. `T` is `f64`, or a scalar tensor still on the device
+/// inside [`crate::Agent::update`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct AcReport {
-    pub actor_loss: f64,
-    pub critic_loss: f64,
+pub struct AcReport<T = f64> {
+    pub actor_loss: T,
+    pub critic_loss: T,
     /// Mean policy entropy over imagined states.
-    pub entropy: f64,
+    pub entropy: T,
     /// Mean λ-return and mean imagined reward.
-    pub imag_return: f64,
-    pub imag_reward: f64,
+    pub imag_return: T,
+    pub imag_reward: T,
     /// Mean critic value.
-    pub value: f64,
+    pub value: T,
     /// Return scale S = max(1, P95 − P5) after this update.
-    pub return_scale: f64,
-    pub actor_grad_norm: f64,
-    pub critic_grad_norm: f64,
+    pub return_scale: T,
+    pub actor_grad_norm: T,
+    pub critic_grad_norm: T,
+}
+
+impl<T> AcReport<T> {
+    /// Applies `f` to every value, in declaration order.
+    pub fn map<'a, U>(&'a self, mut f: impl FnMut(&'a T) -> U) -> AcReport<U> {
+        AcReport {
+            actor_loss: f(&self.actor_loss),
+            critic_loss: f(&self.critic_loss),
+            entropy: f(&self.entropy),
+            imag_return: f(&self.imag_return),
+            imag_reward: f(&self.imag_reward),
+            value: f(&self.value),
+            return_scale: f(&self.return_scale),
+            actor_grad_norm: f(&self.actor_grad_norm),
+            critic_grad_norm: f(&self.critic_grad_norm),
+        }
+    }
+}
+
+/// One actor-critic update whose values are still on the device.
+#[derive(Debug)]
+pub struct AcStep {
+    pub report: AcReport<Tensor>,
+    /// Both losses and gradients finite (1.0), as an f64 scalar.
+    pub finite: Tensor,
+    /// The return normaliser's new percentiles, to [`ReturnNormalizer::commit`] once read back.
+    pub norm: crate::returns::NormStep,
 }
 
 fn vars_under(vs: &nn::VarStore, prefix: &str) -> Vec<(String, Tensor)> {
@@ -193,11 +221,17 @@ impl ActorCritic {
     fn imagine(&self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> (Tensor, Tensor) {
         let mut state = starts.detach();
         let (mut feats, mut actions) = (Vec::new(), Vec::new());
-        for k in 0..self.cfg.horizon {
+        // Every step draws an action, every step but the last a prior sample: one noise tape
+        // for the whole rollout (on the CPU the same numbers as drawing them in turn).
+        let (n, h) = (state.deter.size()[0], self.cfg.horizon);
+        let per_prior = n * wm.config().rssm.z_num;
+        let total = h * self.actor.noise_len(n) + (h - 1) * per_prior;
+        let mut noise = Noise::draw(rng, total, state.deter.device());
+        for k in 0..h {
             let f = state.feat();
-            let a = self.actor.policy(&f.detach()).sample(rng);
-            if k + 1 < self.cfg.horizon {
-                state = wm.imagine_step(&state, &a, rng);
+            let a = self.actor.policy(&f.detach()).sample_from(&mut noise);
+            if k + 1 < h {
+                state = wm.rssm.prior_step(&state, &a, Some(&mut noise));
             }
             feats.push(f);
             actions.push(a);
@@ -215,17 +249,67 @@ impl ActorCritic {
         wm_vars: &[(String, Tensor)],
         starts: &RssmState,
         rng: &mut Rng,
-    ) -> AcReport {
+    ) -> crate::error::Result<AcReport> {
+        let always = Tensor::ones([], (Kind::Bool, starts.deter.device()));
+        let step = self.train_on_device(wm, wm_vars, starts, &always, rng);
+        let mut all: Vec<&Tensor> = Vec::new();
+        let _ = step.report.map(|t| all.push(t));
+        all.extend([&step.finite, &step.norm.lo, &step.norm.hi]);
+        let v = crate::readback::read_scalars(&all)?;
+        let mut it = v.into_iter();
+        let mut next = || it.next().unwrap_or(f64::NAN);
+        let report = step.report.map(|_| next());
+        let (finite, lo, hi) = (next(), next(), next());
+        self.finish(&report, finite, lo, hi)?;
+        Ok(report)
+    }
+
+    /// Completes an update once its values are on the host: stores the return percentiles, or
+    /// undoes the step counts of a non-finite update (whose parameter steps were skipped).
+    pub fn finish(
+        &mut self,
+        report: &AcReport,
+        finite: f64,
+        lo: f64,
+        hi: f64,
+    ) -> crate::error::Result<()> {
+        if finite == 0.0 {
+            self.actor_opt.uncount_step();
+            self.critic_opt.uncount_step();
+            return Err(crate::world_model::non_finite("actor-critic", report));
+        }
+        self.return_norm.commit(lo, hi);
+        Ok(())
+    }
+
+    /// [`ActorCritic::train`] without reading anything back (see [`AcStep`]). Nothing changes
+    /// (slow critic, actor, critic) unless the bool scalar `guard` holds and the update is
+    /// finite; [`crate::Agent::update`] passes "the world model's step was finite".
+    pub fn train_on_device(
+        &mut self,
+        wm: &WorldModel,
+        wm_vars: &[(String, Tensor)],
+        starts: &RssmState,
+        guard: &Tensor,
+        rng: &mut Rng,
+    ) -> AcStep {
         debug_assert!(wm_vars.iter().all(|(_, t)| t.requires_grad()));
-        ema_update(
+        ema_update_if(
             &self.slow_vars,
             &self.critic_vars,
             self.cfg.critic.slow_fraction,
+            guard,
         );
-        self.train_frozen(wm, starts, rng)
+        self.train_frozen(wm, starts, guard, rng)
     }
 
-    fn train_frozen(&mut self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> AcReport {
+    fn train_frozen(
+        &mut self,
+        wm: &WorldModel,
+        starts: &RssmState,
+        guard: &Tensor,
+        rng: &mut Rng,
+    ) -> AcStep {
         let c = self.cfg;
         let h = c.horizon;
         // REINFORCE needs no gradient through imagination, rewards, continuation or values:
@@ -265,7 +349,8 @@ impl ActorCritic {
         )
         .detach();
         let returns = lambda_returns(&reward, &value, &discount, c.lambda);
-        let (_, scale) = self.return_norm.update(&returns);
+        let norm = self.return_norm.update_on_device(&returns);
+        let scale = &norm.scale;
 
         // Actor (spec §5.5), over states 0…H−2.
         let w = weights.narrow(0, 0, h - 1);
@@ -292,18 +377,27 @@ impl ActorCritic {
                 + two_hot.nll(&critic_logits, &slow_v) * c.critic.slow_reg))
             .mean(Kind::Float);
 
-        let actor_stats = self.actor_opt.backward_step(&actor_loss);
-        let critic_stats = self.critic_opt.backward_step(&critic_loss);
-        AcReport {
-            actor_loss: actor_loss.double_value(&[]),
-            critic_loss: critic_loss.double_value(&[]),
-            entropy: entropy.mean(Kind::Float).double_value(&[]),
-            imag_return: returns.mean(Kind::Float).double_value(&[]),
-            imag_reward: reward.mean(Kind::Float).double_value(&[]),
-            value: value.mean(Kind::Float).double_value(&[]),
-            return_scale: scale,
-            actor_grad_norm: actor_stats.grad_norm,
-            critic_grad_norm: critic_stats.grad_norm,
+        let actor_stats = self.actor_opt.backward_step_if(&actor_loss, guard);
+        let critic_stats = self.critic_opt.backward_step_if(&critic_loss, guard);
+        let finite = actor_stats
+            .finite
+            .logical_and(&critic_stats.finite)
+            .to_kind(Kind::Double);
+        let mean = |t: &Tensor| t.detach().mean(Kind::Float);
+        AcStep {
+            report: AcReport {
+                actor_loss: actor_loss.detach(),
+                critic_loss: critic_loss.detach(),
+                entropy: mean(&entropy),
+                imag_return: mean(&returns),
+                imag_reward: mean(&reward),
+                value: mean(&value),
+                return_scale: norm.scale.shallow_clone(),
+                actor_grad_norm: actor_stats.grad_norm,
+                critic_grad_norm: critic_stats.grad_norm,
+            },
+            finite,
+            norm,
         }
     }
 }
@@ -351,7 +445,7 @@ mod tests {
             let before: Vec<Tensor> = wm_vars.iter().map(|(_, t)| t.copy()).collect();
             let actor_before = vs.variables()["actor.out.weight"].copy();
             let mut rng = Rng::new(0);
-            let r = ac.train(&wm, &wm_vars, &starts(&wm, 8), &mut rng);
+            let r = ac.train(&wm, &wm_vars, &starts(&wm, 8), &mut rng).unwrap();
             assert!(
                 r.actor_loss.is_finite() && r.critic_loss.is_finite(),
                 "{r:?}"

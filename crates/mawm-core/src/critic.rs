@@ -62,6 +62,22 @@ pub fn ema_update(slow: &[(String, Tensor)], fast: &[(String, Tensor)], fraction
     });
 }
 
+/// [`ema_update`] only where the bool scalar `apply` holds (decided on the device, no
+/// synchronisation); the same arithmetic when it does.
+pub fn ema_update_if(
+    slow: &[(String, Tensor)],
+    fast: &[(String, Tensor)],
+    fraction: f64,
+    apply: &Tensor,
+) {
+    tch::no_grad(|| {
+        for ((_, s), (_, f)) in slow.iter().zip(fast) {
+            let new = s * (1.0 - fraction) + f * fraction;
+            let _ = s.shallow_clone().copy_(&new.where_self(apply, s));
+        }
+    });
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

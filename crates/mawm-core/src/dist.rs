@@ -46,10 +46,21 @@ impl OneHotCategorical {
     /// Inverse-CDF draw: the class is the number of cumulative probabilities below u ~ U(0, 1).
     pub fn sample(&self, rng: &mut Rng) -> Tensor {
         let size = self.probs.size();
+        self.sample_with(&rng.noise(&size[..size.len() - 1], self.probs.device()))
+    }
+
+    /// Number of uniforms one [`OneHotCategorical::sample`] consumes (one per categorical).
+    pub fn noise_len(&self) -> i64 {
+        let size = self.probs.size();
+        size[..size.len() - 1].iter().product()
+    }
+
+    /// [`OneHotCategorical::sample`] with given uniforms `u` (the shape without the class
+    /// dimension), e.g. from a [`crate::rng::Noise`] tape.
+    pub fn sample_with(&self, u: &Tensor) -> Tensor {
+        let size = self.probs.size();
         let k = *size.last().unwrap_or(&1);
-        let u = rng
-            .uniform(&size[..size.len() - 1], self.probs.device())
-            .unsqueeze(-1);
+        let u = u.unsqueeze(-1);
         let cdf = self.probs.detach().cumsum(-1, Kind::Float);
         let idx = cdf
             .lt_tensor(&u)
@@ -145,7 +156,18 @@ impl BoundedNormal {
 
     /// Reparameterised sample, soft-clipped into [−1, 1], (…, A).
     pub fn sample(&self, rng: &mut Rng) -> Tensor {
-        let eps = rng.normal(&self.mean.size(), self.mean.device());
+        let (size, dev) = (self.mean.size(), self.mean.device());
+        let (u1, u2) = (rng.noise(&size, dev), rng.noise(&size, dev));
+        self.sample_with(&crate::rng::box_muller(&u1, &u2))
+    }
+
+    /// Number of uniforms one [`BoundedNormal::sample`] consumes (two per dimension).
+    pub fn noise_len(&self) -> i64 {
+        2 * self.mean.numel() as i64
+    }
+
+    /// [`BoundedNormal::sample`] with given standard normals `eps`, (…, A).
+    pub fn sample_with(&self, eps: &Tensor) -> Tensor {
         soft_clip(&(&self.mean + &self.std * eps))
     }
 

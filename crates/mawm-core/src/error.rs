@@ -17,6 +17,9 @@ pub enum MawmError {
     /// A tensor had an unexpected shape or dtype where user data enters.
     #[error("shape mismatch: {0}")]
     Shape(String),
+    /// A loss or gradient became NaN or infinite; the step that produced it was not applied.
+    #[error("non-finite training: {0}")]
+    NonFinite(String),
     /// An error raised inside libtorch.
     #[error(transparent)]
     Torch(#[from] tch::TchError),

@@ -95,14 +95,16 @@ impl Harmonizers {
     }
 
     /// σ_x = e^{s_x} for logging (1 where a term has no harmonizer; the shared KL σ for both
-    /// dyn and rep in the HarmonyDream set).
-    pub fn sigmas(&self) -> Terms<f64> {
-        let value =
-            |s: &Option<Tensor>| s.as_ref().map(|s| s.exp().double_value(&[])).unwrap_or(1.0);
+    /// dyn and rep in the HarmonyDream set), as scalar tensors on `device`.
+    pub fn sigmas(&self, device: tch::Device) -> Terms<Tensor> {
+        let value = |s: &Option<Tensor>| match s {
+            Some(s) => s.detach().exp(),
+            None => Tensor::ones([], (tch::Kind::Float, device)),
+        };
         let mut out = self.s.map(value);
         if let Some(kl) = &self.kl {
-            out.dyn_ = kl.exp().double_value(&[]);
-            out.rep = out.dyn_;
+            out.dyn_ = kl.detach().exp();
+            out.rep = out.dyn_.shallow_clone();
         }
         out
     }
@@ -179,7 +181,7 @@ mod tests {
         assert!((six.total(&terms, &beta).double_value(&[]) - (plain + 4.1 * ln2)).abs() < 1e-5);
         assert_eq!(vs.variables().len(), 6);
         assert_eq!(
-            six.sigmas(),
+            six.sigmas(Device::Cpu).map(|t| t.double_value(&[])),
             Terms {
                 o: 1.0,
                 m: 1.0,

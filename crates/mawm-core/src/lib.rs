@@ -43,6 +43,7 @@ pub mod layers;
 pub mod losses;
 pub mod motion;
 pub mod optim;
+pub mod readback;
 pub mod recorder;
 pub mod replay;
 pub mod returns;

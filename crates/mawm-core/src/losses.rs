@@ -121,7 +121,7 @@ pub struct Terms<T> {
 
 impl<T> Terms<T> {
     /// Applies `f` to every term, keeping the names.
-    pub fn map<U>(&self, mut f: impl FnMut(&T) -> U) -> Terms<U> {
+    pub fn map<'a, U>(&'a self, mut f: impl FnMut(&'a T) -> U) -> Terms<U> {
         Terms {
             o: f(&self.o),
             m: f(&self.m),
@@ -134,22 +134,39 @@ impl<T> Terms<T> {
 }
 
 /// A training step's losses, for logging: every batch-averaged term, each harmonizer's σ
-/// (1 for terms without one), and diagnostics.
+/// (1 for terms without one), and diagnostics. `T` is `f64` in reports; inside an update it
+/// is a scalar tensor still on the device (see [`crate::agent::Agent::update`], which reads
+/// every value of an update back at once).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct LossReport {
+pub struct LossReport<T = f64> {
     /// L_WM of eq. 2.
-    pub total: f64,
+    pub total: T,
     /// The batch-averaged terms L̄_x.
-    pub terms: Terms<f64>,
+    pub terms: Terms<T>,
     /// σ_x = e^{s_x} of each harmonizer.
-    pub sigma: Terms<f64>,
+    pub sigma: Terms<T>,
     /// Mean unclipped KL[q ‖ p] over the batch.
-    pub kl: f64,
+    pub kl: T,
     /// Mean entropy of the prior and of the posterior (summed over latents).
-    pub prior_entropy: f64,
-    pub post_entropy: f64,
+    pub prior_entropy: T,
+    pub post_entropy: T,
     /// Fraction of (b, t) where AMAS was 1.
-    pub amas_on: f64,
+    pub amas_on: T,
+}
+
+impl<T> LossReport<T> {
+    /// Applies `f` to every value, in a fixed order (the fields in declaration order).
+    pub fn map<'a, U>(&'a self, mut f: impl FnMut(&'a T) -> U) -> LossReport<U> {
+        LossReport {
+            total: f(&self.total),
+            terms: self.terms.map(&mut f),
+            sigma: self.sigma.map(&mut f),
+            kl: f(&self.kl),
+            prior_entropy: f(&self.prior_entropy),
+            post_entropy: f(&self.post_entropy),
+            amas_on: f(&self.amas_on),
+        }
+    }
 }
 
 #[cfg(test)]

@@ -52,11 +52,15 @@ impl OptimConfig {
     }
 }
 
-/// What one optimiser step saw.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// What one optimiser step saw, as scalar tensors on the parameters' device (read them with
+/// [`crate::readback::read_scalars`], or `double_value` where a synchronisation is fine).
+#[derive(Debug)]
 pub struct StepStats {
-    /// Global L2 norm of all gradients before clipping.
-    pub grad_norm: f64,
+    /// Global L2 norm of all gradients before clipping (f64).
+    pub grad_norm: Tensor,
+    /// Whether the step was applied: the loss and the gradient norm were finite (bool). A
+    /// non-finite step leaves parameters and moments exactly as they were.
+    pub finite: Tensor,
 }
 
 /// A loss's gradient for one optimiser, flat (see [`AdamW::flat_grad`]).
@@ -184,28 +188,24 @@ impl AdamW {
     }
 
     /// Clips `grad` (flat) to the configured global norm (PyTorch's `clip_grad_norm_`: scale
-    /// by min(1, max_norm / (norm + 1e-6))) and applies one AdamW update with it. Returns the
-    /// norm before clipping.
-    pub fn step_with(&mut self, grad: FlatGrad) -> StepStats {
+    /// by min(1, max_norm / (norm + 1e-6))) and applies one AdamW update with it — only if
+    /// `finite` (a bool scalar, e.g. "the loss is finite") holds and the gradient norm is
+    /// finite; otherwise parameters and moments are left exactly as they were. Nothing here
+    /// waits for the device: the clipping factor and the guard stay tensors.
+    pub fn step_with(&mut self, grad: FlatGrad, finite: &Tensor) -> StepStats {
         let FlatGrad { flat: grad, used } = grad;
-        let all_used = used.iter().all(|u| *u);
-        // Moments of unused parameters are restored after the flat update.
-        let kept: Vec<(usize, Tensor, Tensor)> = if all_used {
-            Vec::new()
-        } else {
-            let (m, v) = (self.unflatten(&self.m), self.unflatten(&self.v));
-            m.into_iter()
-                .zip(v)
-                .enumerate()
-                .filter(|(i, _)| !used[*i])
-                .map(|(i, (m, v))| (i, m.copy(), v.copy()))
-                .collect()
-        };
         // Squares summed in f64: a float `norm()` over ~10⁶ entries drifts by ~1e-4 relative.
-        let grad_norm = grad.square().sum(Kind::Double).double_value(&[]).sqrt();
+        let norm = grad.square().sum(Kind::Double).sqrt();
+        let ok = finite.logical_and(&norm.isfinite());
         let g = match self.cfg.clip {
-            Some(c) if c / (grad_norm + 1e-6) < 1.0 => &grad * (c / (grad_norm + 1e-6)),
-            _ => grad.shallow_clone(),
+            // coef = min(1, c / (norm + 1e-6)); g·1 is g exactly when no clipping is due.
+            Some(c) => {
+                &grad
+                    * ((&norm + 1e-6).reciprocal() * c)
+                        .clamp_max(1.0)
+                        .to_kind(Kind::Float)
+            }
+            None => grad.shallow_clone(),
         };
         self.step += 1;
         let OptimConfig {
@@ -219,38 +219,78 @@ impl AdamW {
         let bc1 = 1.0 - beta1.powi(self.step as i32);
         let bc2 = 1.0 - beta2.powi(self.step as i32);
         tch::no_grad(|| {
-            let _ = self.m.lerp_(&g, 1.0 - beta1);
-            let _ = self.v.g_mul_scalar_(beta2);
-            let _ = self.v.addcmul_(&(&g * (1.0 - beta2)), &g);
+            let m = self.m.lerp(&g, 1.0 - beta1);
+            let v = (&self.v * beta2).addcmul(&(&g * (1.0 - beta2)), &g);
+            // Moments of parameters the loss does not touch stay as they were (PyTorch skips
+            // parameters without a gradient); so do all moments of a non-finite step.
+            let keep = self.keep_mask(&used, &ok);
+            let _ = self.m.copy_(&m.where_self(&keep, &self.m));
+            let _ = self.v.copy_(&v.where_self(&keep, &self.v));
             // lr·(m/bc1)/(√(v/bc2) + ε), the same quantity PyTorch's AdamW computes.
             let denom = (&self.v / bc2).sqrt() + eps;
             let update = (&self.m / denom) * (lr / bc1);
+            // A non-finite step: decay factor 1 and a zero update (where, not ·0: NaN·0 = NaN).
+            let one = Tensor::ones([], (Kind::Float, self.m.device()));
+            let decay = one.full_like(1.0 - lr * weight_decay).where_self(&ok, &one);
+            let update = update.where_self(&keep, &update.zeros_like());
             for (i, (s, u)) in self.slots.iter().zip(self.unflatten(&update)).enumerate() {
                 if !used[i] {
                     continue;
                 }
                 let mut p = s.param.shallow_clone();
                 if weight_decay != 0.0 {
-                    let _ = p.g_mul_scalar_(1.0 - lr * weight_decay);
+                    let _ = p.g_mul_(&decay);
                 }
                 let _ = p.g_sub_(&u);
             }
-            if !kept.is_empty() {
-                let (m, v) = (self.unflatten(&self.m), self.unflatten(&self.v));
-                for (i, km, kv) in &kept {
-                    let _ = m[*i].shallow_clone().copy_(km);
-                    let _ = v[*i].shallow_clone().copy_(kv);
-                }
-            }
         });
         self.last_grad = Some(grad);
-        StepStats { grad_norm }
+        StepStats {
+            grad_norm: norm,
+            finite: ok,
+        }
     }
 
-    /// Back-propagates `loss` to this optimiser's parameters and steps.
+    /// Flat bool mask: true where a parameter received a gradient and the step is finite.
+    fn keep_mask(&self, used: &[bool], ok: &Tensor) -> Tensor {
+        let device = self.m.device();
+        if used.iter().all(|u| *u) {
+            return ok.shallow_clone();
+        }
+        let parts: Vec<Tensor> = used
+            .iter()
+            .zip(&self.sizes)
+            .map(|(u, n)| {
+                if *u {
+                    Tensor::ones([*n], (Kind::Bool, device))
+                } else {
+                    Tensor::zeros([*n], (Kind::Bool, device))
+                }
+            })
+            .collect();
+        Tensor::cat(&parts, 0).logical_and(ok)
+    }
+
+    /// Undoes the step counter of a step that [`AdamW::step_with`] did not apply (the caller
+    /// learnt afterwards that it was not finite).
+    pub fn uncount_step(&mut self) {
+        self.step = (self.step - 1).max(0);
+    }
+
+    /// Back-propagates `loss` to this optimiser's parameters and steps, if `loss` and the
+    /// gradient are finite.
     pub fn backward_step(&mut self, loss: &Tensor) -> StepStats {
         let g = self.flat_grad(loss);
-        self.step_with(g)
+        let finite = loss.isfinite().all();
+        self.step_with(g, &finite)
+    }
+
+    /// [`AdamW::backward_step`] that also requires the bool scalar `guard` (e.g. "the world
+    /// model's step of this update was finite").
+    pub fn backward_step_if(&mut self, loss: &Tensor, guard: &Tensor) -> StepStats {
+        let g = self.flat_grad(loss);
+        let finite = loss.isfinite().all().logical_and(guard);
+        self.step_with(g, &finite)
     }
 
     /// The optimiser state as named tensors: `m/<param>`, `v/<param>` and `step`.
@@ -351,7 +391,7 @@ mod tests {
         let loss = (&a * Tensor::from_slice(&[3.0f32, 0.0])).sum(Kind::Float)
             + (&b * 4.0).sum(Kind::Float);
         let stats = opt.backward_step(&loss);
-        close(stats.grad_norm, 5.0, 1e-6);
+        close(stats.grad_norm.double_value(&[]), 5.0, 1e-6);
         // The reported gradients are the unclipped ones; the first moment m = (1 − β1)·g_clipped.
         let grads: HashMap<String, Tensor> = opt.last_grads().into_iter().collect();
         close(grads["a"].double_value(&[0]), 3.0, 1e-6);
@@ -442,12 +482,38 @@ mod tests {
         for k in 0..5 {
             let s = opt.backward_step(&loss_of(&vars));
             if k == 0 {
-                first_norm = s.grad_norm;
+                first_norm = s.grad_norm.double_value(&[]);
             }
         }
         assert!(first_norm > 5.0, "clipping must be exercised: {first_norm}");
         for (got, want) in vars.iter().zip(&want) {
             assert!(got.allclose(want, 1e-5, 1e-6, false), "{got:?} vs {want:?}");
+        }
+    }
+
+    #[test]
+    fn a_non_finite_step_changes_nothing() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let w = vs
+            .root()
+            .var_copy("w", &Tensor::from_slice(&[1.0f32, -2.0]));
+        let mut opt = AdamW::new(&vs, OptimConfig::default());
+        opt.backward_step(&w.square().sum(Kind::Float));
+        let before: HashMap<String, Tensor> = opt
+            .state_tensors()
+            .into_iter()
+            .map(|(k, t)| (k, t.copy()))
+            .collect();
+        let w_before = w.copy();
+        // log of a negative number: NaN loss and NaN gradient.
+        let stats = opt.backward_step(&(w.log().sum(Kind::Float)));
+        assert!(!bool::try_from(&stats.finite).unwrap());
+        assert!(w.equal(&w_before));
+        // The step is counted until the caller, having read `finite`, takes it back.
+        assert_eq!(opt.steps(), 2);
+        opt.uncount_step();
+        for (k, t) in opt.state_tensors() {
+            assert!(t.equal(&before[&k]), "{k} changed");
         }
     }
 

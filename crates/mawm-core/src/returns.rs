@@ -55,6 +55,15 @@ impl Default for ReturnNormConfig {
     }
 }
 
+/// One normaliser step still on the device: the new EMA percentiles (f64 scalars) and the
+/// scale S = max(limit, hi − lo) they give (a float scalar, used in this update's actor loss).
+#[derive(Debug)]
+pub struct NormStep {
+    pub lo: Tensor,
+    pub hi: Tensor,
+    pub scale: Tensor,
+}
+
 /// EMA of the 5th and 95th return percentiles, starting at (0, 0) without bias correction;
 /// the advantage scale is S = max(1, hi − lo).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -75,17 +84,33 @@ impl ReturnNormalizer {
 
     /// Folds a batch of returns (any shape) into the EMA and returns (offset, scale) = (lo, S).
     pub fn update(&mut self, returns: &Tensor) -> (f64, f64) {
-        let flat = returns.detach().to_kind(Kind::Float).flatten(0, -1);
-        let p_lo = flat
-            .quantile_scalar(self.cfg.low, None::<i64>, false, "linear")
-            .double_value(&[]);
-        let p_hi = flat
-            .quantile_scalar(self.cfg.high, None::<i64>, false, "linear")
-            .double_value(&[]);
-        let r = self.cfg.rate;
-        self.lo = r * p_lo + (1.0 - r) * self.lo;
-        self.hi = r * p_hi + (1.0 - r) * self.hi;
+        let step = self.update_on_device(returns);
+        let v = crate::readback::read_scalars(&[&step.lo, &step.hi])
+            .unwrap_or_else(|_| vec![f64::NAN, f64::NAN]);
+        self.commit(v[0], v[1]);
         (self.lo, self.scale())
+    }
+
+    /// The EMA step computed where `returns` live, without changing `self` or waiting for the
+    /// device; [`ReturnNormalizer::commit`] stores the new percentiles once they are read back.
+    /// Same arithmetic as [`ReturnNormalizer::update`] (the EMA in f64).
+    pub fn update_on_device(&self, returns: &Tensor) -> NormStep {
+        let flat = returns.detach().to_kind(Kind::Float).flatten(0, -1);
+        let pct = |q: f64| {
+            flat.quantile_scalar(q, None::<i64>, false, "linear")
+                .to_kind(Kind::Double)
+        };
+        let r = self.cfg.rate;
+        let lo = pct(self.cfg.low) * r + (1.0 - r) * self.lo;
+        let hi = pct(self.cfg.high) * r + (1.0 - r) * self.hi;
+        let scale = (&hi - &lo).clamp_min(self.cfg.limit).to_kind(Kind::Float);
+        NormStep { lo, hi, scale }
+    }
+
+    /// Stores percentiles computed by [`ReturnNormalizer::update_on_device`].
+    pub fn commit(&mut self, lo: f64, hi: f64) {
+        self.lo = lo;
+        self.hi = hi;
     }
 
     /// S = max(limit, hi − lo).

@@ -109,7 +109,91 @@ impl Rng {
     pub fn normal(&mut self, size: &[i64], device: Device) -> Tensor {
         let u1 = self.uniform(size, device);
         let u2 = self.uniform(size, device);
-        (u1.log() * -2.0).sqrt() * (u2 * (2.0 * std::f64::consts::PI)).cos()
+        box_muller(&u1, &u2)
+    }
+
+    /// Uniform sampling noise strictly inside (0, 1), shape `size`, made where it is used: on
+    /// the CPU exactly [`Rng::uniform`]; on any other device [`hash_uniform`] of one key drawn
+    /// from this stream, computed on that device — no host↔device copy, and the stream
+    /// advances by one word pair per call, so a saved [`RngState`] still resumes exactly.
+    pub fn noise(&mut self, size: &[i64], device: Device) -> Tensor {
+        if device == Device::Cpu && !HASHED_NOISE.with(|h| h.get()) {
+            self.uniform(size, device)
+        } else {
+            let key = self.next_u64();
+            hash_uniform(key, size, device)
+        }
+    }
+}
+
+/// Box–Muller: standard normals from two uniform tensors of one shape.
+pub fn box_muller(u1: &Tensor, u2: &Tensor) -> Tensor {
+    (u1.log() * -2.0).sqrt() * (u2 * (2.0 * std::f64::consts::PI)).cos()
+}
+
+/// One 32-bit mixing round on int64 tensors holding values below 2³² (the "lowbias32" hash
+/// shape: xor-shift, multiply, xor-shift, multiply, xor-shift). The multipliers are below
+/// 2³¹, so every product stays below 2⁶³: plain int64 arithmetic, identical on every device.
+fn mix32(x: &Tensor) -> Tensor {
+    const MASK: i64 = 0xffff_ffff;
+    let x = x.bitwise_xor_tensor(&x.bitwise_right_shift_tensor_scalar(16));
+    let x = (x * 0x21f0_aaad_i64).bitwise_and(MASK);
+    let x = x.bitwise_xor_tensor(&x.bitwise_right_shift_tensor_scalar(15));
+    let x = (x * 0x735a_2d97_i64).bitwise_and(MASK);
+    x.bitwise_xor_tensor(&x.bitwise_right_shift_tensor_scalar(15))
+}
+
+/// Counter-based uniforms: element i is a hash of (key, i), 24 bits centred in their cell as
+/// in [`Rng::uniform`], so never exactly 0 or 1. Computed entirely on `device`.
+pub fn hash_uniform(key: u64, size: &[i64], device: Device) -> Tensor {
+    let n: i64 = size.iter().product();
+    let (k0, k1) = ((key & 0xffff_ffff) as i64, (key >> 32) as i64);
+    let i = Tensor::arange(n, (tch::Kind::Int64, device));
+    let h = mix32(&mix32(&i.bitwise_xor(k0)).bitwise_xor(k1));
+    let bits = h
+        .bitwise_right_shift_tensor_scalar(8)
+        .to_kind(tch::Kind::Float);
+    ((bits + 0.5) / 16_777_216.0).view(size)
+}
+
+/// Sampling noise drawn in one go and handed out piece by piece in order. On the CPU the
+/// pieces are exactly what drawing each of them from the [`Rng`] in turn would give (one
+/// stream, consumed in the same order); on a GPU the whole tape is one hashed draw, so a
+/// recurrent loop costs one noise call instead of one per step.
+pub struct Noise {
+    flat: Tensor,
+    pos: i64,
+}
+
+impl Noise {
+    /// `total` uniforms from `rng` on `device` ([`Rng::noise`]).
+    pub fn draw(rng: &mut Rng, total: i64, device: Device) -> Self {
+        Self {
+            flat: rng.noise(&[total], device),
+            pos: 0,
+        }
+    }
+
+    /// The next uniforms, shape `size`.
+    pub fn uniform(&mut self, size: &[i64]) -> Tensor {
+        let n: i64 = size.iter().product();
+        debug_assert!(
+            self.pos + n <= self.flat.size()[0],
+            "noise tape too short: {} + {n} > {}",
+            self.pos,
+            self.flat.size()[0]
+        );
+        let out = self.flat.narrow(0, self.pos, n).view(size);
+        self.pos += n;
+        out
+    }
+
+    /// The next standard normals, shape `size` (Box–Muller on the next two pieces, as
+    /// [`Rng::normal`]).
+    pub fn normal(&mut self, size: &[i64]) -> Tensor {
+        let u1 = self.uniform(size);
+        let u2 = self.uniform(size);
+        box_muller(&u1, &u2)
     }
 }
 
@@ -129,6 +213,17 @@ pub fn mix(seed: u64, name: &str) -> u64 {
 
 thread_local! {
     static INIT_SEED: Cell<u64> = const { Cell::new(0) };
+    static HASHED_NOISE: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with [`Rng::noise`] on this thread drawing device-style hashed noise on the CPU
+/// too: the code path a GPU run takes, so tests exercise it here, and a CPU run can
+/// reproduce a GPU run's random numbers.
+pub fn with_hashed_noise<R>(f: impl FnOnce() -> R) -> R {
+    let old = HASHED_NOISE.with(|h| h.replace(true));
+    let out = f();
+    HASHED_NOISE.with(|h| h.set(old));
+    out
 }
 
 /// Runs `f` (typically model construction) with parameter-initialisation seed `seed` on this
@@ -179,6 +274,51 @@ mod tests {
         let n = r.normal(&[100_000], Device::Cpu);
         assert!(n.mean(Kind::Float).double_value(&[]).abs() < 0.01);
         assert!((n.std(true).double_value(&[]) - 1.0).abs() < 0.01);
+    }
+
+    #[test]
+    fn hashed_uniforms_are_uniform_independent_and_deterministic() {
+        let n = 200_000;
+        let u = hash_uniform(0x1234_5678_9abc_def0, &[n], Device::Cpu);
+        assert!(u.min().double_value(&[]) > 0.0 && u.max().double_value(&[]) < 1.0);
+        let mean = u.mean(Kind::Float).double_value(&[]);
+        let var = u.var(true).double_value(&[]);
+        assert!((mean - 0.5).abs() < 0.005, "{mean}");
+        assert!((var - 1.0 / 12.0).abs() < 0.002, "{var}");
+        // 20 equal bins: χ² with 19 degrees of freedom stays far below 60 for a uniform source.
+        let counts = (&u * 20.0)
+            .to_kind(Kind::Int64)
+            .bincount::<&Tensor>(None, 20);
+        let e = n as f64 / 20.0;
+        let chi2: f64 = Vec::<i64>::try_from(&counts)
+            .unwrap()
+            .iter()
+            .map(|c| (*c as f64 - e).powi(2) / e)
+            .sum();
+        assert!(chi2 < 60.0, "χ² = {chi2}");
+        // Neighbouring indices are uncorrelated.
+        let a = u.narrow(0, 0, n - 1) - 0.5;
+        let b = u.narrow(0, 1, n - 1) - 0.5;
+        let corr = (&a * &b).mean(Kind::Float).double_value(&[]) / var;
+        assert!(corr.abs() < 0.01, "lag-1 correlation {corr}");
+        // Same key → same numbers; another key → other numbers.
+        assert!(u.equal(&hash_uniform(0x1234_5678_9abc_def0, &[n], Device::Cpu)));
+        let other = hash_uniform(0x1234_5678_9abc_def1, &[n], Device::Cpu);
+        let same = u.eq_tensor(&other).to_kind(Kind::Float).mean(Kind::Float);
+        assert!(same.double_value(&[]) < 0.001);
+    }
+
+    #[test]
+    fn a_noise_tape_hands_out_the_stream_in_order() {
+        let mut a = Rng::new(9);
+        let mut tape = Noise::draw(&mut a, 2 * 3 + 4 + 2 * 5, Device::Cpu);
+        let mut b = Rng::new(9);
+        assert!(tape
+            .uniform(&[2, 3])
+            .equal(&b.uniform(&[2, 3], Device::Cpu)));
+        assert!(tape.uniform(&[4]).equal(&b.uniform(&[4], Device::Cpu)));
+        assert!(tape.normal(&[5]).equal(&b.normal(&[5], Device::Cpu)));
+        assert_eq!(a.state(), b.state());
     }
 
     #[test]

@@ -7,7 +7,7 @@ use tch::{nn, Kind, Tensor};
 use crate::config::RssmConfig;
 use crate::dist::OneHotCategorical;
 use crate::layers::{DenseNormAct, Linear, Norm, WeightInit};
-use crate::rng::Rng;
+use crate::rng::{Noise, Rng};
 
 /// The recurrent state of one step for a batch.
 #[derive(Debug)]
@@ -184,14 +184,31 @@ impl Rssm {
     /// or the mode when `rng` is `None`).
     /// `prev` (B, …), `action` (B, A) → the prior state of step t.
     pub fn img_step(&self, prev: &RssmState, action: &Tensor, rng: Option<&mut Rng>) -> RssmState {
+        match rng {
+            Some(rng) => {
+                let n = prev.deter.size()[0] * self.cfg.z_num;
+                let mut noise = Noise::draw(rng, n, prev.deter.device());
+                self.prior_step(prev, action, Some(&mut noise))
+            }
+            None => self.prior_step(prev, action, None),
+        }
+    }
+
+    /// [`Rssm::img_step`] with its sample drawn from a noise tape (B·Z_num uniforms).
+    pub fn prior_step(
+        &self,
+        prev: &RssmState,
+        action: &Tensor,
+        noise: Option<&mut Noise>,
+    ) -> RssmState {
         let u = self
             .img_in
             .forward(&Tensor::cat(&[&prev.stoch, action], -1));
         let deter = self.gru_step(&u, &prev.deter);
         let logits = self.prior_logits(&deter);
         let d = self.dist(&logits);
-        let stoch = match rng {
-            Some(rng) => d.sample(rng),
+        let stoch = match noise {
+            Some(noise) => d.sample_with(&noise.uniform(&[deter.size()[0], self.cfg.z_num])),
             None => d.mode(),
         }
         .flatten(-2, -1);
@@ -242,9 +259,27 @@ impl Rssm {
         embed: &Tensor,
         rng: &mut Rng,
     ) -> (RssmState, RssmState) {
-        let prior = self.img_step(prev, action, Some(&mut *rng));
+        let n = prev.deter.size()[0] * self.cfg.z_num;
+        let mut noise = Noise::draw(rng, 2 * n, prev.deter.device());
+        self.filter_step_from(prev, action, embed, &mut noise)
+    }
+
+    /// [`Rssm::filter_step`] with its two samples (prior, then posterior; 2·B·Z_num uniforms)
+    /// from a noise tape.
+    pub fn filter_step_from(
+        &self,
+        prev: &RssmState,
+        action: &Tensor,
+        embed: &Tensor,
+        noise: &mut Noise,
+    ) -> (RssmState, RssmState) {
+        let prior = self.prior_step(prev, action, Some(&mut *noise));
         let logits = self.post_logits(&prior.deter, embed);
-        let stoch = self.dist(&logits).sample(rng).flatten(-2, -1);
+        let b = prior.deter.size()[0];
+        let stoch = self
+            .dist(&logits)
+            .sample_with(&noise.uniform(&[b, self.cfg.z_num]))
+            .flatten(-2, -1);
         let post = RssmState {
             deter: prior.deter.shallow_clone(),
             stoch,
@@ -284,6 +319,10 @@ impl Rssm {
         // Actions are zeroed at resets, as in `obs_step`.
         let action_part = (actions * &keep_all).linear::<&Tensor>(&w_img_action, None);
         let embed_part = embed.linear::<&Tensor>(&w_post_embed, None);
+        // Every step draws a prior and a posterior sample: one tape for the whole sequence
+        // (on the CPU the same numbers as drawing per step).
+        let zn = self.cfg.z_num;
+        let mut noise = Noise::draw(rng, t * 2 * b * zn, embed.device());
         let mut state = init.shallow_clone();
         let (mut deter, mut pl, mut ps, mut ql, mut qs) = (vec![], vec![], vec![], vec![], vec![]);
         for i in 0..t {
@@ -296,12 +335,18 @@ impl Rssm {
             );
             let h = self.gru_step(&u, &prev_deter);
             let prior_logits = self.prior_logits(&h);
-            let prior_stoch = self.dist(&prior_logits).sample(rng).flatten(-2, -1);
+            let prior_stoch = self
+                .dist(&prior_logits)
+                .sample_with(&noise.uniform(&[b, zn]))
+                .flatten(-2, -1);
             let x = self
                 .post_hidden
                 .activate(&(h.linear::<&Tensor>(&w_post_deter, None) + embed_part.select(1, i)));
             let post_logits = self.reshape_logits(&self.post_logits.forward(&x));
-            let post_stoch = self.dist(&post_logits).sample(rng).flatten(-2, -1);
+            let post_stoch = self
+                .dist(&post_logits)
+                .sample_with(&noise.uniform(&[b, zn]))
+                .flatten(-2, -1);
             deter.push(h.shallow_clone());
             pl.push(prior_logits);
             ps.push(prior_stoch);

@@ -93,12 +93,15 @@ pub struct Predictions {
     pub cont_logit: Tensor,
 }
 
-/// What one world-model update returns.
+/// What one world-model update returns. `T` is `f64`, or a scalar tensor still on the device
+/// inside [`crate::Agent::update`].
 #[derive(Debug)]
-pub struct WmStep {
-    pub report: LossReport,
+pub struct WmStep<T = f64> {
+    pub report: LossReport<T>,
     /// Global gradient norm before clipping.
-    pub grad_norm: f64,
+    pub grad_norm: T,
+    /// Whether the loss and its gradient were finite (1) — only then was the step applied.
+    pub finite: T,
     /// The B·T posterior states, detached: the start states of imagination.
     pub starts: RssmState,
 }
@@ -358,8 +361,20 @@ impl WorldModel {
         }
     }
 
-    /// The loss of eq. 2 on a batch, with every term by name; also returns the posterior pass.
+    /// The loss of eq. 2 on a batch, with every term by name (read back to the host); also
+    /// returns the posterior pass.
     pub fn loss(&self, batch: &Batch, rng: &mut Rng) -> Result<(Tensor, LossReport, Observed)> {
+        let (total, report, obs) = self.loss_on_device(batch, rng)?;
+        let report = resolve_report(&report)?;
+        Ok((total, report, obs))
+    }
+
+    /// [`WorldModel::loss`] with the report's values left on the device (no synchronisation).
+    pub fn loss_on_device(
+        &self,
+        batch: &Batch,
+        rng: &mut Rng,
+    ) -> Result<(Tensor, LossReport<Tensor>, Observed)> {
         batch.validate(&self.cfg, self.action_space.dim())?;
         let lc = &self.cfg.loss;
         let obs = self.observe(&batch.frames, &batch.actions, &batch.is_first, rng);
@@ -424,36 +439,80 @@ impl WorldModel {
             d.entropy()
                 .sum_dim_intlist(-1, false, Kind::Float)
                 .mean(Kind::Float)
-                .double_value(&[])
+                .detach()
         };
         let report = LossReport {
-            total: total.double_value(&[]),
-            terms: terms.map(|t| t.double_value(&[])),
-            sigma: self.harmonizers.sigmas(),
-            kl: kl.kl.mean(Kind::Float).double_value(&[]),
+            total: total.detach(),
+            terms: terms.map(|t| t.detach()),
+            sigma: self.harmonizers.sigmas(total.device()),
+            kl: kl.kl.mean(Kind::Float),
             prior_entropy: ent(&prior),
             post_entropy: ent(&post),
-            amas_on: masked_mean(&gate, &valid).double_value(&[]),
+            amas_on: masked_mean(&gate, &valid),
         };
         Ok((total, report, obs))
     }
 
-    /// One world-model update: loss, backward, clipped AdamW step (Algorithm 1, "update θ").
-    /// `opt` must be built over [`WorldModel::variables`].
+    /// One world-model update: loss, backward, clipped AdamW step (Algorithm 1, "update θ"),
+    /// with its report read back; an error if the loss was not finite (the step is then not
+    /// applied). `opt` must be built over [`WorldModel::variables`].
     pub fn train_step(&self, batch: &Batch, opt: &mut AdamW, rng: &mut Rng) -> Result<WmStep> {
-        let (total, report, obs) = self.loss(batch, rng)?;
-        if total.isfinite().all().int64_value(&[]) == 0 {
-            return Err(MawmError::Shape(format!(
-                "world-model loss is not finite: {report:?}"
-            )));
+        let step = self.train_step_on_device(batch, opt, rng)?;
+        let mut all: Vec<&Tensor> = Vec::new();
+        let _ = step.report.map(|t| all.push(t));
+        all.extend([&step.grad_norm, &step.finite]);
+        let v = crate::readback::read_scalars(&all)?;
+        let mut it = v.into_iter();
+        let mut next = || it.next().unwrap_or(f64::NAN);
+        let report = step.report.map(|_| next());
+        let (grad_norm, finite) = (next(), next());
+        let step = WmStep {
+            report,
+            grad_norm,
+            finite,
+            starts: step.starts,
+        };
+        if step.finite == 0.0 {
+            opt.uncount_step();
+            return Err(non_finite("world-model", &step.report));
         }
+        Ok(step)
+    }
+
+    /// [`WorldModel::train_step`] without reading anything back: every value stays a tensor,
+    /// and a non-finite step is skipped on the device (see [`AdamW::step_with`]).
+    pub fn train_step_on_device(
+        &self,
+        batch: &Batch,
+        opt: &mut AdamW,
+        rng: &mut Rng,
+    ) -> Result<WmStep<Tensor>> {
+        let (total, report, obs) = self.loss_on_device(batch, rng)?;
         let stats = opt.backward_step(&total);
         Ok(WmStep {
             report,
             grad_norm: stats.grad_norm,
+            finite: stats.finite.to_kind(Kind::Double),
             starts: obs.posterior_states(),
         })
     }
+}
+
+/// The error for a step that was skipped because it was not finite.
+pub fn non_finite(what: &str, report: &impl std::fmt::Debug) -> MawmError {
+    MawmError::NonFinite(format!(
+        "{what} loss or gradient is not finite, so the update was not applied; resuming would \
+         repeat it — lower the learning rate or check the inputs. Report: {report:?}"
+    ))
+}
+
+/// Reads a device report back to the host.
+pub fn resolve_report(report: &LossReport<Tensor>) -> Result<LossReport> {
+    let mut all: Vec<&Tensor> = Vec::new();
+    let _ = report.map(|t| all.push(t));
+    let v = crate::readback::read_scalars(&all)?;
+    let mut it = v.into_iter();
+    Ok(report.map(|_| it.next().unwrap_or(f64::NAN)))
 }
 
 #[cfg(test)]

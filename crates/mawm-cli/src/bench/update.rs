@@ -189,7 +189,7 @@ pub fn run(plan: &Plan) -> Result<Report> {
         })?);
         let starts = starts.context("world-model step returned no states")?;
         ac_t.push(time(device, || {
-            agent.train_behavior(&starts, &mut rng);
+            agent.train_behavior(&starts, &mut rng)?;
             Ok(())
         })?);
         up_t.push(time(device, || {
