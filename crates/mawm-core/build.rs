@@ -1,3 +1,49 @@
+//! Links libtorch (rpath, CUDA) and compiles the fused CPU kernels in `csrc/` against the
+//! libtorch headers that torch-sys found (it reports its lib directory as
+//! `DEP_TCH_LIBTORCH_LIB`; the headers sit next to it).
+
+use std::path::PathBuf;
+
 fn main() {
     mawm_build::link_libtorch();
+    for f in ["channel_norm_silu.cpp", "channel_norm_silu_kernels.cpp"] {
+        println!("cargo:rerun-if-changed=csrc/{f}");
+    }
+    let lib = std::env::var_os("DEP_TCH_LIBTORCH_LIB")
+        .map(PathBuf::from)
+        .expect("torch-sys reports DEP_TCH_LIBTORCH_LIB");
+    let include = lib
+        .parent()
+        .map(PathBuf::from)
+        .unwrap_or_default()
+        .join("include");
+    let abi = std::env::var("LIBTORCH_CXX11_ABI").unwrap_or_else(|_| "1".into());
+
+    // The autograd glue: plain flags, like torch-sys's own C++.
+    cc::Build::new()
+        .cpp(true)
+        .pic(true)
+        .warnings(false)
+        .include(&include)
+        .include(include.join("torch/csrc/api/include"))
+        .flag("-std=c++17")
+        .flag("-fopenmp")
+        .flag(format!("-D_GLIBCXX_USE_CXX11_ABI={abi}"))
+        .flag("-DGLOG_USE_GLOG_EXPORT")
+        .opt_level(3)
+        .file("csrc/channel_norm_silu.cpp")
+        .compile("mawm_kernels_glue");
+
+    // The loops: AVX2 + FMA intrinsics on x86-64 (called only where the CPU has both).
+    let mut k = cc::Build::new();
+    k.cpp(true)
+        .pic(true)
+        .warnings(false)
+        .flag("-std=c++17")
+        .opt_level(3);
+    if std::env::var("CARGO_CFG_TARGET_ARCH").as_deref() == Ok("x86_64") {
+        k.flag("-mavx2").flag("-mfma");
+    }
+    k.file("csrc/channel_norm_silu_kernels.cpp")
+        .compile("mawm_kernels_simd");
 }

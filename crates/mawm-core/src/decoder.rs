@@ -80,7 +80,7 @@ impl ConvDecoder {
         let mut h = crate::layers::channels_last(&h);
         out.push(h.shallow_clone());
         for s in &self.stages {
-            h = s.norm.forward_channels(&s.conv.forward(&h)).silu();
+            h = s.norm.forward_channels_silu(&s.conv.forward(&h));
             out.push(h.shallow_clone());
         }
         out.push(self.last.forward(&h));

@@ -2,6 +2,8 @@
 //! one-hot categoricals with unimix and straight-through samples, the bounded Normal of the
 //! continuous actor, and the Bernoulli of the continue head.
 
+use std::cell::OnceCell;
+
 use tch::{Kind, Tensor};
 
 use crate::rng::Rng;
@@ -11,8 +13,8 @@ use crate::rng::Rng;
 /// state, (…, 64, 32) is 64 categoricals of 32 classes).
 #[derive(Debug)]
 pub struct OneHotCategorical {
-    /// ln p after unimix, (…, K).
-    log_probs: Tensor,
+    /// ln p after unimix, (…, K); computed on first use (acting never needs it).
+    log_probs: OnceCell<Tensor>,
     /// p after unimix, (…, K).
     probs: Tensor,
 }
@@ -28,8 +30,10 @@ impl OneHotCategorical {
         if unimix > 0.0 {
             probs = probs * (1.0 - unimix) + unimix / k;
         }
-        let log_probs = probs.log();
-        Self { log_probs, probs }
+        Self {
+            log_probs: OnceCell::new(),
+            probs,
+        }
     }
 
     /// Probabilities after unimix, (…, K).
@@ -39,7 +43,7 @@ impl OneHotCategorical {
 
     /// ln p after unimix, (…, K): the distribution's own logits.
     pub fn log_probs(&self) -> &Tensor {
-        &self.log_probs
+        self.log_probs.get_or_init(|| self.probs.log())
     }
 
     /// One-hot sample with straight-through gradient: onehot + p − sg(p), (…, K).
@@ -77,6 +81,10 @@ impl OneHotCategorical {
     fn straight_through(&self, idx: &Tensor) -> Tensor {
         let k = *self.probs.size().last().unwrap_or(&1);
         let onehot = idx.one_hot(k).to_kind(Kind::Float);
+        if !self.probs.requires_grad() {
+            // No graph (acting, no_grad): the straight-through term would add exactly 0.
+            return onehot;
+        }
         // p − sg(p) is exactly 0 in the forward pass, so the value stays exactly one-hot.
         onehot + (&self.probs - self.probs.detach())
     }
@@ -85,24 +93,32 @@ impl OneHotCategorical {
     /// per categorical: (…, K) → (…).
     pub fn log_prob(&self, x: &Tensor) -> Tensor {
         let idx = x.detach().argmax(-1, true);
-        self.log_probs.gather(-1, &idx, false).squeeze_dim(-1)
+        self.log_probs().gather(-1, &idx, false).squeeze_dim(-1)
     }
 
     /// Entropy −Σ p ln p per categorical, (…).
     pub fn entropy(&self) -> Tensor {
-        -(&self.probs * &self.log_probs).sum_dim_intlist(-1, false, Kind::Float)
+        -(&self.probs * self.log_probs()).sum_dim_intlist(-1, false, Kind::Float)
     }
 
     /// KL(self ‖ other) = Σ_k q_k (ln q_k − ln p_k) per categorical, (…). Sum over the variable
     /// dimension for the KL between two vectors of categoricals (see [`kl_latent`]).
     pub fn kl(&self, other: &OneHotCategorical) -> Tensor {
-        (&self.probs * (&self.log_probs - &other.log_probs)).sum_dim_intlist(-1, false, Kind::Float)
+        (&self.probs * (self.log_probs() - other.log_probs())).sum_dim_intlist(
+            -1,
+            false,
+            Kind::Float,
+        )
     }
 
     /// The same distribution with gradients stopped (the sg(·) of KL balancing, eq. 3).
     pub fn detach(&self) -> Self {
+        let log_probs = OnceCell::new();
+        if let Some(l) = self.log_probs.get() {
+            let _ = log_probs.set(l.detach());
+        }
         Self {
-            log_probs: self.log_probs.detach(),
+            log_probs,
             probs: self.probs.detach(),
         }
     }

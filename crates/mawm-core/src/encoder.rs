@@ -75,7 +75,7 @@ impl Encoder {
         }
         out.push(x.shallow_clone());
         for s in &self.stages {
-            x = s.norm.forward_channels(&s.conv.forward(&x)).silu();
+            x = s.norm.forward_channels_silu(&s.conv.forward(&x));
             out.push(x.shallow_clone());
         }
         if let Some(c) = &self.cbam_out {

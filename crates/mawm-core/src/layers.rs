@@ -144,6 +144,14 @@ impl Norm {
         };
         y.permute([0, 3, 1, 2])
     }
+
+    /// SiLU of [`Norm::forward_channels`], the stage every conv stack applies: one fused pass
+    /// on a CPU ([`crate::fused::channel_norm_silu`]), the composition elsewhere.
+    pub fn forward_channels_silu(&self, x: &Tensor) -> Tensor {
+        let x = channels_last(x);
+        crate::fused::channel_norm_silu(&x, &self.weight, &self.bias, LN_EPS)
+            .unwrap_or_else(|| self.forward_channels(&x).silu())
+    }
 }
 
 /// Linear (no bias) → LayerNorm → SiLU, the hidden layer used throughout DreamerV3.
@@ -277,7 +285,11 @@ impl Conv {
     /// (converted if it is not), the order oneDNN's CPU kernels run without reorders; the
     /// output comes in the same order.
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        let x = channels_last(x);
+        self.forward_in_layout(&channels_last(x))
+    }
+
+    /// [`Conv::forward`] on `x` in whatever memory order it has (the kernel follows it).
+    pub fn forward_in_layout(&self, x: &Tensor) -> Tensor {
         let s = [self.stride, self.stride];
         let pad = [self.padding, self.padding];
         if self.transposed {

@@ -1,0 +1,136 @@
+//! Fused CPU kernels (C++ in `csrc/`, compiled by the build script against libtorch).
+//!
+//! A `tiny`/`small` update is bound by memory passes over full-resolution feature maps, not by
+//! arithmetic: the per-pixel channel LayerNorm + affine + SiLU of every conv stage cost a dozen
+//! passes forward and backward as separate ATen ops (permute, LayerNorm, multiply, add, SiLU and
+//! their backwards), about a fifth of a `tiny` world-model step. [`channel_norm_silu`] does the
+//! forward in one pass and the backward in one, as a libtorch autograd function. It computes
+//! the same function as the composition (tests compare values and all three gradients); where it
+//! does not apply (GPU tensors, other dtypes or layouts) the caller uses the composition.
+
+use std::ffi::{c_char, CStr};
+
+use tch::{Device, Kind, Tensor};
+use torch_sys::C_tensor;
+
+extern "C" {
+    fn mawm_channel_norm_silu(
+        x: *const C_tensor,
+        w: *const C_tensor,
+        b: *const C_tensor,
+        eps: f64,
+        out: *mut *mut C_tensor,
+    ) -> *mut c_char;
+    fn mawm_free_error(e: *mut c_char);
+}
+
+/// Whether this CPU runs the kernels (they are compiled for AVX2 + FMA).
+pub fn cpu_supported() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Whether [`channel_norm_silu`] takes `x`: a 4-D float CPU tensor in channels-last order, on
+/// a CPU with AVX2 and FMA.
+pub fn applies(x: &Tensor) -> bool {
+    cpu_supported()
+        && x.device() == Device::Cpu
+        && x.kind() == Kind::Float
+        && x.dim() == 4
+        && x.permute([0, 2, 3, 1]).is_contiguous()
+}
+
+/// SiLU(LayerNorm_C(x)·w + b) per pixel, for `x` (N, C, H, W) channels-last (see [`applies`]);
+/// `None` if the kernel refused (the caller then composes the ops). Output channels-last.
+pub fn channel_norm_silu(x: &Tensor, w: &Tensor, b: &Tensor, eps: f64) -> Option<Tensor> {
+    if !applies(x) {
+        return None;
+    }
+    let mut out: *mut C_tensor = std::ptr::null_mut();
+    // SAFETY: the three handles are live tch tensors (`at::Tensor*`) for the whole call; the
+    // kernel only reads them and, on success, hands over a new handle in `out`, which
+    // `Tensor::from_ptr` takes ownership of. On failure it returns a message we free.
+    unsafe {
+        let err = mawm_channel_norm_silu(x.as_ptr(), w.as_ptr(), b.as_ptr(), eps, &mut out);
+        if !err.is_null() {
+            let msg = CStr::from_ptr(err).to_string_lossy().into_owned();
+            mawm_free_error(err);
+            debug_assert!(false, "channel_norm_silu refused its input: {msg}");
+            return None;
+        }
+        Some(Tensor::from_ptr(out))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::layers::{channels_last, LN_EPS};
+
+    /// The composition the kernel replaces: permute, LayerNorm with affine, permute, SiLU.
+    fn composed(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
+        let c = x.size()[1];
+        x.permute([0, 2, 3, 1])
+            .layer_norm([c], Some(w), Some(b), LN_EPS, true)
+            .permute([0, 3, 1, 2])
+            .silu()
+    }
+
+    #[test]
+    fn fused_norm_silu_equals_the_composition_with_gradients() {
+        for (n, c, side) in [(3, 8, 5), (2, 16, 7), (4, 3, 4), (2, 64, 3), (5, 32, 16)] {
+            let x0 = channels_last(
+                &(Tensor::randn([n, c, side, side], (Kind::Float, Device::Cpu)) * 1.5 + 0.3),
+            );
+            let w0 = Tensor::randn([c], (Kind::Float, Device::Cpu));
+            let b0 = Tensor::randn([c], (Kind::Float, Device::Cpu));
+            // A non-channels-last upstream gradient, as autograd may deliver.
+            let up = Tensor::randn([n, c, side, side], (Kind::Float, Device::Cpu));
+            let run = |f: &dyn Fn(&Tensor, &Tensor, &Tensor) -> Tensor| {
+                let (x, w, b) = (
+                    x0.detach().set_requires_grad(true),
+                    w0.detach().set_requires_grad(true),
+                    b0.detach().set_requires_grad(true),
+                );
+                let y = f(&x, &w, &b);
+                let g = Tensor::run_backward(
+                    &[(&y * &up).sum(Kind::Float)],
+                    &[&x, &w, &b],
+                    false,
+                    false,
+                );
+                (y.detach().contiguous(), g)
+            };
+            let (ya, ga) =
+                run(&|x, w, b| channel_norm_silu(x, w, b, LN_EPS).expect("kernel applies"));
+            let (yb, gb) = run(&composed);
+            assert!(ya.allclose(&yb, 1e-5, 1e-5, false), "value, C = {c}");
+            for (k, (a, b)) in ga.iter().zip(&gb).enumerate() {
+                assert!(
+                    a.allclose(b, 1e-4, 1e-4, false),
+                    "gradient {k}, C = {c}: {} vs {}",
+                    a.abs().max(),
+                    b.abs().max()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn falls_back_where_it_does_not_apply() {
+        let x = Tensor::randn([2, 4, 3, 3], (Kind::Float, Device::Cpu));
+        let w = Tensor::ones([4], (Kind::Float, Device::Cpu));
+        assert!(!applies(&x), "NCHW-contiguous");
+        assert!(channel_norm_silu(&x, &w, &w, LN_EPS).is_none());
+        assert!(!applies(&channels_last(&x).to_kind(Kind::Double)));
+        // A 1-channel map is both layouts at once; the kernel handles it.
+        let one = Tensor::randn([2, 1, 3, 3], (Kind::Float, Device::Cpu));
+        assert!(applies(&one));
+    }
+}
