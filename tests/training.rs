@@ -12,10 +12,10 @@ use mawm::{Config, Preset, Trainer};
 use tch::Device;
 
 /// How far above a random policy the `dot` agent must score (mean return over 50 episodes).
-/// Measured with the `tiny` preset's 4,000 steps (20 evaluation episodes): seeds 1 and 2 end
-/// at +47.1 and +47.2 over random; a policy that has only begun to use the dot (seed 2 at
-/// 3,500 steps, +17) fails, a working one passes with room to spare.
-const MARGIN: f64 = 20.0;
+/// The margins of the `tiny` preset's default budget, seeds 0–4, are in `Config::preset`
+/// (MARGINS_NOTE); every one of them clears this with room, while a policy that has only begun to
+/// use the dot (≈ +10–20, seen a few hundred steps before the jump) fails.
+const MARGIN: f64 = 25.0;
 
 /// Episodes of fixed length with constant frames; counts its steps.
 struct CountingEnv {
@@ -213,7 +213,18 @@ fn learns_the_dot_task() {
     // reward inside the central zone — with the default `tiny` preset (its CPU recipe and its
     // whole default budget) and a fixed seed. The trained agent (actor mode) must beat a random
     // policy by a clear margin, both evaluated on the same evaluation seed the CLI uses.
+    // `MAWM_DOT_SEED=S cargo test --release --test training learns_the_dot -- --nocapture`
+    // repeats the check for another seed; `MAWM_THREADS` sets the libtorch threads.
     let mut cfg = Config::preset(Preset::Tiny);
+    if let Some(seed) = std::env::var("MAWM_DOT_SEED")
+        .ok()
+        .and_then(|s| s.trim().parse().ok())
+    {
+        cfg.train.seed = seed;
+    }
+    if let Some(n) = mawm::runtime::cpu_threads(Device::Cpu) {
+        tch::set_num_threads(n);
+    }
     let eval_seed = mawm::trainer::eval_seed(cfg.train.seed);
     let episodes = 50;
     cfg.train.eval_episodes = episodes;

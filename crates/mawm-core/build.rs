@@ -9,9 +9,14 @@ fn main() {
     for f in ["channel_norm_silu.cpp", "channel_norm_silu_kernels.cpp"] {
         println!("cargo:rerun-if-changed=csrc/{f}");
     }
-    let lib = std::env::var_os("DEP_TCH_LIBTORCH_LIB")
-        .map(PathBuf::from)
-        .expect("torch-sys reports DEP_TCH_LIBTORCH_LIB");
+    println!("cargo:rustc-check-cfg=cfg(mawm_kernels)");
+    // torch-sys reports its libtorch on Linux and macOS; elsewhere the fused kernels are left
+    // out and the ATen compositions run (src/fused.rs).
+    let Some(lib) = std::env::var_os("DEP_TCH_LIBTORCH_LIB").map(PathBuf::from) else {
+        println!("cargo:warning=libtorch location unknown: building without the fused CPU kernels");
+        return;
+    };
+    println!("cargo:rustc-cfg=mawm_kernels");
     let include = lib
         .parent()
         .map(PathBuf::from)

@@ -343,3 +343,60 @@ fn info_and_envs_print_one_json_object() {
     );
     assert_eq!(ids.iter().filter(|i| i.starts_with("atari:")).count(), 26);
 }
+
+#[test]
+fn bench_update_prints_every_step_kind_and_the_dreamerv3_switch_shrinks_the_model() {
+    let run = |mode: &str| -> serde_json::Value {
+        let out = run_ok(&[
+            "bench",
+            "update",
+            "--preset",
+            "tiny",
+            "--mode",
+            mode,
+            "--rounds",
+            "1",
+            "--act-steps",
+            "2",
+            "--threads",
+            "1",
+            "--json",
+        ]);
+        serde_json::from_str(&out).unwrap()
+    };
+    let m = run("mawm");
+    for k in ["world_model", "actor_critic", "update", "act"] {
+        let t = m[k]["median_s"].as_f64().unwrap();
+        assert!(t > 0.0 && t.is_finite(), "{k}: {t}");
+    }
+    assert_eq!(
+        (m["batch_size"].as_i64(), m["batch_length"].as_i64()),
+        (Some(8), Some(16))
+    );
+    assert_eq!(m["threads"], 1);
+    assert!(m["gflop_world_model"].as_f64().unwrap() > 1.0);
+    assert!(m["matmul_gflops"].as_f64().unwrap() > 0.0);
+    let d = run("dreamerv3");
+    assert!(d["params_world_model"].as_i64() < m["params_world_model"].as_i64());
+    assert!(d["gflop_world_model"].as_f64() < m["gflop_world_model"].as_f64());
+    // The text form names every row.
+    let text = run_ok(&[
+        "bench",
+        "update",
+        "--preset",
+        "tiny",
+        "--rounds",
+        "1",
+        "--act-steps",
+        "2",
+    ]);
+    for row in [
+        "world model",
+        "actor-critic",
+        "update (both)",
+        "act (B = 1)",
+        "matmul rate",
+    ] {
+        assert!(text.contains(row), "{text}");
+    }
+}

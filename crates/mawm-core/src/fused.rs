@@ -8,11 +8,14 @@
 //! the same function as the composition (tests compare values and all three gradients); where it
 //! does not apply (GPU tensors, other dtypes or layouts) the caller uses the composition.
 
+#[cfg(mawm_kernels)]
 use std::ffi::{c_char, CStr};
 
 use tch::{Device, Kind, Tensor};
+#[cfg(mawm_kernels)]
 use torch_sys::C_tensor;
 
+#[cfg(mawm_kernels)]
 extern "C" {
     fn mawm_channel_norm_silu(
         x: *const C_tensor,
@@ -24,13 +27,14 @@ extern "C" {
     fn mawm_free_error(e: *mut c_char);
 }
 
-/// Whether this CPU runs the kernels (they are compiled for AVX2 + FMA).
+/// Whether this build has the kernels and this CPU runs them (they are compiled for AVX2 +
+/// FMA).
 pub fn cpu_supported() -> bool {
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(mawm_kernels, target_arch = "x86_64"))]
     {
         std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
     }
-    #[cfg(not(target_arch = "x86_64"))]
+    #[cfg(not(all(mawm_kernels, target_arch = "x86_64")))]
     {
         false
     }
@@ -52,19 +56,27 @@ pub fn channel_norm_silu(x: &Tensor, w: &Tensor, b: &Tensor, eps: f64) -> Option
     if !applies(x) {
         return None;
     }
-    let mut out: *mut C_tensor = std::ptr::null_mut();
-    // SAFETY: the three handles are live tch tensors (`at::Tensor*`) for the whole call; the
-    // kernel only reads them and, on success, hands over a new handle in `out`, which
-    // `Tensor::from_ptr` takes ownership of. On failure it returns a message we free.
-    unsafe {
-        let err = mawm_channel_norm_silu(x.as_ptr(), w.as_ptr(), b.as_ptr(), eps, &mut out);
-        if !err.is_null() {
-            let msg = CStr::from_ptr(err).to_string_lossy().into_owned();
-            mawm_free_error(err);
-            debug_assert!(false, "channel_norm_silu refused its input: {msg}");
-            return None;
+    #[cfg(mawm_kernels)]
+    {
+        let mut out: *mut C_tensor = std::ptr::null_mut();
+        // SAFETY: the three handles are live tch tensors (`at::Tensor*`) for the whole call; the
+        // kernel only reads them and, on success, hands over a new handle in `out`, which
+        // `Tensor::from_ptr` takes ownership of. On failure it returns a message we free.
+        unsafe {
+            let err = mawm_channel_norm_silu(x.as_ptr(), w.as_ptr(), b.as_ptr(), eps, &mut out);
+            if !err.is_null() {
+                let msg = CStr::from_ptr(err).to_string_lossy().into_owned();
+                mawm_free_error(err);
+                debug_assert!(false, "channel_norm_silu refused its input: {msg}");
+                return None;
+            }
+            Some(Tensor::from_ptr(out))
         }
-        Some(Tensor::from_ptr(out))
+    }
+    #[cfg(not(mawm_kernels))]
+    {
+        let _ = (w, b, eps);
+        None
     }
 }
 
@@ -84,6 +96,12 @@ mod tests {
 
     #[test]
     fn fused_norm_silu_equals_the_composition_with_gradients() {
+        if !cpu_supported() {
+            eprintln!(
+                "no fused kernels on this build or CPU (needs AVX2 + FMA): nothing to compare"
+            );
+            return;
+        }
         for (n, c, side) in [(3, 8, 5), (2, 16, 7), (4, 3, 4), (2, 64, 3), (5, 32, 16)] {
             let x0 = channels_last(
                 &(Tensor::randn([n, c, side, side], (Kind::Float, Device::Cpu)) * 1.5 + 0.3),
@@ -129,8 +147,8 @@ mod tests {
         assert!(!applies(&x), "NCHW-contiguous");
         assert!(channel_norm_silu(&x, &w, &w, LN_EPS).is_none());
         assert!(!applies(&channels_last(&x).to_kind(Kind::Double)));
-        // A 1-channel map is both layouts at once; the kernel handles it.
+        // A 1-channel map is both layouts at once; the kernel takes it where it exists.
         let one = Tensor::randn([2, 1, 3, 3], (Kind::Float, Device::Cpu));
-        assert!(applies(&one));
+        assert_eq!(applies(&one), cpu_supported());
     }
 }
