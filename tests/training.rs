@@ -12,9 +12,10 @@ use mawm::{Config, Preset, Trainer};
 use tch::Device;
 
 /// How far above a random policy the `dot` agent must score (mean return over 50 episodes).
-/// The margins of the `tiny` preset's default budget, seeds 0–4, are in `Config::preset`
-/// (MARGINS_NOTE); every one of them clears this with room, while a policy that has only begun to
-/// use the dot (≈ +10–20, seen a few hundred steps before the jump) fails.
+/// The `tiny` preset's default budget (5,000 steps) gave +48.3 (seed 0), +46.5 (seed 1 at
+/// 4,500), +47.4, +43.4 (seeds 2, 3) on this project's machine — and +0.9 for seed 4, which
+/// does not learn in this budget (see `Config::preset`); the test runs seed 0. A policy that
+/// has only begun to use the dot (+10 to +20, seen 500 steps before the jump) fails.
 const MARGIN: f64 = 25.0;
 
 /// Episodes of fixed length with constant frames; counts its steps.

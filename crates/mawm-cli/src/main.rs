@@ -36,7 +36,7 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Train an agent. With no arguments: the synthetic `dot` environment, `tiny` preset (≈25 min on 2 CPU cores).
+    /// Train an agent. With no arguments: the synthetic `dot` environment, `tiny` preset, 5,000 steps (≈11 min on 2 CPU cores; 4 of 5 seeds learn).
     Train(TrainArgs),
     /// Evaluate a trained agent (or a random policy) for some episodes.
     Eval(EvalArgs),

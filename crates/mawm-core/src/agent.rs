@@ -86,13 +86,21 @@ impl Agent {
             Ok((wm, ac))
         })?;
         let wm_vars = wm.variables(&vs);
-        let wm_opt = AdamW::from_vars(
+        let mut wm_opt = AdamW::from_vars(
             wm_vars
                 .iter()
                 .map(|(n, t)| (n.clone(), t.shallow_clone()))
                 .collect(),
             cfg.wm.optim,
         );
+        if cfg.wm.encoder.cbam_lr_scale != 1.0 {
+            for stage in ["cbam_in", "cbam_out"] {
+                wm_opt.scale_lr(
+                    &format!("wm.encoder.{stage}."),
+                    cfg.wm.encoder.cbam_lr_scale,
+                );
+            }
+        }
         Ok(Self {
             vs,
             wm,

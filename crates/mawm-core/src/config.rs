@@ -28,6 +28,13 @@ pub struct EncoderConfig {
     pub cbam_out_reduction: i64,
     /// Spatial-attention kernel k of the output CBAM (1).
     pub cbam_out_kernel: i64,
+    /// Learning-rate multiplier of the CBAM parameters (1: the paper trains every parameter at
+    /// the world model's rate). At `tiny`'s lr 1e-3 the output CBAM's 2-weight spatial gate can
+    /// be driven to σ ≈ 0 (Adam moves it ~lr per update whatever the gradient's size), which
+    /// zeroes the embedding for good: measured on `dot` seed 4. 0.1 kept that encoder alive
+    /// (it then encoded the dot by 5,000 steps, too late for the policy); not a default, as it
+    /// is measured on two seeds only.
+    pub cbam_lr_scale: f64,
 }
 
 impl Default for EncoderConfig {
@@ -39,6 +46,7 @@ impl Default for EncoderConfig {
             cbam_in_kernel: 3,
             cbam_out_reduction: 2,
             cbam_out_kernel: 1,
+            cbam_lr_scale: 1.0,
         }
     }
 }
@@ -323,6 +331,9 @@ impl WorldModelConfig {
                 return bad(k, "must be odd (same-size spatial attention)");
             }
         }
+        if !(self.encoder.cbam_lr_scale >= 0.0 && self.encoder.cbam_lr_scale.is_finite()) {
+            return bad("encoder.cbam_lr_scale", "must be a finite number ≥ 0");
+        }
         if self.encoder.cbam_in_reduction <= 0
             || self.image_channels % self.encoder.cbam_in_reduction != 0
         {
@@ -582,11 +593,15 @@ impl Config {
                 c.wm.loss.scales.o = 0.05;
                 c.behavior.actor_optim.lr = 3e-4;
                 c.behavior.critic_optim.lr = 3e-4;
-                // ≈ 3,500 updates: 20–30 min on a 2-core CPU (2.2–2.4 updates/s). Measured on `dot`
-                // (20 evaluation episodes, random ≈ 6–7.5): seeds 1 and 2 reach 53.9 and 53.3
-                // (optimal ≈ 56.9) at 4,000 steps, but only 53.6 and 23.9 at 3,500 — most of
-                // the learning happens in the last thousand updates, so this is the floor.
-                c.train.steps = 4_000;
+                // 5,000 steps ≈ 4,550 updates: ≈ 11 min on this project's 2-core Intel machine
+                // (≈ 0.14 s per update). Measured on `dot` (50 evaluation episodes, random ≈ 7,
+                // optimal ≈ 56.9): the policy starts to use the dot between 2,500 and 4,000
+                // steps depending on the seed and the CPU (seed 0 was at 40.3 at 4,000 steps
+                // here and at 24.6 on an AMD EPYC), so 4,000 steps was the floor, not a budget.
+                // At 5,000 (4,500 for seed 1): seeds 0–3 score 55.8, 54.0, 54.9, 50.9 (+43 to
+                // +48 over random); seed 4 does not learn (8.4 vs 7.5): its encoder's output
+                // CBAM gate saturates at 0 (see `encoder.cbam_lr_scale`).
+                c.train.steps = 5_000;
                 c.train.eval_every = 1_000;
                 // Dot episodes are 64 steps: 20 of them cost seconds and give a usable mean.
                 c.train.eval_episodes = 20;

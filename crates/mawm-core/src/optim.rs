@@ -92,6 +92,9 @@ pub struct AdamW {
     v: Tensor,
     /// The last step's (unclipped) gradient, flat; empty before the first step.
     last_grad: Option<Tensor>,
+    /// Per-parameter learning-rate multipliers (1 for all but the parameters given to
+    /// [`AdamW::scale_lr`]); `None` while all are 1.
+    lr_scale: Option<(Vec<f64>, Tensor)>,
     step: i64,
 }
 
@@ -128,8 +131,36 @@ impl AdamW {
             m: zeros(),
             v: zeros(),
             last_grad: None,
+            lr_scale: None,
             step: 0,
         }
+    }
+
+    /// Multiplies the learning rate (and so the weight-decay step) of every parameter whose
+    /// name starts with `prefix` by `factor`; returns how many parameters matched.
+    pub fn scale_lr(&mut self, prefix: &str, factor: f64) -> usize {
+        let mut per: Vec<f64> = match &self.lr_scale {
+            Some((v, _)) => v.clone(),
+            None => vec![1.0; self.slots.len()],
+        };
+        let mut hits = 0;
+        for (i, s) in self.slots.iter().enumerate() {
+            if s.name.starts_with(prefix) {
+                per[i] *= factor;
+                hits += 1;
+            }
+        }
+        if per.iter().all(|f| *f == 1.0) {
+            self.lr_scale = None;
+            return hits;
+        }
+        let parts: Vec<Tensor> = per
+            .iter()
+            .zip(&self.sizes)
+            .map(|(f, n)| Tensor::full([*n], *f, (Kind::Float, self.m.device())))
+            .collect();
+        self.lr_scale = Some((per, Tensor::cat(&parts, 0)));
+        hits
     }
 
     /// Number of steps taken.
@@ -228,10 +259,17 @@ impl AdamW {
             let _ = self.v.copy_(&v.where_self(&keep, &self.v));
             // lr·(m/bc1)/(√(v/bc2) + ε), the same quantity PyTorch's AdamW computes.
             let denom = (&self.v / bc2).sqrt() + eps;
-            let update = (&self.m / denom) * (lr / bc1);
+            let mut update = (&self.m / denom) * (lr / bc1);
+            if let Some((_, scale)) = &self.lr_scale {
+                update *= scale;
+            }
             // A non-finite step: decay factor 1 and a zero update (where, not ·0: NaN·0 = NaN).
             let one = Tensor::ones([], (Kind::Float, self.m.device()));
-            let decay = one.full_like(1.0 - lr * weight_decay).where_self(&ok, &one);
+            let decay_of = |f: f64| {
+                one.full_like(1.0 - lr * f * weight_decay)
+                    .where_self(&ok, &one)
+            };
+            let decay = decay_of(1.0);
             let update = update.where_self(&keep, &update.zeros_like());
             for (i, (s, u)) in self.slots.iter().zip(self.unflatten(&update)).enumerate() {
                 if !used[i] {
@@ -239,7 +277,14 @@ impl AdamW {
                 }
                 let mut p = s.param.shallow_clone();
                 if weight_decay != 0.0 {
-                    let _ = p.g_mul_(&decay);
+                    match &self.lr_scale {
+                        Some((per, _)) if per[i] != 1.0 => {
+                            let _ = p.g_mul_(&decay_of(per[i]));
+                        }
+                        _ => {
+                            let _ = p.g_mul_(&decay);
+                        }
+                    }
                 }
                 let _ = p.g_sub_(&u);
             }
@@ -515,6 +560,25 @@ mod tests {
         for (k, t) in opt.state_tensors() {
             assert!(t.equal(&before[&k]), "{k} changed");
         }
+    }
+
+    #[test]
+    fn a_scaled_learning_rate_scales_the_step() {
+        // Adam's first step is lr·sign(g): a parameter at 0.1× moves a tenth as far.
+        let vs = nn::VarStore::new(Device::Cpu);
+        let a = (vs.root() / "enc").var_copy("a", &Tensor::from_slice(&[1.0f32]));
+        let b = (vs.root() / "enc").var_copy("b", &Tensor::from_slice(&[1.0f32]));
+        let cfg = OptimConfig {
+            lr: 0.01,
+            weight_decay: 0.0,
+            ..OptimConfig::default()
+        };
+        let mut opt = AdamW::new(&vs, cfg);
+        assert_eq!(opt.scale_lr("enc.b", 0.1), 1);
+        opt.backward_step(&(&a + &b).sum(Kind::Float));
+        close(a.double_value(&[0]), 1.0 - 0.01, 1e-6);
+        close(b.double_value(&[0]), 1.0 - 0.001, 1e-6);
+        assert_eq!(opt.scale_lr("nothing", 2.0), 0);
     }
 
     #[test]
