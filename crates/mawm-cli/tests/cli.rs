@@ -29,8 +29,13 @@ const QUICK: &[&str] = &[
     "cpu",
 ];
 
+/// The `mawm` binary with one libtorch thread: `cargo test` runs these tests side by side, and
+/// several processes with one spinning OpenMP thread per core each starve one another (on two
+/// cores the SIGKILL test once waited past three minutes for a first checkpoint).
 fn mawm() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_mawm"))
+    let mut c = Command::new(env!("CARGO_BIN_EXE_mawm"));
+    c.env("MAWM_THREADS", "1");
+    c
 }
 
 fn run_ok(args: &[&str]) -> String {

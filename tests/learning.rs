@@ -1,0 +1,178 @@
+//! Learning checks: the whole loop must learn a bandit and the `dot` task. They run one at a
+//! time (a lock), each with libtorch's threads for this machine, so neither is slowed by the
+//! other and their results do not depend on how `cargo test` schedules them.
+
+use std::sync::{Mutex, MutexGuard};
+
+use mawm::env::{Action, Env, Step, FRAME_BYTES};
+use mawm::motion::{FrameDiff, Mog2, Mog2Config};
+use mawm::recorder::{MemoryRecorder, NullRecorder};
+use mawm::space::ActionSpace;
+use mawm::synthetic::{DotEnv, DotKind};
+use mawm::{Config, Preset, Trainer};
+use tch::Device;
+
+/// Takes the one-at-a-time lock (a failed test does not poison it for the other) and sets the
+/// libtorch threads (`MAWM_THREADS`, else one per core) for this test thread.
+fn alone() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    let guard = LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(n) = mawm::runtime::cpu_threads(Device::Cpu) {
+        tch::set_num_threads(n);
+    }
+    guard
+}
+
+/// How far above a random policy the `dot` agent must score (mean return over 50 episodes).
+/// The `tiny` preset's default budget (5,000 steps) gave +48.3 (seed 0), +46.5 (seed 1 at
+/// 4,500), +47.4, +43.4 (seeds 2, 3) on this project's machine — and +0.9 for seed 4, which
+/// does not learn in this budget (see `Config::preset`); the test runs seed 0. A policy that
+/// has only begun to use the dot (+10 to +20, seen 500 steps before the jump) fails.
+const MARGIN: f64 = 25.0;
+
+/// Reward 1 for action 2, else 0; constant frames; 16-step episodes. Random return 16/3 ≈ 5.3.
+struct BanditEnv {
+    t: usize,
+}
+
+impl Env for BanditEnv {
+    fn action_space(&self) -> ActionSpace {
+        ActionSpace::Discrete { n: 3 }
+    }
+    fn reset(&mut self, _seed: Option<u64>) -> mawm::Result<Vec<u8>> {
+        self.t = 0;
+        Ok(vec![80; FRAME_BYTES])
+    }
+    fn step(&mut self, a: &Action) -> mawm::Result<Step> {
+        self.t += 1;
+        let r = if *a == Action::Discrete(2) { 1.0 } else { 0.0 };
+        Ok(Step {
+            frame: vec![80; FRAME_BYTES],
+            reward: r,
+            terminated: false,
+            truncated: self.t == 16,
+        })
+    }
+}
+
+#[test]
+fn learns_the_rewarded_action_of_a_bandit() {
+    // The whole loop (replay, world model, imagination, REINFORCE) must find the one rewarded
+    // action: its reward is only visible through the action the RSSM was fed. With the paper's
+    // learning rates the tiny world model needs thousands of updates to pick up the action's
+    // effect; 1e-3 for the world model and the critic makes it happen within ~800 updates
+    // (measured), so this test fits in minutes on a CPU.
+    let _alone = alone();
+    let mut cfg = Config::preset(Preset::Tiny);
+    cfg.train.steps = 1100;
+    cfg.train.eval_every = 0;
+    cfg.train.image_every = 0;
+    cfg.train.checkpoint_every = 0;
+    cfg.train.batch_size = 8;
+    cfg.train.batch_length = 16;
+    cfg.train.prefill = 200;
+    cfg.train.pretrain = 100;
+    cfg.train.updates_per_step = 1.0;
+    cfg.train.log_every = 100;
+    cfg.train.eval_episodes = 10;
+    cfg.wm.optim.lr = 1e-3;
+    cfg.behavior.critic_optim.lr = 1e-3;
+    let mut t = Trainer::new(
+        cfg,
+        Box::new(BanditEnv { t: 0 }),
+        Box::new(FrameDiff::new(10)),
+        Device::Cpu,
+    )
+    .unwrap()
+    .with_eval_env(Box::new(BanditEnv { t: 0 }));
+    let start = std::time::Instant::now();
+    let s = t
+        .run(&mut NullRecorder, None, &|| false, &mut |_| {})
+        .unwrap();
+    let eval = s.final_eval.unwrap();
+    eprintln!(
+        "bandit: {} updates in {:.0} s, eval return {:.2} (random 5.33, optimal 16)",
+        s.counters.updates,
+        start.elapsed().as_secs_f64(),
+        eval.mean
+    );
+    assert!(eval.mean > 12.0, "{eval:?}");
+}
+
+#[test]
+fn learns_the_dot_task() {
+    // The issue's learning check: synthetic environment (1) — a 3×3 dot on a fixed texture,
+    // reward inside the central zone — with the default `tiny` preset (its CPU recipe and its
+    // whole default budget) and a fixed seed. The trained agent (actor mode) must beat a random
+    // policy by a clear margin, both evaluated on the same evaluation seed the CLI uses.
+    // `MAWM_DOT_SEED=S cargo test --release --test learning learns_the_dot -- --nocapture`
+    // repeats the check for another seed; `MAWM_THREADS` sets the libtorch threads.
+    let mut cfg = Config::preset(Preset::Tiny);
+    if let Some(seed) = std::env::var("MAWM_DOT_SEED")
+        .ok()
+        .and_then(|s| s.trim().parse().ok())
+    {
+        cfg.train.seed = seed;
+    }
+    let _alone = alone();
+    let eval_seed = mawm::trainer::eval_seed(cfg.train.seed);
+    let episodes = 50;
+    cfg.train.eval_episodes = episodes;
+    cfg.train.checkpoint_every = 0;
+    cfg.train.image_every = 0;
+    let mut t = Trainer::new(
+        cfg.clone(),
+        Box::new(DotEnv::new(DotKind::Dot, cfg.train.seed)),
+        Box::new(Mog2::new(Mog2Config::default())),
+        Device::Cpu,
+    )
+    .unwrap()
+    .with_eval_env(Box::new(DotEnv::new(DotKind::Dot, eval_seed)));
+    let mut rec = MemoryRecorder::default();
+    // This test runs for minutes: show where it is (`cargo test -- --nocapture`).
+    let start = std::time::Instant::now();
+    let mut shown = 0;
+    let s = t
+        .run(&mut rec, None, &|| false, &mut |p| {
+            if p.env_steps >= shown + 250 {
+                shown = p.env_steps;
+                eprintln!(
+                    "dot: step {}/{}, {} updates, {:.0} s",
+                    p.env_steps,
+                    p.total_steps,
+                    p.updates,
+                    start.elapsed().as_secs_f64()
+                );
+            }
+        })
+        .unwrap();
+    let agent = s.final_eval.unwrap();
+    let random = mawm::trainer::evaluate_random(
+        &mut DotEnv::new(DotKind::Dot, eval_seed),
+        episodes,
+        &mut mawm::rng::Rng::new(eval_seed),
+    )
+    .unwrap();
+    let curve: Vec<String> = rec
+        .events
+        .iter()
+        .filter(|(c, _, _)| c == "eval")
+        .map(|(_, step, v)| format!("{step}: {:.2}", v["mean"].as_f64().unwrap_or(f64::NAN)))
+        .collect();
+    eprintln!(
+        "dot: {} steps, {} updates in {:.0} s; evaluations (mean of {episodes} episodes) [{}]; \
+         agent {:.2} (median {:.1}) vs random {:.2} (median {:.1}); optimal ≈ 56.9",
+        s.counters.env_steps,
+        s.counters.updates,
+        s.wall_secs,
+        curve.join(", "),
+        agent.mean,
+        agent.median,
+        random.mean,
+        random.median
+    );
+    assert!(
+        agent.mean > random.mean + MARGIN,
+        "agent {agent:?} vs random {random:?}"
+    );
+}
