@@ -6,6 +6,7 @@ mod bench;
 mod mcap_log;
 mod progress;
 mod registry;
+mod study;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -46,6 +47,9 @@ enum Command {
     Info(InfoArgs),
     /// Measure what costs time: `mawm bench update` (one training update), `mawm bench logging` (the MCAP log).
     Bench(BenchArgs),
+    /// Studies: environments × variants × seeds (`mawm study run FILE`), and their report with
+    /// bootstrap confidence intervals (`mawm study report DIR`).
+    Study(study::StudyArgs),
     /// List the available environments.
     Envs {
         /// Print exactly one JSON object on stdout.
@@ -668,6 +672,7 @@ fn main() -> ExitCode {
         Command::Info(a) => info(a),
         Command::Envs { json } => envs(json),
         Command::Bench(a) => bench_cmd(a),
+        Command::Study(a) => study::main(a),
     };
     match r {
         Ok(code) => code,

@@ -98,8 +98,15 @@ pub fn make(id: &str, seed: u64) -> Result<Box<dyn Env>> {
     if let Some(kind) = DotKind::from_id(id) {
         return Ok(Box::new(DotEnv::new(kind, seed)));
     }
-    if is_python(id) {
-        return Ok(Box::new(mawm_py::PyEnv::make(id, seed)?));
+    check_id(id)?;
+    Ok(Box::new(mawm_py::PyEnv::make(id, seed)?))
+}
+
+/// Checks that `id` names an environment this binary knows, without building it (the Python
+/// environments are only checked for their prefix).
+pub fn check_id(id: &str) -> Result<()> {
+    if DotKind::from_id(id).is_some() || is_python(id) {
+        return Ok(());
     }
     bail!(
         "unknown environment `{id}`; valid: {} (see `mawm envs`)",

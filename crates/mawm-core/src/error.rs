@@ -20,6 +20,9 @@ pub enum MawmError {
     /// A loss or gradient became NaN or infinite; the step that produced it was not applied.
     #[error("non-finite training: {0}")]
     NonFinite(String),
+    /// Statistics asked of scores that cannot give them (no runs, a non-finite score).
+    #[error("statistics: {0}")]
+    Stats(String),
     /// An error raised inside libtorch.
     #[error(transparent)]
     Torch(#[from] tch::TchError),

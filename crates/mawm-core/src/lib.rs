@@ -53,6 +53,7 @@ pub mod rssm;
 pub mod runtime;
 pub mod scores;
 pub mod space;
+pub mod stats;
 pub mod synthetic;
 pub mod trainer;
 pub mod twohot;

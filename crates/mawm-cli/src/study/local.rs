@@ -1,0 +1,339 @@
+//! The local executor: a study's runs as `mawm train` child processes, a few at a time.
+//!
+//! Each run is an ordinary run directory. A run whose directory holds `summary.json` is
+//! finished and skipped; one with a checkpoint is resumed (`mawm train --resume`); one that
+//! started but never wrote a checkpoint is started again. A run that fails is reported with the
+//! end of its log and does not stop the others. SIGINT/SIGTERM stops the study: the runs in
+//! flight are interrupted (each writes its checkpoint) and nothing new starts.
+
+use std::collections::VecDeque;
+use std::fs::OpenOptions;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+use super::plan::{Plan, RunSpec};
+
+/// How many runs at once and with how many libtorch threads each.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Slots {
+    pub jobs: usize,
+    pub threads_per_run: usize,
+}
+
+impl Slots {
+    /// Fills the machine: by default one thread per run and one run per core (a run's update
+    /// is too small to use two cores well, and two runs use both fully); `--jobs` alone splits
+    /// the cores among the runs, `--threads-per-run` alone fits as many runs as there are cores.
+    pub fn for_machine(cores: usize, jobs: Option<usize>, threads: Option<usize>) -> Self {
+        let cores = cores.max(1);
+        match (jobs, threads) {
+            (Some(j), Some(t)) => Self {
+                jobs: j.max(1),
+                threads_per_run: t.max(1),
+            },
+            (Some(j), None) => Self {
+                jobs: j.max(1),
+                threads_per_run: (cores / j.max(1)).max(1),
+            },
+            (None, Some(t)) => Self {
+                jobs: (cores / t.max(1)).max(1),
+                threads_per_run: t.max(1),
+            },
+            (None, None) => Self {
+                jobs: cores,
+                threads_per_run: 1,
+            },
+        }
+    }
+}
+
+/// Where a run stands before the study starts it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Start {
+    Finished,
+    Resume,
+    Fresh,
+}
+
+/// What a run's directory says about it.
+pub fn start_of(dir: &Path) -> Start {
+    if dir.join("summary.json").exists() {
+        Start::Finished
+    } else if dir.join("checkpoint/manifest.json").exists() {
+        Start::Resume
+    } else {
+        Start::Fresh
+    }
+}
+
+/// The end of one run in this invocation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "state", rename_all = "snake_case")]
+pub enum Outcome {
+    /// Finished before this invocation.
+    Skipped,
+    Finished {
+        secs: f64,
+        resumed: bool,
+    },
+    Failed {
+        error: String,
+    },
+    /// Stopped by the user; resumes from its checkpoint next time.
+    Interrupted,
+    /// Not started (the study was stopped first).
+    Pending,
+}
+
+/// One line of `status.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunStatus {
+    pub env: String,
+    pub variant: String,
+    pub seed: u64,
+    #[serde(flatten)]
+    pub outcome: Outcome,
+}
+
+struct InFlight {
+    index: usize,
+    child: Child,
+    started: Instant,
+    resumed: bool,
+    log: PathBuf,
+}
+
+/// Runs every unfinished run of `plan` with `exe` (the `mawm` binary). Returns one outcome
+/// per run, in plan order; `on_line` receives one line per run that ends.
+pub fn run_all(
+    plan: &Plan,
+    exe: &Path,
+    device: &str,
+    slots: Slots,
+    logs: &Path,
+    stop: &Arc<AtomicBool>,
+    on_line: &mut dyn FnMut(&str, usize),
+) -> Result<Vec<Outcome>> {
+    std::fs::create_dir_all(logs).with_context(|| format!("creating {}", logs.display()))?;
+    let mut outcomes = vec![Outcome::Pending; plan.runs.len()];
+    let mut queue = VecDeque::new();
+    for (i, r) in plan.runs.iter().enumerate() {
+        match start_of(&plan.dir_of(r)) {
+            Start::Finished => outcomes[i] = Outcome::Skipped,
+            _ => queue.push_back(i),
+        }
+    }
+    let mut running: Vec<InFlight> = Vec::new();
+    let mut forwarded = false;
+    loop {
+        if stop.load(Ordering::SeqCst) {
+            queue.clear();
+            if !forwarded {
+                // A terminal's Ctrl-C reaches the children too; a SIGTERM to the study does
+                // not: pass it on so each run writes its checkpoint.
+                for r in &running {
+                    interrupt(&r.child);
+                }
+                forwarded = true;
+            }
+        }
+        while running.len() < slots.jobs {
+            let Some(i) = queue.pop_front() else { break };
+            let run = &plan.runs[i];
+            let log = logs.join(format!(
+                "{}.{}.seed-{}.log",
+                super::plan::dir_name(&run.env),
+                run.variant,
+                run.seed
+            ));
+            match spawn(plan, run, exe, device, slots.threads_per_run, &log) {
+                Ok((child, resumed)) => running.push(InFlight {
+                    index: i,
+                    child,
+                    started: Instant::now(),
+                    resumed,
+                    log,
+                }),
+                Err(e) => {
+                    outcomes[i] = Outcome::Failed {
+                        error: format!("{e:#}"),
+                    };
+                    on_line(&line(run, &outcomes[i]), i);
+                }
+            }
+        }
+        if running.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        let mut k = 0;
+        while k < running.len() {
+            match running[k].child.try_wait() {
+                Ok(Some(status)) => {
+                    let r = running.swap_remove(k);
+                    let run = &plan.runs[r.index];
+                    outcomes[r.index] = if status.success() {
+                        Outcome::Finished {
+                            secs: r.started.elapsed().as_secs_f64(),
+                            resumed: r.resumed,
+                        }
+                    } else if status.code() == Some(130) || stop.load(Ordering::SeqCst) {
+                        // 130: it wrote its checkpoint. A run that dies otherwise while the
+                        // study is being stopped (e.g. signalled before its handler was up)
+                        // counts as interrupted too: the next pass resumes or restarts it.
+                        Outcome::Interrupted
+                    } else {
+                        Outcome::Failed {
+                            error: format!(
+                                "{status}; end of {}:\n{}",
+                                r.log.display(),
+                                tail(&r.log, 6)
+                            ),
+                        }
+                    };
+                    on_line(&line(run, &outcomes[r.index]), r.index);
+                }
+                Ok(None) => k += 1,
+                Err(e) => return Err(e).context("waiting for a run"),
+            }
+        }
+    }
+    Ok(outcomes)
+}
+
+fn spawn(
+    plan: &Plan,
+    run: &RunSpec,
+    exe: &Path,
+    device: &str,
+    threads: usize,
+    log: &Path,
+) -> Result<(Child, bool)> {
+    let variant = plan
+        .variant(&run.variant)
+        .with_context(|| format!("variant `{}` missing from the plan", run.variant))?;
+    let mut cmd = Command::new(exe);
+    let dir = plan.dir_of(run);
+    let resumed = start_of(&dir) == Start::Resume;
+    if resumed {
+        cmd.arg("train").arg("--resume").arg(&dir);
+        cmd.args(["--steps", &variant.steps.to_string(), "--device", device]);
+    } else {
+        if dir.exists() {
+            // Started, but killed before its first checkpoint: nothing in it to keep.
+            std::fs::remove_dir_all(&dir)
+                .with_context(|| format!("clearing the unfinished {}", dir.display()))?;
+        }
+        if let Some(parent) = dir.parent() {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("creating {}", parent.display()))?;
+        }
+        cmd.arg("train").arg("--out").arg(&dir);
+        cmd.args(["--env", &run.env, "--preset", &variant.preset]);
+        cmd.args([
+            "--seed",
+            &run.seed.to_string(),
+            "--steps",
+            &variant.steps.to_string(),
+        ]);
+        cmd.args(["--device", device]);
+        for s in &variant.set {
+            cmd.args(["--set", s]);
+        }
+    }
+    let out = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| format!("opening {}", log.display()))?;
+    let err = out.try_clone().context("duplicating the log handle")?;
+    let child = cmd
+        .env("MAWM_THREADS", threads.to_string())
+        .stdin(Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("starting {}", exe.display()))?;
+    Ok((child, resumed))
+}
+
+fn interrupt(child: &Child) {
+    // SAFETY: sends a signal to our own child's pid; no memory is touched.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGINT);
+    }
+}
+
+fn line(run: &RunSpec, o: &Outcome) -> String {
+    let what = match o {
+        Outcome::Finished { secs, resumed } => {
+            format!(
+                "finished in {:.0} s{}",
+                secs,
+                if *resumed { " (resumed)" } else { "" }
+            )
+        }
+        Outcome::Failed { error } => format!("FAILED: {error}"),
+        Outcome::Interrupted => "interrupted (resumes from its checkpoint)".into(),
+        Outcome::Skipped => "already finished".into(),
+        Outcome::Pending => "not started".into(),
+    };
+    format!("{} / {} / seed {}: {what}", run.env, run.variant, run.seed)
+}
+
+/// The last `n` lines of a log file.
+fn tail(path: &Path, n: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slots_fill_the_machine() {
+        assert_eq!(
+            Slots::for_machine(2, None, None),
+            Slots {
+                jobs: 2,
+                threads_per_run: 1
+            }
+        );
+        assert_eq!(
+            Slots::for_machine(16, Some(4), None),
+            Slots {
+                jobs: 4,
+                threads_per_run: 4
+            }
+        );
+        assert_eq!(
+            Slots::for_machine(16, None, Some(4)),
+            Slots {
+                jobs: 4,
+                threads_per_run: 4
+            }
+        );
+        assert_eq!(
+            Slots::for_machine(2, Some(3), Some(1)),
+            Slots {
+                jobs: 3,
+                threads_per_run: 1
+            }
+        );
+        assert_eq!(
+            Slots::for_machine(0, None, Some(8)),
+            Slots {
+                jobs: 1,
+                threads_per_run: 8
+            }
+        );
+    }
+}

@@ -1,0 +1,299 @@
+//! A study file (TOML) resolved into a validated plan: every run of environments × variants ×
+//! seeds, with its directory and its `mawm train` arguments, checked before anything starts.
+//!
+//! ```toml
+//! name = "dot-mini"
+//! envs = ["dot"]
+//! seeds = [0, 1]
+//! baseline = "dreamerv3"          # optional: probability of improvement over it
+//! preset = "tiny"                 # default of every variant
+//! steps = 300                     # default of every variant
+//! set = ["train.eval_episodes=10"]  # overrides common to every variant
+//!
+//! [[variants]]
+//! name = "mawm"
+//!
+//! [[variants]]
+//! name = "dreamerv3"
+//! set = ["wm.motion_predictor=false", "wm.video_target=reconstruction"]
+//! ```
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use mawm_core::{Config, Preset};
+use serde::{Deserialize, Serialize};
+
+/// The study file as written.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudyFile {
+    pub name: String,
+    pub envs: Vec<String>,
+    pub seeds: Vec<u64>,
+    #[serde(default)]
+    pub baseline: Option<String>,
+    #[serde(default)]
+    pub preset: Option<String>,
+    #[serde(default)]
+    pub steps: Option<u64>,
+    #[serde(default)]
+    pub set: Vec<String>,
+    pub variants: Vec<VariantFile>,
+}
+
+/// One variant as written: a name, and what it changes.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VariantFile {
+    pub name: String,
+    #[serde(default)]
+    pub preset: Option<String>,
+    #[serde(default)]
+    pub steps: Option<u64>,
+    #[serde(default)]
+    pub set: Vec<String>,
+}
+
+/// A variant with its defaults applied.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Variant {
+    pub name: String,
+    pub preset: String,
+    pub steps: u64,
+    /// The study's common overrides, then the variant's own.
+    pub set: Vec<String>,
+}
+
+/// One run of the study.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSpec {
+    pub env: String,
+    pub variant: String,
+    pub seed: u64,
+    /// Its run directory (an ordinary `mawm train` run directory), relative to the study's
+    /// directory, so that a study directory can be moved or copied off a cluster whole.
+    pub dir: PathBuf,
+}
+
+/// The resolved study: what `study.json` in the output directory records.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    pub name: String,
+    pub envs: Vec<String>,
+    pub seeds: Vec<u64>,
+    pub baseline: Option<String>,
+    pub variants: Vec<Variant>,
+    pub runs: Vec<RunSpec>,
+    /// The study's directory (not recorded: it is wherever `study.json` is).
+    #[serde(skip)]
+    pub root: PathBuf,
+}
+
+impl Plan {
+    /// Reads and resolves a study file; `out` is the study's output directory.
+    pub fn load(path: &Path, out: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading study file {}", path.display()))?;
+        let file: StudyFile =
+            toml::from_str(&text).with_context(|| format!("in study file {}", path.display()))?;
+        Self::resolve(file, out).with_context(|| format!("in study file {}", path.display()))
+    }
+
+    /// Applies the defaults and checks every part: names, environments, presets and every
+    /// variant's overrides (each variant's configuration is built and validated once).
+    pub fn resolve(f: StudyFile, out: &Path) -> Result<Self> {
+        if f.envs.is_empty() || f.seeds.is_empty() || f.variants.is_empty() {
+            bail!("a study needs at least one entry in `envs`, `seeds` and `variants`");
+        }
+        for e in &f.envs {
+            crate::registry::check_id(e)?;
+        }
+        unique("envs", f.envs.iter().map(String::as_str))?;
+        unique(
+            "seeds",
+            f.seeds
+                .iter()
+                .map(u64::to_string)
+                .collect::<Vec<_>>()
+                .iter()
+                .map(String::as_str),
+        )?;
+        unique("variants", f.variants.iter().map(|v| v.name.as_str()))?;
+        let mut variants = Vec::new();
+        for v in &f.variants {
+            if v.name.is_empty()
+                || !v
+                    .name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+            {
+                bail!("variant name `{}`: use letters, digits, `-`, `_` or `.` (it names a directory)", v.name);
+            }
+            let preset = v
+                .preset
+                .clone()
+                .or_else(|| f.preset.clone())
+                .unwrap_or_else(|| "tiny".into());
+            let steps = v.steps.or(f.steps).unwrap_or_else(|| {
+                preset
+                    .parse::<Preset>()
+                    .map(|p| Config::preset(p).train.steps)
+                    .unwrap_or(0)
+            });
+            let set: Vec<String> = f.set.iter().chain(&v.set).cloned().collect();
+            let variant = Variant {
+                name: v.name.clone(),
+                preset,
+                steps,
+                set,
+            };
+            variant
+                .config()
+                .with_context(|| format!("variant `{}`", v.name))?;
+            variants.push(variant);
+        }
+        if let Some(b) = &f.baseline {
+            if !variants.iter().any(|v| &v.name == b) {
+                bail!("baseline `{b}` is not one of the variants");
+            }
+        }
+        let mut runs = Vec::new();
+        for env in &f.envs {
+            for v in &variants {
+                for &seed in &f.seeds {
+                    runs.push(RunSpec {
+                        env: env.clone(),
+                        variant: v.name.clone(),
+                        seed,
+                        dir: out
+                            .join(dir_name(env))
+                            .join(&v.name)
+                            .join(format!("seed-{seed}")),
+                    });
+                }
+            }
+        }
+        Ok(Self {
+            name: f.name,
+            envs: f.envs,
+            seeds: f.seeds,
+            baseline: f.baseline,
+            variants,
+            runs,
+            root: out.to_path_buf(),
+        })
+    }
+
+    /// Where `run`'s directory is.
+    pub fn dir_of(&self, run: &RunSpec) -> PathBuf {
+        self.root.join(&run.dir)
+    }
+
+    pub fn variant(&self, name: &str) -> Option<&Variant> {
+        self.variants.iter().find(|v| v.name == name)
+    }
+}
+
+impl Variant {
+    /// The configuration its runs train with (seed and environment aside).
+    pub fn config(&self) -> Result<Config> {
+        let preset: Preset = self.preset.parse().context("preset")?;
+        let mut cfg = Config::preset(preset);
+        for s in &self.set {
+            cfg = cfg.set(s).with_context(|| format!("set {s}"))?;
+        }
+        cfg.train.steps = self.steps;
+        cfg.validate()?;
+        if self.steps == 0 {
+            bail!("steps must be at least 1");
+        }
+        Ok(cfg)
+    }
+}
+
+/// An environment id as a directory name (`atari:pong` → `atari-pong`).
+pub fn dir_name(env: &str) -> String {
+    env.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '-'
+            }
+        })
+        .collect()
+}
+
+fn unique<'a>(what: &str, items: impl Iterator<Item = &'a str>) -> Result<()> {
+    let mut seen = BTreeSet::new();
+    for i in items {
+        if !seen.insert(i.to_string()) {
+            bail!("`{what}` lists `{i}` twice");
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn file(text: &str) -> StudyFile {
+        toml::from_str(text).unwrap()
+    }
+
+    const MINI: &str = r#"
+        name = "mini"
+        envs = ["dot", "dot-scroll"]
+        seeds = [0, 1]
+        baseline = "plain"
+        steps = 300
+        set = ["train.eval_episodes=5"]
+        [[variants]]
+        name = "mawm"
+        [[variants]]
+        name = "plain"
+        preset = "tiny"
+        set = ["wm.loss.amas=false"]
+    "#;
+
+    #[test]
+    fn resolves_every_run_with_defaults_applied() {
+        let p = Plan::resolve(file(MINI), Path::new("/o")).unwrap();
+        assert_eq!(p.runs.len(), 2 * 2 * 2);
+        assert_eq!(p.dir_of(&p.runs[0]), Path::new("/o/dot/mawm/seed-0"));
+        let plain = p.variant("plain").unwrap();
+        assert_eq!(plain.steps, 300);
+        assert_eq!(plain.set, ["train.eval_episodes=5", "wm.loss.amas=false"]);
+        assert_eq!(p.variant("mawm").unwrap().preset, "tiny");
+        assert_eq!(dir_name("atari:pong"), "atari-pong");
+    }
+
+    #[test]
+    fn bad_studies_are_refused_with_the_reason() {
+        let bad = [
+            (
+                MINI.replace("baseline = \"plain\"", "baseline = \"nope\""),
+                "baseline",
+            ),
+            (MINI.replace("\"dot-scroll\"", "\"dot\""), "twice"),
+            (
+                MINI.replace("wm.loss.amas=false", "wm.loss.nokey=1"),
+                "plain",
+            ),
+            (MINI.replace("\"dot-scroll\"", "\"nowhere\""), "nowhere"),
+            (MINI.replace("seeds = [0, 1]", "seeds = []"), "at least one"),
+            (
+                MINI.replace("name = \"mawm\"", "name = \"a/b\""),
+                "directory",
+            ),
+        ];
+        for (text, needle) in bad {
+            let e = Plan::resolve(file(&text), Path::new("/o")).unwrap_err();
+            assert!(format!("{e:#}").contains(needle), "{needle}: {e:#}");
+        }
+        assert!(toml::from_str::<StudyFile>(&format!("{MINI}\nunknown = 1")).is_err());
+    }
+}

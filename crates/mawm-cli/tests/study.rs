@@ -1,0 +1,203 @@
+//! `mawm study`: the shipped 2-variant × 2-seed study (`studies/dot-mini.toml`) through the
+//! local executor, stopped midway and run again (finished runs skipped, the interrupted ones
+//! resumed from their checkpoints), then its report.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn mawm() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_mawm"))
+}
+
+fn study_file() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../studies/dot-mini.toml")
+}
+
+fn runs(out: &Path) -> Vec<PathBuf> {
+    let mut v = Vec::new();
+    for variant in ["mawm", "dreamerv3"] {
+        for seed in [0, 1] {
+            v.push(out.join("dot").join(variant).join(format!("seed-{seed}")));
+        }
+    }
+    v
+}
+
+fn status(out: &Path) -> Vec<serde_json::Value> {
+    let text = std::fs::read_to_string(out.join("status.json")).expect("status.json");
+    serde_json::from_str(&text).expect("status.json is JSON")
+}
+
+#[test]
+fn a_study_stops_resumes_and_reports() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("study");
+    let file = study_file();
+    let args = [
+        "study",
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--jobs",
+        "2",
+        "--threads-per-run",
+        "1",
+    ];
+    // First pass: stop it (SIGTERM, as a scheduler would) once the first two runs are done and
+    // the next ones have written a checkpoint.
+    let child = mawm()
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let dirs = runs(&out);
+    loop {
+        let done = dirs
+            .iter()
+            .filter(|d| d.join("summary.json").exists())
+            .count();
+        let ckpt = dirs
+            .iter()
+            .filter(|d| {
+                !d.join("summary.json").exists() && d.join("checkpoint/manifest.json").exists()
+            })
+            .count();
+        if done >= 2 && ckpt >= 1 {
+            break;
+        }
+        assert!(
+            done < 4,
+            "the whole study finished before it could be stopped"
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(900),
+            "the study made no progress"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let ok = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+    let first = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&first.stderr);
+    assert_eq!(first.status.code(), Some(130), "{err}");
+    assert!(err.contains("continue with the same command"), "{err}");
+    let s = status(&out);
+    let count =
+        |s: &[serde_json::Value], state: &str| s.iter().filter(|r| r["state"] == state).count();
+    assert_eq!(count(&s, "finished"), 2, "{s:?}");
+    assert!(count(&s, "interrupted") >= 1, "{s:?}");
+
+    // Second pass: the two finished runs are skipped, the rest resume or start, all finish.
+    let second = mawm().args(args).output().unwrap();
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(second.status.success(), "{err}");
+    assert!(err.contains("2 finished, "), "{err}");
+    let s = status(&out);
+    assert_eq!(count(&s, "skipped"), 2, "{s:?}");
+    assert_eq!(count(&s, "finished"), 2, "{s:?}");
+    assert!(s.iter().any(|r| r["resumed"] == true), "{s:?}");
+    for d in &dirs {
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(
+            m["summary"]["counters"]["env_steps"],
+            240,
+            "{}",
+            d.display()
+        );
+        assert!(m["summary"]["final_eval"]["mean"]
+            .as_f64()
+            .unwrap()
+            .is_finite());
+    }
+
+    // A third pass has nothing to do.
+    let third = mawm().args(args).output().unwrap();
+    assert!(third.status.success());
+    assert_eq!(count(&status(&out), "skipped"), 4);
+
+    // The report: every statistic finite, intervals around their points.
+    let csv = tmp.path().join("r.csv");
+    let rep = mawm()
+        .args([
+            "study",
+            "report",
+            out.to_str().unwrap(),
+            "--json",
+            "--reps",
+            "2000",
+        ])
+        .args(["--csv", csv.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        rep.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rep.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&rep.stdout).expect("one JSON object");
+    let envs = r["envs"].as_array().unwrap();
+    assert_eq!(envs.len(), 2);
+    for e in envs {
+        assert_eq!(e["seeds"], 2);
+        for k in ["mean", "median", "iqm", "optimality_gap"] {
+            let (p, lo, hi) = (
+                e[k]["point"].as_f64().unwrap(),
+                e[k]["lo"].as_f64().unwrap(),
+                e[k]["hi"].as_f64().unwrap(),
+            );
+            assert!(p.is_finite() && lo <= p && p <= hi, "{k}: {e}");
+        }
+    }
+    let p = &r["improvement"][0];
+    assert_eq!(
+        (p["variant"].as_str(), p["baseline"].as_str()),
+        (Some("mawm"), Some("dreamerv3"))
+    );
+    let prob = p["probability"]["point"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&prob), "{p}");
+    // Evaluations at 120 and 240 steps: a curve of two points per variant.
+    assert_eq!(r["curves"].as_array().unwrap().len(), 4, "{}", r["curves"]);
+    assert!(r["missing"].as_array().unwrap().is_empty());
+    assert!(out.join("report.md").exists());
+    assert_eq!(csv::Reader::from_path(&csv).unwrap().records().count(), 2);
+}
+
+#[test]
+fn a_bad_study_file_starts_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("bad.toml");
+    let text = std::fs::read_to_string(study_file())
+        .unwrap()
+        .replace("wm.encoder.cbam=false", "wm.encoder.nokey=false");
+    std::fs::write(&file, text).unwrap();
+    let out = tmp.path().join("o");
+    let r = mawm()
+        .args([
+            "study",
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success());
+    assert!(err.contains("dreamerv3") && err.contains("nokey"), "{err}");
+    assert!(!out.exists(), "nothing may be written for a bad study");
+    let r = mawm()
+        .args(["study", "report", tmp.path().to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&r.stderr).contains("not a study directory"));
+}
