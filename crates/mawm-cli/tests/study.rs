@@ -110,7 +110,7 @@ fn a_study_stops_resumes_and_reports() {
                 .unwrap();
         assert_eq!(
             m["summary"]["counters"]["env_steps"],
-            240,
+            160,
             "{}",
             d.display()
         );
@@ -165,10 +165,25 @@ fn a_study_stops_resumes_and_reports() {
     );
     let prob = p["probability"]["point"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&prob), "{p}");
-    // Evaluations at 120 and 240 steps: a curve of two points per variant.
+    // Evaluations at 80 and 160 steps: a curve of two points per variant.
     assert_eq!(r["curves"].as_array().unwrap().len(), 4, "{}", r["curves"]);
     assert!(r["missing"].as_array().unwrap().is_empty());
     assert!(out.join("report.md").exists());
+    // The picture, SVG and PNG (one line per variant, named in the legend), wherever a font
+    // for its labels exists (it does on this project's machines); else the report says why.
+    let font = std::path::Path::new("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf").exists();
+    if font {
+        let svg = std::fs::read_to_string(out.join("curves.svg")).expect("curves.svg");
+        assert!(
+            svg.contains("mawm") && svg.contains("dreamerv3"),
+            "legend missing"
+        );
+        let png = std::fs::read(out.join("curves.png")).expect("curves.png");
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    } else {
+        let err = String::from_utf8_lossy(&rep.stderr);
+        assert!(err.contains("MAWM_FONT"), "{err}");
+    }
     assert_eq!(csv::Reader::from_path(&csv).unwrap().records().count(), 2);
 }
 

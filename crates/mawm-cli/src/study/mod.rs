@@ -2,6 +2,7 @@
 
 pub mod local;
 pub mod plan;
+pub mod plot;
 pub mod report;
 
 use std::path::{Path, PathBuf};
@@ -204,8 +205,18 @@ fn report(a: ReportArgs) -> Result<ExitCode> {
     };
     let results = report::collect(&plan)?;
     let r = report::build(&plan, &results, boot)?;
-    let md = report::markdown(&r);
+    let drawn = plot::draw(&r, &a.dir.join("curves"))?;
+    let mut md = report::markdown(&r);
+    if drawn.png.is_some() {
+        md += "\n![learning curves](curves.png)\n\n(also `curves.svg`)\n";
+    }
     write_atomic(&a.dir.join("report.md"), &md)?;
+    for p in drawn.svg.iter().chain(&drawn.png) {
+        eprintln!("learning curves: {}", p.display());
+    }
+    if let Some(why) = &drawn.skipped {
+        eprintln!("learning curves not drawn: {why}");
+    }
     write_atomic(
         &a.dir.join("report.json"),
         &serde_json::to_string_pretty(&r)?,

@@ -1,0 +1,176 @@
+//! Learning curves of a study: mean evaluation return against agent steps, the 95 % interval
+//! as a band, one colour per variant and one panel per environment — as SVG and PNG.
+//!
+//! plotters measures (SVG) and rasterises (PNG) the labels with a TrueType font found at run
+//! time — `MAWM_FONT`, else DejaVu Sans or Liberation Sans where Debian-like systems keep them —
+//! through ab_glyph, so nothing links against fontconfig or freetype. Without a font no
+//! picture is drawn and the report says which package to install.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, Result};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::report::{CurvePoint, Report};
+
+/// Where the PNG's font may be.
+const FONT_PATHS: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/Library/Fonts/Arial.ttf",
+];
+
+/// What [`draw`] wrote.
+#[derive(Debug, Clone, Default)]
+pub struct Written {
+    pub svg: Option<PathBuf>,
+    pub png: Option<PathBuf>,
+    /// Why no picture was drawn, if none was.
+    pub skipped: Option<String>,
+}
+
+/// Draws the curves of `r` to `stem.svg` and `stem.png`. Nothing is written when the report
+/// has no curve points.
+pub fn draw(r: &Report, stem: &Path) -> Result<Written> {
+    let mut w = Written::default();
+    if r.curves.is_empty() {
+        return Ok(w);
+    }
+    if let Err(why) = register_font() {
+        w.skipped = Some(why);
+        return Ok(w);
+    }
+    let envs = env_order(r);
+    let size = (520 * envs.len() as u32, 380);
+    let svg = stem.with_extension("svg");
+    {
+        let root = SVGBackend::new(&svg, size).into_drawing_area();
+        draw_on(&root, r, &envs)?;
+        root.present()
+            .map_err(|e| anyhow!("writing {}: {e}", svg.display()))?;
+    }
+    w.svg = Some(svg);
+    let png = stem.with_extension("png");
+    {
+        let root = BitMapBackend::new(&png, size).into_drawing_area();
+        draw_on(&root, r, &envs)?;
+        root.present()
+            .map_err(|e| anyhow!("writing {}: {e}", png.display()))?;
+    }
+    w.png = Some(png);
+    Ok(w)
+}
+
+fn env_order(r: &Report) -> Vec<String> {
+    let mut v: Vec<String> = Vec::new();
+    for c in &r.curves {
+        if !v.contains(&c.env) {
+            v.push(c.env.clone());
+        }
+    }
+    v
+}
+
+fn register_font() -> Result<(), String> {
+    static DONE: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    DONE.get_or_init(|| {
+        let candidates: Vec<PathBuf> = std::env::var_os("MAWM_FONT")
+            .map(PathBuf::from)
+            .into_iter()
+            .chain(FONT_PATHS.iter().map(PathBuf::from))
+            .collect();
+        let Some(bytes) = candidates.iter().find_map(|p| std::fs::read(p).ok()) else {
+            return Err(format!(
+                "no TrueType font for the labels (set MAWM_FONT=FILE.ttf, or install \
+                 fonts-dejavu-core); looked in {}",
+                FONT_PATHS.join(", ")
+            ));
+        };
+        // plotters keeps registered fonts for the process's lifetime.
+        let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+            .map_err(|_| "the font file could not be parsed".to_string())
+    })
+    .clone()
+}
+
+fn draw_on<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    r: &Report,
+    envs: &[String],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let panels = root.split_evenly((1, envs.len()));
+    let variants: Vec<String> = {
+        let mut v: Vec<String> = Vec::new();
+        for c in &r.curves {
+            if !v.contains(&c.variant) {
+                v.push(c.variant.clone());
+            }
+        }
+        v
+    };
+    for (area, env) in panels.iter().zip(envs) {
+        let pts: Vec<&CurvePoint> = r.curves.iter().filter(|c| &c.env == env).collect();
+        let x_max = pts.iter().map(|c| c.step).max().unwrap_or(1).max(1) as f64;
+        let lo = pts.iter().map(|c| c.mean.lo).fold(f64::INFINITY, f64::min);
+        let hi = pts
+            .iter()
+            .map(|c| c.mean.hi)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let pad = ((hi - lo).abs() * 0.05).max(0.5);
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("{env} ({} study)", r.study), ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(36)
+            .y_label_area_size(48)
+            .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))?;
+        chart
+            .configure_mesh()
+            .x_desc("agent steps")
+            .y_desc("evaluation return (mean, 95 % CI)")
+            .label_style(("sans-serif", 12))
+            .draw()?;
+        for (i, v) in variants.iter().enumerate() {
+            let mut line: Vec<&CurvePoint> =
+                pts.iter().copied().filter(|c| &c.variant == v).collect();
+            if line.is_empty() {
+                continue;
+            }
+            line.sort_by_key(|c| c.step);
+            let color = Palette99::pick(i).to_rgba();
+            let band: Vec<(f64, f64)> = line
+                .iter()
+                .map(|c| (c.step as f64, c.mean.hi))
+                .chain(line.iter().rev().map(|c| (c.step as f64, c.mean.lo)))
+                .collect();
+            chart.draw_series(std::iter::once(Polygon::new(
+                band,
+                color.mix(0.18).filled(),
+            )))?;
+            chart
+                .draw_series(LineSeries::new(
+                    line.iter().map(|c| (c.step as f64, c.mean.point)),
+                    color.stroke_width(2),
+                ))?
+                .label(v.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 12))
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()?;
+    }
+    Ok(())
+}
