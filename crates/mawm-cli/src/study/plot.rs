@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, Context, Result};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -54,14 +54,33 @@ pub fn draw(r: &Report, stem: &Path) -> Result<Written> {
     }
     w.svg = Some(svg);
     let png = stem.with_extension("png");
+    let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
     {
-        let root = BitMapBackend::new(&png, size).into_drawing_area();
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
         draw_on(&root, r, &envs)?;
         root.present()
-            .map_err(|e| anyhow!("writing {}: {e}", png.display()))?;
+            .map_err(|e| anyhow!("drawing the PNG: {e}"))?;
     }
+    write_png(&png, size, &rgb)?;
     w.png = Some(png);
     Ok(w)
+}
+
+fn write_png(path: &Path, (w, h): (u32, u32), rgb: &[u8]) -> Result<()> {
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut writer = enc
+        .write_header()
+        .with_context(|| format!("writing {}", path.display()))?;
+    writer
+        .write_image_data(rgb)
+        .with_context(|| format!("writing {}", path.display()))?;
+    writer
+        .finish()
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 fn env_order(r: &Report) -> Vec<String> {
