@@ -151,12 +151,21 @@ fn read_run(dir: &Path, r: &RunSpec) -> Result<RunResult> {
     } else {
         None
     };
-    let log = dir.join("log.mcap");
+    // A run's first log, then the log of each resume (`log-resume-K.mcap`, K = 1, 2, …), so
+    // that an interrupted and resumed run keeps its whole curve.
+    let mut logs = vec![dir.join("log.mcap")];
+    for k in 1.. {
+        let p = dir.join(format!("log-resume-{k}.mcap"));
+        if !p.exists() {
+            break;
+        }
+        logs.push(p);
+    }
     let mut curve: BTreeMap<u64, f64> = BTreeMap::new();
-    if log.exists() {
+    for log in logs.iter().filter(|p| p.exists()) {
         // A killed run's log is readable up to its last complete chunk; a log that cannot be
-        // read at all only loses the curve.
-        if let Ok(l) = crate::mcap_log::read_log(&log, true) {
+        // read at all only loses its part of the curve.
+        if let Ok(l) = crate::mcap_log::read_log(log, true) {
             if let Some(ch) = l.channels.get("/eval") {
                 for row in &ch.rows {
                     if let (Some(s), Some(m)) = (row["step"].as_u64(), row["mean"].as_f64()) {
