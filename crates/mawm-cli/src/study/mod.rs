@@ -78,16 +78,8 @@ pub fn main(a: StudyArgs) -> Result<ExitCode> {
 
 fn run(a: RunArgs) -> Result<ExitCode> {
     // Resolve first: the study file, the output directory and the slots, before any run starts.
-    let name_only: plan::StudyFile = toml::from_str(
-        &std::fs::read_to_string(&a.study)
-            .with_context(|| format!("reading study file {}", a.study.display()))?,
-    )
-    .with_context(|| format!("in study file {}", a.study.display()))?;
-    let out = a
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("studies-out").join(plan::dir_name(&name_only.name)));
-    let plan = Plan::load(&a.study, &out)?;
+    let plan = Plan::load(&a.study, a.out.as_deref())?;
+    let out = plan.root.clone();
     let recorded = out.join("study.json");
     if recorded.exists() {
         let before: Plan = read_plan(&out)?;

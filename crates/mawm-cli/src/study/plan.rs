@@ -92,13 +92,18 @@ pub struct Plan {
 }
 
 impl Plan {
-    /// Reads and resolves a study file; `out` is the study's output directory.
-    pub fn load(path: &Path, out: &Path) -> Result<Self> {
+    /// Reads and resolves a study file; `out` is the study's output directory (default:
+    /// `studies-out/<study name>`).
+    pub fn load(path: &Path, out: Option<&Path>) -> Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading study file {}", path.display()))?;
         let file: StudyFile =
             toml::from_str(&text).with_context(|| format!("in study file {}", path.display()))?;
-        Self::resolve(file, out).with_context(|| format!("in study file {}", path.display()))
+        let out = out.map_or_else(
+            || PathBuf::from("studies-out").join(dir_name(&file.name)),
+            Path::to_path_buf,
+        );
+        Self::resolve(file, &out).with_context(|| format!("in study file {}", path.display()))
     }
 
     /// Applies the defaults and checks every part: names, environments, presets and every
@@ -111,15 +116,7 @@ impl Plan {
             crate::registry::check_id(e)?;
         }
         unique("envs", f.envs.iter().map(String::as_str))?;
-        unique(
-            "seeds",
-            f.seeds
-                .iter()
-                .map(u64::to_string)
-                .collect::<Vec<_>>()
-                .iter()
-                .map(String::as_str),
-        )?;
+        unique("seeds", f.seeds.iter())?;
         unique("variants", f.variants.iter().map(|v| v.name.as_str()))?;
         let mut variants = Vec::new();
         for v in &f.variants {
@@ -226,12 +223,13 @@ pub fn dir_name(env: &str) -> String {
         .collect()
 }
 
-fn unique<'a>(what: &str, items: impl Iterator<Item = &'a str>) -> Result<()> {
+fn unique<T: std::fmt::Display + Ord>(what: &str, items: impl Iterator<Item = T>) -> Result<()> {
     let mut seen = BTreeSet::new();
     for i in items {
-        if !seen.insert(i.to_string()) {
+        if seen.contains(&i) {
             bail!("`{what}` lists `{i}` twice");
         }
+        seen.insert(i);
     }
     Ok(())
 }

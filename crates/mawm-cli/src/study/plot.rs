@@ -43,7 +43,7 @@ pub fn draw(r: &Report, stem: &Path) -> Result<Written> {
         w.skipped = Some(why);
         return Ok(w);
     }
-    let envs = env_order(r);
+    let envs = first_seen(r.curves.iter().map(|c| &c.env));
     let size = (520 * envs.len() as u32, 380);
     let svg = stem.with_extension("svg");
     {
@@ -83,11 +83,12 @@ fn write_png(path: &Path, (w, h): (u32, u32), rgb: &[u8]) -> Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
-fn env_order(r: &Report) -> Vec<String> {
+/// The distinct values in the order they first appear.
+fn first_seen<'a>(items: impl Iterator<Item = &'a String>) -> Vec<String> {
     let mut v: Vec<String> = Vec::new();
-    for c in &r.curves {
-        if !v.contains(&c.env) {
-            v.push(c.env.clone());
+    for x in items {
+        if !v.contains(x) {
+            v.push(x.clone());
         }
     }
     v
@@ -126,15 +127,7 @@ where
 {
     root.fill(&WHITE)?;
     let panels = root.split_evenly((1, envs.len()));
-    let variants: Vec<String> = {
-        let mut v: Vec<String> = Vec::new();
-        for c in &r.curves {
-            if !v.contains(&c.variant) {
-                v.push(c.variant.clone());
-            }
-        }
-        v
-    };
+    let variants = first_seen(r.curves.iter().map(|c| &c.variant));
     for (area, env) in panels.iter().zip(envs) {
         let pts: Vec<&CurvePoint> = r.curves.iter().filter(|c| &c.env == env).collect();
         let x_max = pts.iter().map(|c| c.step).max().unwrap_or(1).max(1) as f64;
