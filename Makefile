@@ -1,17 +1,23 @@
 # The two commands a user needs (see README.md): `make train` and `make test`.
 # Both run the idempotent set-up first (a project-local .venv with pinned packages).
-.PHONY: setup train test bench info fmt clean-venv
+.PHONY: setup setup-ray train test bench info fmt clean-venv
 
 ARGS ?=
 
 setup:
 	@bash scripts/setup.sh
 
+# The optional Ray executor of `mawm study run --executor ray` (pinned python/requirements-ray.txt).
+setup-ray: setup
+	@bash scripts/setup-ray.sh
+
 train: setup
 	cargo run --release -p mawm-cli -- train $(ARGS)
 
-test: setup
-	cargo test --workspace
+# The suite tests the Ray executor too, so it adds the Ray extra; MAWM_REQUIRE_RAY makes a
+# missing Ray a failure there instead of a skipped test.
+test: setup-ray
+	MAWM_REQUIRE_RAY=1 cargo test --workspace
 
 bench: setup
 	cargo bench --workspace

@@ -3,6 +3,7 @@
 //! Flags are first turned into a resolved plan (merged config, device, paths), then run.
 
 mod bench;
+mod layers;
 mod mcap_log;
 mod progress;
 mod registry;
@@ -18,7 +19,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use mawm_core::rng::Rng;
 use mawm_core::space::ActionSpace;
 use mawm_core::trainer::{eval_seed, evaluate_agent, evaluate_random, load_agent, EvalStats};
-use mawm_core::{Agent, Config, DeviceSpec, Preset, Trainer};
+use mawm_core::{Agent, DeviceSpec, Preset, Trainer};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
@@ -196,6 +197,9 @@ struct RunInfo {
     env: String,
     preset: String,
     seed: u64,
+    /// The suite protocol applied under the user's settings (`paper` on Atari or DMC).
+    #[serde(default)]
+    protocol: Option<mawm_core::Protocol>,
     mawm_version: String,
     created_unix: u64,
 }
@@ -207,23 +211,24 @@ fn resolve_device(s: &str) -> Result<tch::Device> {
 }
 
 /// Preset, then file, then `--set` overrides.
-fn resolve_config(args: &ConfigArgs, default: Preset) -> Result<(Config, Preset)> {
+fn resolve_config(
+    args: &ConfigArgs,
+    default: Preset,
+    env: Option<&str>,
+) -> Result<layers::Layered> {
     let preset = match &args.preset {
         Some(p) => p.parse::<Preset>().context("--preset")?,
         None => default,
     };
-    let mut cfg = Config::preset(preset);
-    if let Some(path) = &args.config {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading config file {}", path.display()))?;
-        cfg = cfg
-            .merge_toml(&text)
-            .with_context(|| format!("in config file {}", path.display()))?;
-    }
-    for s in &args.sets {
-        cfg = cfg.set(s).with_context(|| format!("--set {s}"))?;
-    }
-    Ok((cfg, preset))
+    let text = match &args.config {
+        Some(path) => Some(
+            std::fs::read_to_string(path)
+                .with_context(|| format!("reading config file {}", path.display()))?,
+        ),
+        None => None,
+    };
+    let file = args.config.as_deref().zip(text.as_deref());
+    layers::layer(preset, env, file, &args.sets)
 }
 
 fn now_unix() -> u64 {
@@ -300,14 +305,16 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
         );
         (t, dir.clone(), run.env, format!("log-resume-{k}.mcap"))
     } else {
-        let (mut cfg, preset) = resolve_config(&a.config, Preset::Tiny)?;
+        let mut layered = resolve_config(&a.config, Preset::Tiny, Some(&a.env))?;
         if let Some(s) = a.steps {
-            cfg.train.steps = s;
+            layered.cfg.train.steps = s;
         }
         if let Some(s) = a.seed {
-            cfg.train.seed = s;
+            layered.cfg.train.seed = s;
         }
+        let (cfg, preset) = (layered.cfg.clone(), layered.preset);
         cfg.validate()?;
+        eprintln!("{}", layers::protocol_line(&layered, &a.env));
         let env = registry::make(&a.env, cfg.train.seed)?;
         let eval = registry::make(&a.env, eval_seed(cfg.train.seed))?;
         let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&a.env));
@@ -327,6 +334,7 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
                 env: a.env.clone(),
                 preset: preset.to_string(),
                 seed: cfg.train.seed,
+                protocol: layered.protocol,
                 mawm_version: env!("CARGO_PKG_VERSION").into(),
                 created_unix: now_unix(),
             },
@@ -401,7 +409,7 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
     let mut random_env = registry::make(&env_id, eval_seed(cfg.train.seed))?;
     let random = evaluate_random(
         random_env.as_mut(),
-        cfg.train.eval_episodes.max(1),
+        cfg.train.final_evaluation_episodes().max(1),
         &mut Rng::new(eval_seed(cfg.train.seed)),
     )?;
     println!(
@@ -552,7 +560,9 @@ fn inspect(a: InspectArgs) -> Result<ExitCode> {
 }
 
 fn info(a: InfoArgs) -> Result<ExitCode> {
-    let (cfg, preset) = resolve_config(&a.config, Preset::Paper)?;
+    let layered = resolve_config(&a.config, Preset::Paper, a.env.as_deref())?;
+    let (cfg, preset) = (layered.cfg.clone(), layered.preset);
+    let protocol = a.env.as_deref().map(|e| layers::protocol_line(&layered, e));
     let space = match &a.env {
         Some(id) => registry::make(id, 0)?.action_space(),
         None => ActionSpace::Discrete { n: 6 },
@@ -568,7 +578,9 @@ fn info(a: InfoArgs) -> Result<ExitCode> {
     if a.json {
         println!(
             "{}",
-            json!({"preset": preset.to_string(), "action_space": space, "params": params, "config": cfg, "device": format!("{:?}", DeviceSpec::Auto.resolve()?)})
+            json!({"preset": preset.to_string(), "action_space": space, "params": params, "config": cfg,
+                   "protocol": layered.protocol, "protocol_note": protocol,
+                   "device": format!("{:?}", DeviceSpec::Auto.resolve()?)})
         );
         return Ok(ExitCode::SUCCESS);
     }
@@ -576,6 +588,9 @@ fn info(a: InfoArgs) -> Result<ExitCode> {
         "mawm {} — preset {preset}, action space {space:?}",
         env!("CARGO_PKG_VERSION")
     );
+    if let Some(p) = &protocol {
+        println!("{p}");
+    }
     println!(
         "{}",
         toml::to_string_pretty(&cfg)
@@ -631,7 +646,8 @@ fn envs(json_out: bool) -> Result<ExitCode> {
 fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
     let device = resolve_device(&a.device)?;
     mawm_core::runtime::tune_process(device);
-    let (mut cfg, preset) = resolve_config(&a.config, Preset::Tiny)?;
+    let layered = resolve_config(&a.config, Preset::Tiny, None)?;
+    let (mut cfg, preset) = (layered.cfg, layered.preset);
     cfg.train.steps = a.steps;
     cfg.train.eval_every = 0;
     cfg.validate()?;
@@ -662,7 +678,22 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Launchers may start us with SIGINT blocked (a Ray worker does, and a blocked mask survives
+/// `exec`): a stop would then never reach the handler that writes the checkpoint.
+fn unblock_stop_signals() {
+    // SAFETY: plain libc calls on a local, initialised signal set; only this thread's mask
+    // changes, before any other thread exists.
+    unsafe {
+        let mut set: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut set);
+        libc::sigaddset(&mut set, libc::SIGINT);
+        libc::sigaddset(&mut set, libc::SIGTERM);
+        libc::pthread_sigmask(libc::SIG_UNBLOCK, &set, std::ptr::null_mut());
+    }
+}
+
 fn main() -> ExitCode {
+    unblock_stop_signals();
     let cli = Cli::parse();
     mawm_core::runtime::tune_allocator();
     let r = match cli.command {

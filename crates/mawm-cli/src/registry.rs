@@ -139,6 +139,18 @@ pub fn masker(id: &str) -> Result<Box<dyn MotionMasker>> {
     }
 }
 
+/// The benchmark protocol of an environment id (Atari 100k or DeepMind Control), if any.
+pub fn protocol_of(id: &str) -> Option<mawm_core::Protocol> {
+    use mawm_core::{Protocol, Suite};
+    if id.starts_with("atari:") || id.starts_with("ALE/") {
+        Some(Protocol::of(Suite::Atari100k))
+    } else if id.starts_with("dmc:") {
+        Some(Protocol::of(Suite::Dmc))
+    } else {
+        None
+    }
+}
+
 /// The Atari game of an id, for human-normalised scores.
 pub fn atari_game(id: &str) -> Option<&'static str> {
     let name = id

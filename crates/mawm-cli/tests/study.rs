@@ -1,6 +1,7 @@
 //! `mawm study`: the shipped 2-variant × 2-seed study (`studies/dot-mini.toml`) through the
 //! local executor, stopped midway and run again (finished runs skipped, the interrupted ones
-//! resumed from their checkpoints), then its report.
+//! resumed from their checkpoints), then its report; then the same study through the Ray
+//! executor on a local Ray cluster, which must give the same table.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -185,6 +186,52 @@ fn a_study_stops_resumes_and_reports() {
         assert!(err.contains("MAWM_FONT"), "{err}");
     }
     assert_eq!(csv::Reader::from_path(&csv).unwrap().records().count(), 2);
+
+    // The same study on a private local Ray cluster: the same runs (same seeds, same binary,
+    // exact resume) must give the same table.
+    if !ray_available() {
+        return;
+    }
+    let ray_out = tmp.path().join("ray");
+    let ray = mawm()
+        .args(["study", "run", file.to_str().unwrap()])
+        .args(["--out", ray_out.to_str().unwrap(), "--executor", "ray"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&ray.stderr);
+    assert!(ray.status.success(), "{err}");
+    assert!(err.contains("executor: Ray 2.60.0"), "{err}");
+    assert_eq!(count(&status(&ray_out), "finished"), 4, "{err}");
+    let rep = mawm()
+        .args(["study", "report", ray_out.to_str().unwrap(), "--json"])
+        .args(["--reps", "2000"])
+        .output()
+        .unwrap();
+    assert!(rep.status.success());
+    let rr: serde_json::Value = serde_json::from_slice(&rep.stdout).expect("one JSON object");
+    assert_eq!(rr["envs"], r["envs"], "Ray and local tables differ");
+    assert_eq!(rr["improvement"], r["improvement"]);
+    assert_eq!(rr["curves"], r["curves"]);
+}
+
+/// Whether the project venv has Ray (`make setup-ray`); `make test` sets MAWM_REQUIRE_RAY so
+/// that there a missing Ray fails instead of skipping the Ray half of the study test.
+fn ray_available() -> bool {
+    let venv = std::env::var_os("MAWM_VENV")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv"));
+    let ok = Command::new(venv.join("bin/python"))
+        .args(["-c", "import ray"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        assert!(
+            std::env::var_os("MAWM_REQUIRE_RAY").is_none(),
+            "MAWM_REQUIRE_RAY is set but the venv has no Ray: run `make setup-ray`"
+        );
+        eprintln!("skipping the Ray executor check: no Ray in the venv (`make setup-ray`)");
+    }
+    ok
 }
 
 #[test]

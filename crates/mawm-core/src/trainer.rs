@@ -40,6 +40,9 @@ pub struct TrainConfig {
     /// Evaluate every this many agent steps (0: only at the end), with this many episodes.
     pub eval_every: u64,
     pub eval_episodes: usize,
+    /// Episodes of the evaluation at the end of training (0: `eval_episodes`); the suite
+    /// protocols set it (Atari 100k: 100, DMC: 10; see [`crate::protocol`]).
+    pub final_eval_episodes: usize,
     /// Metrics every this many agent steps; images every this many updates (0: never).
     pub log_every: u64,
     pub image_every: u64,
@@ -63,6 +66,7 @@ impl Default for TrainConfig {
             replay: ReplayConfig::default(),
             eval_every: 10_000,
             eval_episodes: 10,
+            final_eval_episodes: 0,
             log_every: 1000,
             image_every: 1000,
             checkpoint_every: 10_000,
@@ -73,6 +77,15 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// Episodes of the final evaluation: `final_eval_episodes`, or `eval_episodes` when 0.
+    pub fn final_evaluation_episodes(&self) -> usize {
+        if self.final_eval_episodes > 0 {
+            self.final_eval_episodes
+        } else {
+            self.eval_episodes
+        }
+    }
+
     pub fn validate(&self) -> Result<()> {
         let bad = |k: &str, why: &str| Err(MawmError::Config(format!("train.{k}: {why}")));
         if self.batch_size < 1 || self.batch_length < 2 {
@@ -720,7 +733,7 @@ impl Trainer {
         let final_eval = if interrupted {
             None
         } else {
-            self.evaluate_own(t.eval_episodes)?
+            self.evaluate_own(t.final_evaluation_episodes())?
         };
         if let Some(ev) = &final_eval {
             rec.event("eval", self.counters.env_steps, &serde_json::to_value(ev)?);

@@ -89,6 +89,8 @@ pub enum Outcome {
     Interrupted,
     /// Not started (the study was stopped first).
     Pending,
+    /// Left out of this invocation by `--env`/`--variant`.
+    NotSelected,
 }
 
 /// One line of `status.json`.
@@ -109,26 +111,21 @@ struct InFlight {
     log: PathBuf,
 }
 
-/// Runs every unfinished run of `plan` with `exe` (the `mawm` binary). Returns one outcome
-/// per run, in plan order; `on_line` receives one line per run that ends.
+/// Runs every unfinished, selected run of `plan` with `exe` (the `mawm` binary). Returns one
+/// outcome per run, in plan order; `on_line` receives one line per run that ends.
+#[allow(clippy::too_many_arguments)]
 pub fn run_all(
     plan: &Plan,
     exe: &Path,
     device: &str,
+    selected: &[bool],
     slots: Slots,
     logs: &Path,
     stop: &Arc<AtomicBool>,
     on_line: &mut dyn FnMut(&str, usize),
 ) -> Result<Vec<Outcome>> {
     std::fs::create_dir_all(logs).with_context(|| format!("creating {}", logs.display()))?;
-    let mut outcomes = vec![Outcome::Pending; plan.runs.len()];
-    let mut queue = VecDeque::new();
-    for (i, r) in plan.runs.iter().enumerate() {
-        match start_of(&plan.dir_of(r)) {
-            Start::Finished => outcomes[i] = Outcome::Skipped,
-            _ => queue.push_back(i),
-        }
-    }
+    let (mut outcomes, mut queue) = initial(plan, selected);
     let mut running: Vec<InFlight> = Vec::new();
     let mut forwarded = false;
     loop {
@@ -146,19 +143,15 @@ pub fn run_all(
         while running.len() < slots.jobs {
             let Some(i) = queue.pop_front() else { break };
             let run = &plan.runs[i];
-            let log = logs.join(format!(
-                "{}.{}.seed-{}.log",
-                super::plan::dir_name(&run.env),
-                run.variant,
-                run.seed
-            ));
-            match spawn(plan, run, exe, device, slots.threads_per_run, &log) {
-                Ok((child, resumed)) => running.push(InFlight {
+            let started = prepare(plan, run, device, logs)
+                .and_then(|l| Ok((spawn(exe, &l, slots.threads_per_run)?, l)));
+            match started {
+                Ok((child, l)) => running.push(InFlight {
                     index: i,
                     child,
                     started: Instant::now(),
-                    resumed,
-                    log,
+                    resumed: l.resumed,
+                    log: l.log,
                 }),
                 Err(e) => {
                     outcomes[i] = Outcome::Failed {
@@ -207,26 +200,42 @@ pub fn run_all(
     Ok(outcomes)
 }
 
-fn spawn(
-    plan: &Plan,
-    run: &RunSpec,
-    exe: &Path,
-    device: &str,
-    threads: usize,
-    log: &Path,
-) -> Result<(Child, bool)> {
+/// How one run is started: its `mawm` arguments and its log file. Preparing it clears the
+/// directory of a run that was killed before its first checkpoint (nothing in it to keep).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Launch {
+    pub args: Vec<String>,
+    pub resumed: bool,
+    pub log: PathBuf,
+}
+
+/// Where a run's output goes (`logs/<env>.<variant>.seed-<seed>.log`).
+pub fn log_of(logs: &Path, run: &RunSpec) -> PathBuf {
+    logs.join(format!(
+        "{}.{}.seed-{}.log",
+        super::plan::dir_name(&run.env),
+        run.variant,
+        run.seed
+    ))
+}
+
+pub fn prepare(plan: &Plan, run: &RunSpec, device: &str, logs: &Path) -> Result<Launch> {
     let variant = plan
         .variant(&run.variant)
         .with_context(|| format!("variant `{}` missing from the plan", run.variant))?;
-    let mut cmd = Command::new(exe);
     let dir = plan.dir_of(run);
+    let dir_s = dir
+        .to_str()
+        .with_context(|| format!("run directory {} is not UTF-8", dir.display()))?
+        .to_string();
     let resumed = start_of(&dir) == Start::Resume;
+    let steps = run.steps.to_string();
+    let mut args: Vec<String> = Vec::new();
     if resumed {
-        cmd.arg("train").arg("--resume").arg(&dir);
-        cmd.args(["--steps", &variant.steps.to_string(), "--device", device]);
+        args.extend(["train".into(), "--resume".into(), dir_s]);
+        args.extend(["--steps".into(), steps, "--device".into(), device.into()]);
     } else {
         if dir.exists() {
-            // Started, but killed before its first checkpoint: nothing in it to keep.
             std::fs::remove_dir_all(&dir)
                 .with_context(|| format!("clearing the unfinished {}", dir.display()))?;
         }
@@ -234,33 +243,60 @@ fn spawn(
             std::fs::create_dir_all(parent)
                 .with_context(|| format!("creating {}", parent.display()))?;
         }
-        cmd.arg("train").arg("--out").arg(&dir);
-        cmd.args(["--env", &run.env, "--preset", &variant.preset]);
-        cmd.args([
-            "--seed",
-            &run.seed.to_string(),
-            "--steps",
-            &variant.steps.to_string(),
+        args.extend(["train".into(), "--out".into(), dir_s]);
+        args.extend(["--env".into(), run.env.clone()]);
+        args.extend(["--preset".into(), variant.preset.clone()]);
+        args.extend([
+            "--seed".into(),
+            run.seed.to_string(),
+            "--steps".into(),
+            steps,
         ]);
-        cmd.args(["--device", device]);
+        args.extend(["--device".into(), device.into()]);
         for s in &variant.set {
-            cmd.args(["--set", s]);
+            args.extend(["--set".into(), s.clone()]);
         }
     }
+    Ok(Launch {
+        args,
+        resumed,
+        log: log_of(logs, run),
+    })
+}
+
+/// Every run's outcome before anything starts (finished ones skipped, unselected ones left
+/// out), and the indices to run, in plan order.
+pub fn initial(plan: &Plan, selected: &[bool]) -> (Vec<Outcome>, VecDeque<usize>) {
+    let mut outcomes = vec![Outcome::Pending; plan.runs.len()];
+    let mut queue = VecDeque::new();
+    for (i, r) in plan.runs.iter().enumerate() {
+        if !selected.get(i).copied().unwrap_or(true) {
+            outcomes[i] = Outcome::NotSelected;
+            continue;
+        }
+        match start_of(&plan.dir_of(r)) {
+            Start::Finished => outcomes[i] = Outcome::Skipped,
+            _ => queue.push_back(i),
+        }
+    }
+    (outcomes, queue)
+}
+
+fn spawn(exe: &Path, launch: &Launch, threads: usize) -> Result<Child> {
     let out = OpenOptions::new()
         .create(true)
         .append(true)
-        .open(log)
-        .with_context(|| format!("opening {}", log.display()))?;
+        .open(&launch.log)
+        .with_context(|| format!("opening {}", launch.log.display()))?;
     let err = out.try_clone().context("duplicating the log handle")?;
-    let child = cmd
+    Command::new(exe)
+        .args(&launch.args)
         .env("MAWM_THREADS", threads.to_string())
         .stdin(Stdio::null())
         .stdout(out)
         .stderr(err)
         .spawn()
-        .with_context(|| format!("starting {}", exe.display()))?;
-    Ok((child, resumed))
+        .with_context(|| format!("starting {}", exe.display()))
 }
 
 fn interrupt(child: &Child) {
@@ -270,7 +306,7 @@ fn interrupt(child: &Child) {
     }
 }
 
-fn line(run: &RunSpec, o: &Outcome) -> String {
+pub fn line(run: &RunSpec, o: &Outcome) -> String {
     let what = match o {
         Outcome::Finished { secs, resumed } => {
             format!(
@@ -283,12 +319,13 @@ fn line(run: &RunSpec, o: &Outcome) -> String {
         Outcome::Interrupted => "interrupted (resumes from its checkpoint)".into(),
         Outcome::Skipped => "already finished".into(),
         Outcome::Pending => "not started".into(),
+        Outcome::NotSelected => "not selected".into(),
     };
     format!("{} / {} / seed {}: {what}", run.env, run.variant, run.seed)
 }
 
 /// The last `n` lines of a log file.
-fn tail(path: &Path, n: usize) -> String {
+pub fn tail(path: &Path, n: usize) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
     let lines: Vec<&str> = text.lines().collect();
     lines[lines.len().saturating_sub(n)..].join("\n")

@@ -3,6 +3,7 @@
 pub mod local;
 pub mod plan;
 pub mod plot;
+pub mod ray;
 pub mod report;
 
 use std::path::{Path, PathBuf};
@@ -11,7 +12,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
-use clap::{Args, Subcommand};
+use clap::{Args, Subcommand, ValueEnum};
 use mawm_core::stats::Bootstrap;
 
 use local::{Outcome, RunStatus, Slots, Start};
@@ -49,6 +50,29 @@ struct RunArgs {
     /// Device of every run: cpu, cuda, cuda:N, auto.
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// Where the runs go: local processes, or Ray tasks (needs `make setup-ray`).
+    #[arg(long, value_enum, default_value_t = Executor::Local)]
+    executor: Executor,
+    /// Ray: an existing cluster (`auto`, `HOST:PORT`, `ray://HOST:PORT`); default: a local
+    /// one on loopback, started for the study and stopped after it.
+    #[arg(long)]
+    ray_address: Option<String>,
+    /// Ray: GPUs of each run's task (default: 1 with a CUDA --device, else 0).
+    #[arg(long)]
+    gpus_per_run: Option<f64>,
+    /// Run only these environments of the study (repeat or comma-separate); the others are
+    /// left as they are, and the report covers whatever has finished.
+    #[arg(long = "env", value_delimiter = ',')]
+    envs: Vec<String>,
+    /// Run only these variants (repeat or comma-separate), e.g. the headline pair first.
+    #[arg(long = "variant", value_delimiter = ',')]
+    variants: Vec<String>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Executor {
+    Local,
+    Ray,
 }
 
 #[derive(Args, Debug)]
@@ -79,6 +103,27 @@ pub fn main(a: StudyArgs) -> Result<ExitCode> {
 fn run(a: RunArgs) -> Result<ExitCode> {
     // Resolve first: the study file, the output directory and the slots, before any run starts.
     let plan = Plan::load(&a.study, a.out.as_deref())?;
+    let selected = select(&plan, &a.envs, &a.variants)?;
+    if a.ray_address.is_some() && a.executor != Executor::Ray {
+        bail!("--ray-address needs --executor ray");
+    }
+    let python = match a.executor {
+        Executor::Local => None,
+        Executor::Ray => {
+            let py = mawm_py::ProjectPython::locate()?
+                .venv
+                .join("bin")
+                .join("python");
+            let version = ray::check(&py)?;
+            eprintln!(
+                "executor: Ray {version} ({})",
+                a.ray_address
+                    .as_deref()
+                    .unwrap_or("a local cluster on loopback")
+            );
+            Some(py)
+        }
+    };
     let out = plan.root.clone();
     let recorded = out.join("study.json");
     if recorded.exists() {
@@ -100,19 +145,32 @@ fn run(a: RunArgs) -> Result<ExitCode> {
     let starts: Vec<Start> = plan
         .runs
         .iter()
-        .map(|r| local::start_of(&plan.dir_of(r)))
+        .zip(&selected)
+        .filter(|(_, &s)| s)
+        .map(|(r, _)| local::start_of(&plan.dir_of(r)))
         .collect();
     let count = |s: Start| starts.iter().filter(|&&x| x == s).count();
-    let todo = plan.runs.len() - count(Start::Finished);
+    let todo = starts.len() - count(Start::Finished);
+    let left_out = plan.runs.len() - starts.len();
     eprintln!(
-        "study `{}`: {} runs ({} finished, {} to resume, {} to start) — {} at once × {} thread(s), device {}; output {}",
+        "study `{}`: {} runs{} ({} finished, {} to resume, {} to start) — {}, device {}; output {}",
         plan.name,
-        plan.runs.len(),
+        starts.len(),
+        if left_out > 0 {
+            format!(" selected of {}", plan.runs.len())
+        } else {
+            String::new()
+        },
         count(Start::Finished),
         count(Start::Resume),
         count(Start::Fresh),
-        slots.jobs,
-        slots.threads_per_run,
+        match a.executor {
+            Executor::Local => format!(
+                "{} at once × {} thread(s)",
+                slots.jobs, slots.threads_per_run
+            ),
+            Executor::Ray => format!("Ray tasks of {} CPU(s) each", slots.threads_per_run),
+        },
         a.device,
         out.display()
     );
@@ -129,23 +187,53 @@ fn run(a: RunArgs) -> Result<ExitCode> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     bar.tick();
-    let outcomes = local::run_all(
-        &plan,
-        &exe,
-        &a.device,
-        slots,
-        &out.join("logs"),
-        &stop,
-        &mut |line, _| {
-            // indicatif drops println when stderr is not a terminal (a log file, a test).
-            if bar.is_hidden() {
-                eprintln!("{line}");
-            } else {
-                bar.println(line);
-            }
-            bar.inc(1);
-        },
-    )?;
+    let mut on_line = |line: &str, _| {
+        // indicatif drops println when stderr is not a terminal (a log file, a test).
+        if bar.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            bar.println(line);
+        }
+        bar.inc(1);
+    };
+    let logs = out.join("logs");
+    let outcomes = match &python {
+        None => local::run_all(
+            &plan,
+            &exe,
+            &a.device,
+            &selected,
+            slots,
+            &logs,
+            &stop,
+            &mut on_line,
+        )?,
+        Some(py) => {
+            let cuda = a.device.starts_with("cuda");
+            let opts = ray::RayOptions {
+                address: a.ray_address.clone(),
+                cpus_per_run: slots.threads_per_run,
+                gpus_per_run: a.gpus_per_run.unwrap_or(if cuda { 1.0 } else { 0.0 }),
+                local_cpus: cores,
+                local_gpus: if cuda {
+                    tch::Cuda::device_count().max(0) as usize
+                } else {
+                    0
+                },
+            };
+            ray::run_all(
+                &plan,
+                &exe,
+                py,
+                &a.device,
+                &selected,
+                &opts,
+                &logs,
+                &stop,
+                &mut on_line,
+            )?
+        }
+    };
     bar.finish_and_clear();
     let status: Vec<RunStatus> = plan
         .runs
@@ -166,12 +254,17 @@ fn run(a: RunArgs) -> Result<ExitCode> {
     let failed = n(|o| matches!(o, Outcome::Failed { .. }));
     let unfinished = n(|o| matches!(o, Outcome::Interrupted | Outcome::Pending));
     eprintln!(
-        "study `{}`: {} finished now, {} finished before, {} failed, {} not finished (status: {})",
+        "study `{}`: {} finished now, {} finished before, {} failed, {} not finished{} (status: {})",
         plan.name,
         n(|o| matches!(o, Outcome::Finished { .. })),
         n(|o| matches!(o, Outcome::Skipped)),
         failed,
         unfinished,
+        if left_out > 0 {
+            format!(", {left_out} not selected")
+        } else {
+            String::new()
+        },
         out.join("status.json").display()
     );
     if unfinished > 0 {
@@ -186,6 +279,36 @@ fn run(a: RunArgs) -> Result<ExitCode> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// Which runs of `plan` to run: those of the named environments and variants (all when none
+/// is named). A name the study does not have is an error, not an empty selection.
+fn select(plan: &Plan, envs: &[String], variants: &[String]) -> Result<Vec<bool>> {
+    for e in envs {
+        if !plan.envs.contains(e) {
+            bail!(
+                "--env {e}: the study's environments are {}",
+                plan.envs.join(", ")
+            );
+        }
+    }
+    for v in variants {
+        if plan.variant(v).is_none() {
+            let names: Vec<&str> = plan.variants.iter().map(|v| v.name.as_str()).collect();
+            bail!(
+                "--variant {v}: the study's variants are {}",
+                names.join(", ")
+            );
+        }
+    }
+    Ok(plan
+        .runs
+        .iter()
+        .map(|r| {
+            (envs.is_empty() || envs.contains(&r.env))
+                && (variants.is_empty() || variants.contains(&r.variant))
+        })
+        .collect())
 }
 
 fn report(a: ReportArgs) -> Result<ExitCode> {

@@ -61,7 +61,9 @@ pub struct VariantFile {
 pub struct Variant {
     pub name: String,
     pub preset: String,
-    pub steps: u64,
+    /// The variant's or the study's budget; when neither names one, each run gets its
+    /// environment's protocol budget (`paper` on Atari/DMC) or the preset's.
+    pub steps: Option<u64>,
     /// The study's common overrides, then the variant's own.
     pub set: Vec<String>,
 }
@@ -72,6 +74,8 @@ pub struct RunSpec {
     pub env: String,
     pub variant: String,
     pub seed: u64,
+    /// Its agent-step budget.
+    pub steps: u64,
     /// Its run directory (an ordinary `mawm train` run directory), relative to the study's
     /// directory, so that a study directory can be moved or copied off a cluster whole.
     pub dir: PathBuf,
@@ -133,39 +137,42 @@ impl Plan {
                 .clone()
                 .or_else(|| f.preset.clone())
                 .unwrap_or_else(|| "tiny".into());
-            let steps = v.steps.or(f.steps).unwrap_or_else(|| {
-                preset
-                    .parse::<Preset>()
-                    .map(|p| Config::preset(p).train.steps)
-                    .unwrap_or(0)
-            });
             let set: Vec<String> = f.set.iter().chain(&v.set).cloned().collect();
-            let variant = Variant {
+            variants.push(Variant {
                 name: v.name.clone(),
                 preset,
-                steps,
+                steps: v.steps.or(f.steps),
                 set,
-            };
-            variant
-                .config()
-                .with_context(|| format!("variant `{}`", v.name))?;
-            variants.push(variant);
+            });
         }
         if let Some(b) = &f.baseline {
             if !variants.iter().any(|v| &v.name == b) {
                 bail!("baseline `{b}` is not one of the variants");
             }
         }
-        let mut runs = Vec::new();
+        // Seed-major within an environment: a study stopped early has the same seeds of
+        // every variant, so what has finished can already be compared.
+        // Each variant's configuration is built and validated once per environment (the
+        // protocol, and so the budget, depends on the environment).
+        let mut budget = std::collections::BTreeMap::new();
         for env in &f.envs {
             for v in &variants {
-                for &seed in &f.seeds {
+                let cfg = v
+                    .config(env)
+                    .with_context(|| format!("variant `{}` on {env}", v.name))?;
+                budget.insert((env.as_str(), v.name.as_str()), cfg.train.steps);
+            }
+        }
+        let mut runs = Vec::new();
+        for env in &f.envs {
+            for &seed in &f.seeds {
+                for v in &variants {
                     runs.push(RunSpec {
                         env: env.clone(),
                         variant: v.name.clone(),
                         seed,
-                        dir: out
-                            .join(dir_name(env))
+                        steps: budget[&(env.as_str(), v.name.as_str())],
+                        dir: PathBuf::from(dir_name(env))
                             .join(&v.name)
                             .join(format!("seed-{seed}")),
                     });
@@ -194,16 +201,16 @@ impl Plan {
 }
 
 impl Variant {
-    /// The configuration its runs train with (seed and environment aside).
-    pub fn config(&self) -> Result<Config> {
+    /// The configuration its runs on `env` train with (the seed aside): the same layers as
+    /// `mawm train --env env --preset … --set …`, then the explicit budget.
+    pub fn config(&self, env: &str) -> Result<Config> {
         let preset: Preset = self.preset.parse().context("preset")?;
-        let mut cfg = Config::preset(preset);
-        for s in &self.set {
-            cfg = cfg.set(s).with_context(|| format!("set {s}"))?;
+        let mut cfg = crate::layers::layer(preset, Some(env), None, &self.set)?.cfg;
+        if let Some(s) = self.steps {
+            cfg.train.steps = s;
         }
-        cfg.train.steps = self.steps;
         cfg.validate()?;
-        if self.steps == 0 {
+        if cfg.train.steps == 0 {
             bail!("steps must be at least 1");
         }
         Ok(cfg)
@@ -262,11 +269,64 @@ mod tests {
         let p = Plan::resolve(file(MINI), Path::new("/o")).unwrap();
         assert_eq!(p.runs.len(), 2 * 2 * 2);
         assert_eq!(p.dir_of(&p.runs[0]), Path::new("/o/dot/mawm/seed-0"));
+        // Seed-major: the second run is the other variant on the same seed.
+        assert_eq!(p.dir_of(&p.runs[1]), Path::new("/o/dot/plain/seed-0"));
+        // Recorded relative to the study directory, also when that directory is relative.
+        let rel = Plan::resolve(file(MINI), Path::new("studies-out/mini")).unwrap();
+        assert_eq!(rel.runs[0].dir, Path::new("dot/mawm/seed-0"));
+        assert_eq!(
+            rel.dir_of(&rel.runs[0]),
+            Path::new("studies-out/mini/dot/mawm/seed-0")
+        );
         let plain = p.variant("plain").unwrap();
-        assert_eq!(plain.steps, 300);
+        assert_eq!(plain.steps, Some(300));
+        assert!(p.runs.iter().all(|r| r.steps == 300));
         assert_eq!(plain.set, ["train.eval_episodes=5", "wm.loss.amas=false"]);
         assert_eq!(p.variant("mawm").unwrap().preset, "tiny");
         assert_eq!(dir_name("atari:pong"), "atari-pong");
+    }
+
+    #[test]
+    fn without_a_budget_paper_runs_get_their_suite_protocol() {
+        let text = r#"
+            name = "suites"
+            envs = ["atari:pong", "dmc:cheetah_run", "dot"]
+            seeds = [0]
+            preset = "paper"
+            [[variants]]
+            name = "mawm"
+            [[variants]]
+            name = "short"
+            set = ["train.steps=2000"]
+        "#;
+        let p = Plan::resolve(file(text), Path::new("/o")).unwrap();
+        let steps = |env: &str, v: &str| {
+            p.runs
+                .iter()
+                .find(|r| r.env == env && r.variant == v)
+                .map(|r| r.steps)
+                .unwrap()
+        };
+        assert_eq!(steps("atari:pong", "mawm"), 100_000);
+        assert_eq!(steps("dmc:cheetah_run", "mawm"), 500_000);
+        assert_eq!(steps("dot", "mawm"), Config::default().train.steps);
+        assert_eq!(steps("dmc:cheetah_run", "short"), 2000);
+    }
+
+    #[test]
+    fn the_shipped_studies_resolve() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../studies");
+        let load = |name: &str| Plan::load(&dir.join(name), Some(Path::new("/o"))).unwrap();
+        let atari = load("atari100k.toml");
+        assert_eq!((atari.envs.len(), atari.seeds.len()), (26, 5));
+        assert!(atari.runs.iter().all(|r| r.steps == 100_000));
+        let dmc = load("dmc.toml");
+        assert_eq!((dmc.envs.len(), dmc.seeds.len()), (8, 5));
+        assert!(dmc.runs.iter().all(|r| r.steps == 500_000));
+        let dot = load("dot-ablation.toml");
+        assert_eq!(dot.runs.len(), 2 * 8 * 5);
+        assert_eq!(dot.baseline.as_deref(), Some("dreamerv3"));
+        load("dot-mini.toml");
     }
 
     #[test]
