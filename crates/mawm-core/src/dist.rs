@@ -17,6 +17,9 @@ pub struct OneHotCategorical {
     log_probs: OnceCell<Tensor>,
     /// p after unimix, (…, K).
     probs: Tensor,
+    /// The raw logits when unimix = 0: ln p is then their log-softmax, finite where p
+    /// underflows to 0 (ln 0 = −∞ would make 0·ln 0 in the entropy and KL a NaN).
+    logits: Option<Tensor>,
 }
 
 impl OneHotCategorical {
@@ -33,6 +36,7 @@ impl OneHotCategorical {
         Self {
             log_probs: OnceCell::new(),
             probs,
+            logits: (unimix <= 0.0).then(|| logits.shallow_clone()),
         }
     }
 
@@ -43,7 +47,10 @@ impl OneHotCategorical {
 
     /// ln p after unimix, (…, K): the distribution's own logits.
     pub fn log_probs(&self) -> &Tensor {
-        self.log_probs.get_or_init(|| self.probs.log())
+        self.log_probs.get_or_init(|| match &self.logits {
+            Some(l) => l.log_softmax(-1, Kind::Float),
+            None => self.probs.log(),
+        })
     }
 
     /// One-hot sample with straight-through gradient: onehot + p − sg(p), (…, K).
@@ -120,6 +127,7 @@ impl OneHotCategorical {
         Self {
             log_probs,
             probs: self.probs.detach(),
+            logits: self.logits.as_ref().map(Tensor::detach),
         }
     }
 }
@@ -229,6 +237,29 @@ mod tests {
 
     fn f(t: &Tensor) -> f64 {
         t.double_value(&[])
+    }
+
+    #[test]
+    fn without_unimix_entropy_and_kl_stay_finite_where_probabilities_underflow() {
+        // Logits 200 apart: softmax gives exact zeros in f32.
+        let l = Tensor::from_slice(&[200.0f32, 0.0, 0.0, -50.0]).view([1, 4]);
+        let other = Tensor::from_slice(&[0.0f32, 200.0, 0.0, 0.0]).view([1, 4]);
+        let (p, q) = (
+            OneHotCategorical::new(&l, 0.0),
+            OneHotCategorical::new(&other, 0.0),
+        );
+        assert_eq!(p.probs().double_value(&[0, 1]), 0.0, "the case under test");
+        let h = p.entropy().double_value(&[0]);
+        assert!(h.is_finite() && h.abs() < 1e-6, "entropy {h}");
+        let kl = p.kl(&q).double_value(&[0]);
+        assert!(kl.is_finite() && (kl - 200.0).abs() < 1e-3, "KL {kl}");
+        assert!(p.detach().kl(&q.detach()).double_value(&[0]).is_finite());
+        // Gradients are finite too.
+        let lg = l.set_requires_grad(true);
+        let d = OneHotCategorical::new(&lg, 0.0);
+        (d.entropy().sum(Kind::Float) + d.kl(&q).sum(Kind::Float)).backward();
+        let g: Vec<f32> = Vec::try_from(lg.grad().view([-1])).unwrap();
+        assert!(g.iter().all(|x| x.is_finite()), "{g:?}");
     }
 
     #[test]

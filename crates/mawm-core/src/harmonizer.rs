@@ -65,13 +65,24 @@ impl Harmonizers {
     }
 
     /// Eq. 2 on batch-averaged terms (scalars). Without harmonizers: Σ_x β_x·L̄_x.
-    pub fn total(&self, l: &Terms<Tensor>, beta: &LossScales) -> Tensor {
+    ///
+    /// `motion_present` (a 0/1 scalar) says whether AMAS left the motion term on for any frame
+    /// of the batch. Where it is off for every frame, eq. 6 makes L_m ≡ 0: the term is absent
+    /// from this batch's objective, so its harmonized form — regulariser ln(1 + σ_m) included —
+    /// is dropped too. Kept, the regulariser alone would lower s_m at every such batch (its
+    /// gradient is always positive) and drive σ_m → 0 over a scrolling game, so that the next
+    /// batch with motion got a weight e^{−s_m} of thousands.
+    pub fn total(&self, l: &Terms<Tensor>, beta: &LossScales, motion_present: &Tensor) -> Tensor {
         let term = |loss: &Tensor, s: &Option<Tensor>, b: f64| match s {
             Some(s) => harmonize(loss, s, b),
             None => loss * b,
         };
+        let motion = match &self.s.m {
+            Some(s) => harmonize(&l.m, s, beta.m) * motion_present,
+            None => &l.m * beta.m,
+        };
         let mut total = term(&l.o, &self.s.o, beta.o)
-            + term(&l.m, &self.s.m, beta.m)
+            + motion
             + term(&l.r, &self.s.r, beta.r)
             + term(&l.c, &self.s.c, beta.c);
         match (
@@ -117,6 +128,62 @@ mod tests {
 
     fn scalar(v: f64) -> Tensor {
         Tensor::from(v as f32).set_requires_grad(true)
+    }
+
+    fn on() -> Tensor {
+        Tensor::from(1.0f32)
+    }
+
+    #[test]
+    fn a_batch_without_motion_leaves_the_motion_harmonizer_alone() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let h = Harmonizers::new(&vs.root(), &LossConfig::default(), true);
+        let beta = LossScales::default();
+        let terms = |m: f64| Terms {
+            o: scalar(1.0),
+            m: scalar(m),
+            r: scalar(1.0),
+            c: scalar(1.0),
+            dyn_: scalar(1.0),
+            rep: scalar(1.0),
+        };
+        let s_m = || vs.variables()["m"].shallow_clone();
+        // AMAS off on every frame: L_m = 0 and no gradient reaches s_m.
+        h.total(&terms(0.0), &beta, &Tensor::from(0.0f32))
+            .backward();
+        assert_eq!(s_m().grad().double_value(&[]), 0.0);
+        // With the regulariser kept it would push s_m down (the drift this prevents).
+        let _ = s_m().grad().zero_();
+        h.total(&terms(0.0), &beta, &on()).backward();
+        assert!(s_m().grad().double_value(&[]) > 0.0);
+    }
+
+    #[test]
+    fn over_1000_motionless_batches_sigma_m_drifts_only_with_the_regulariser_kept() {
+        // The world model's AdamW (Table 8: lr 1e-4) on the harmonizers alone, 1,000 batches
+        // whose motion term AMAS switched off everywhere (L_m = 0).
+        let run = |present: f32| {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let h = Harmonizers::new(&vs.root(), &LossConfig::default(), true);
+            let mut opt = crate::optim::AdamW::new(&vs, crate::optim::OptimConfig::default());
+            for _ in 0..1000 {
+                let l = Terms {
+                    o: scalar(1.0),
+                    m: scalar(0.0),
+                    r: scalar(1.0),
+                    c: scalar(1.0),
+                    dyn_: scalar(1.0),
+                    rep: scalar(1.0),
+                };
+                let loss = h.total(&l, &LossScales::default(), &Tensor::from(present));
+                opt.backward_step(&loss);
+            }
+            vs.variables()["m"].double_value(&[]).exp()
+        };
+        let kept = run(1.0);
+        let dropped = run(0.0);
+        assert!(kept < 0.95, "with the regulariser alone σ_m falls: {kept}");
+        assert_eq!(dropped, 1.0, "σ_m must not move without a motion term");
     }
 
     #[test]
@@ -173,12 +240,14 @@ mod tests {
             },
             true,
         );
-        assert!((off.total(&terms, &beta).double_value(&[]) - plain).abs() < 1e-5);
+        assert!((off.total(&terms, &beta, &on()).double_value(&[]) - plain).abs() < 1e-5);
         assert_eq!(vs.variables().len(), 0);
 
         let six = Harmonizers::new(&(vs.root() / "six"), &LossConfig::default(), true);
         // At s = 0 every term adds β·ln 2: Σβ = 4.1.
-        assert!((six.total(&terms, &beta).double_value(&[]) - (plain + 4.1 * ln2)).abs() < 1e-5);
+        assert!(
+            (six.total(&terms, &beta, &on()).double_value(&[]) - (plain + 4.1 * ln2)).abs() < 1e-5
+        );
         assert_eq!(vs.variables().len(), 6);
         assert_eq!(
             six.sigmas(Device::Cpu).map(|t| t.double_value(&[])),
@@ -214,7 +283,7 @@ mod tests {
             + 4.0
             + (5.0 * 5.0 / 6.0 + 6.0 / 6.0)
             + 5.0 / 6.0 * ln2;
-        assert!((hd.total(&terms, &beta).double_value(&[]) - want).abs() < 1e-5);
+        assert!((hd.total(&terms, &beta, &on()).double_value(&[]) - want).abs() < 1e-5);
         let _ = Kind::Float;
     }
 }

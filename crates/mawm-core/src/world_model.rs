@@ -433,7 +433,12 @@ impl WorldModel {
             dyn_: masked_mean(&kl.dyn_, w_kl),
             rep: masked_mean(&kl.rep, w_kl),
         };
-        let total = self.harmonizers.total(&terms, &lc.scales);
+        // Whether AMAS left the motion term on anywhere in the batch (device-side, no sync).
+        let motion_present = (&gate * &valid)
+            .sum(Kind::Float)
+            .gt(0.0)
+            .to_kind(Kind::Float);
+        let total = self.harmonizers.total(&terms, &lc.scales, &motion_present);
 
         let ent = |d: &crate::dist::OneHotCategorical| {
             d.entropy()
@@ -676,11 +681,15 @@ mod tests {
         assert_eq!(count(no_h).harmonizers, 0);
 
         // Losses: every switch yields a finite loss; without harmonizers the total is Σβ·L.
+        // unimix = 0 (allowed) too: ln p of the latents is their log-softmax, never ln 0.
+        let mut no_unimix = base;
+        no_unimix.rssm.unimix = 0.0;
         let batch = random_batch(&base, 2, 4, 4);
         for cfg in [
             base,
             no_cbam,
             no_h,
+            no_unimix,
             WorldModelConfig {
                 motion_predictor: false,
                 ..base
@@ -690,6 +699,9 @@ mod tests {
             let wm = WorldModel::new(&vs.root(), &cfg, &a).unwrap();
             let (total, rep, _) = wm.loss(&batch, &mut Rng::new(0)).unwrap();
             assert!(total.double_value(&[]).is_finite());
+            assert!(rep.kl.is_finite());
+            assert!(rep.prior_entropy.is_finite());
+            assert!(rep.post_entropy.is_finite());
             if !cfg.loss.harmonizers {
                 let s = cfg.loss.scales;
                 let t = rep.terms;
@@ -729,6 +741,34 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("frames"));
+    }
+
+    #[test]
+    fn sigma_m_stays_bounded_over_batches_where_amas_is_off_everywhere() {
+        // Every pixel moving (masks all 1, far above r_dizzy·HW): AMAS switches the motion term
+        // off on every frame. The motion harmonizer gets no gradient from such batches, so
+        // σ_m stays at its value instead of drifting towards 0 (spec §4.6, issue 13).
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = Preset::Tiny.world_model();
+        let wm =
+            WorldModel::new(&(vs.root() / "wm"), &cfg, &ActionSpace::Discrete { n: 3 }).unwrap();
+        let mut opt = AdamW::from_vars(wm.variables(&vs), cfg.optim);
+        let mut batch = random_batch(&cfg, 1, 3, 3);
+        batch.masks = batch.masks.ones_like();
+        let s_m = || vs.variables()["wm.harmonizers.m"].double_value(&[]);
+        let mut rng = Rng::new(0);
+        // 50 whole updates here (each gives s_m exactly no gradient, so more would show
+        // nothing new); the 1,000-step drift and its absence are in harmonizer.rs's test.
+        for _ in 0..50 {
+            let step = wm.train_step(&batch, &mut opt, &mut rng).unwrap();
+            assert_eq!(step.report.amas_on, 0.0);
+        }
+        let sigma = s_m().exp();
+        assert!((sigma - 1.0).abs() < 1e-6, "σ_m drifted to {sigma}");
+        // A batch with motion still trains it.
+        let moving = random_batch(&cfg, 1, 3, 3);
+        wm.train_step(&moving, &mut opt, &mut rng).unwrap();
+        assert!(s_m() != 0.0, "σ_m must train where there is motion");
     }
 
     #[test]
