@@ -74,7 +74,10 @@ pub struct RunSpec {
     pub env: String,
     pub variant: String,
     pub seed: u64,
-    /// Its agent-step budget.
+    /// Its agent-step budget (absent from the `study.json` of studies started before
+    /// budgets were per run: read as 0, which only `study run` would use, and it refuses a
+    /// recorded plan that differs from the study file's).
+    #[serde(default)]
     pub steps: u64,
     /// Its run directory (an ordinary `mawm train` run directory), relative to the study's
     /// directory, so that a study directory can be moved or copied off a cluster whole.

@@ -140,6 +140,7 @@ where
         let mut chart = ChartBuilder::on(area)
             .caption(format!("{env} ({} study)", r.study), ("sans-serif", 18))
             .margin(10)
+            .margin_right(24)
             .x_label_area_size(36)
             .y_label_area_size(48)
             .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))?;
@@ -148,6 +149,8 @@ where
             .x_desc("agent steps")
             .y_desc("evaluation return (mean, 95 % CI)")
             .label_style(("sans-serif", 12))
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| format!("{y:.0}"))
             .draw()?;
         for (i, v) in variants.iter().enumerate() {
             let mut line: Vec<&CurvePoint> =

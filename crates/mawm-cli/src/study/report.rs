@@ -394,11 +394,32 @@ pub fn markdown(r: &Report) -> String {
     }
     if !r.missing.is_empty() {
         s += &format!(
-            "\nLeft out (no final evaluation yet): {}.\n",
-            r.missing.join(", ")
+            "\nLeft out (runs without a final evaluation yet: {}): {}.\n",
+            r.missing.len(),
+            group_missing(&r.missing)
         );
     }
     s
+}
+
+/// `dot / a / seed 0`, `dot / a / seed 1` → `dot / a (seeds 0, 1)`, in first-seen order.
+fn group_missing(missing: &[String]) -> String {
+    let mut groups: Vec<(&str, Vec<&str>)> = Vec::new();
+    for m in missing {
+        let (key, seed) = m.rsplit_once(" / seed ").unwrap_or((m.as_str(), ""));
+        match groups.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, seeds)) => seeds.push(seed),
+            None => groups.push((key, vec![seed])),
+        }
+    }
+    groups
+        .iter()
+        .map(|(k, seeds)| {
+            let label = if seeds.len() == 1 { "seed" } else { "seeds" };
+            format!("{k} ({label} {})", seeds.join(", "))
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
 }
 
 /// One row per environment × variant, one column per statistic and bound.
@@ -520,7 +541,16 @@ mod tests {
         }
         let md = markdown(&r);
         assert!(md.contains("| dot | a | 3 | 41.00"), "{md}");
-        assert!(md.contains("Left out"), "{md}");
+        assert!(md.contains("final evaluation yet: 1)"), "{md}");
+        assert!(md.contains("dot-scroll / b (seed 2)"), "{md}");
+        assert_eq!(
+            group_missing(&[
+                "e / a / seed 0".into(),
+                "e / b / seed 0".into(),
+                "e / a / seed 3".into()
+            ]),
+            "e / a (seeds 0, 3); e / b (seed 0)"
+        );
         let dir = tempfile::tempdir().unwrap();
         let f = dir.path().join("r.csv");
         write_csv(&r, &f).unwrap();
