@@ -12,7 +12,7 @@ use anyhow::{anyhow, Context, Result};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::report::{CurvePoint, Report};
+use super::report::{CurvePoint, Normalization, Report};
 
 /// Where the PNG's font may be.
 const FONT_PATHS: &[&str] = &[
@@ -131,10 +131,31 @@ where
     for (area, env) in panels.iter().zip(envs) {
         let pts: Vec<&CurvePoint> = r.curves.iter().filter(|c| &c.env == env).collect();
         let x_max = pts.iter().map(|c| c.step).max().unwrap_or(1).max(1) as f64;
-        let lo = pts.iter().map(|c| c.mean.lo).fold(f64::INFINITY, f64::min);
+        // The normalisation's two ends as reference lines (random and optimal or human
+        // scores), except DMC's 0 and 1000, which would only flatten the curves.
+        let refs: Vec<(String, f64)> = match Normalization::of(env) {
+            Some(n) if !env.starts_with("dmc:") => {
+                let top = if n.name == "human-normalised" {
+                    "human"
+                } else {
+                    "optimal"
+                };
+                vec![
+                    (format!("random ({:.1})", n.low), n.low),
+                    (format!("{top} ({:.1})", n.high), n.high),
+                ]
+            }
+            _ => Vec::new(),
+        };
+        let lo = pts
+            .iter()
+            .map(|c| c.mean.lo)
+            .chain(refs.iter().map(|r| r.1))
+            .fold(f64::INFINITY, f64::min);
         let hi = pts
             .iter()
             .map(|c| c.mean.hi)
+            .chain(refs.iter().map(|r| r.1))
             .fold(f64::NEG_INFINITY, f64::max);
         let pad = ((hi - lo).abs() * 0.05).max(0.5);
         let mut chart = ChartBuilder::on(area)
@@ -152,6 +173,24 @@ where
             .x_label_formatter(&|x| format!("{x:.0}"))
             .y_label_formatter(&|y| format!("{y:.0}"))
             .draw()?;
+        for (k, (label, y)) in refs.iter().enumerate() {
+            let color = if k == 0 {
+                RGBColor(150, 150, 150)
+            } else {
+                RGBColor(60, 60, 60)
+            };
+            // Dashed: short segments along the line.
+            let dash = x_max / 60.0;
+            chart
+                .draw_series((0..60).step_by(2).map(|j| {
+                    let x0 = j as f64 * dash;
+                    PathElement::new(vec![(x0, *y), (x0 + dash, *y)], color.stroke_width(1))
+                }))?
+                .label(label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 7, y)], color.stroke_width(1))
+                });
+        }
         for (i, v) in variants.iter().enumerate() {
             let mut line: Vec<&CurvePoint> =
                 pts.iter().copied().filter(|c| &c.variant == v).collect();
