@@ -433,11 +433,10 @@ impl WorldModel {
             dyn_: masked_mean(&kl.dyn_, w_kl),
             rep: masked_mean(&kl.rep, w_kl),
         };
-        // Whether AMAS left the motion term on anywhere in the batch (device-side, no sync).
-        let motion_present = (&gate * &valid)
-            .sum(Kind::Float)
-            .gt(0.0)
-            .to_kind(Kind::Float);
+        // The fraction of valid frames AMAS left the motion term on, and whether there was any
+        // (device-side, no sync).
+        let amas_on = masked_mean(&gate, &valid);
+        let motion_present = amas_on.gt(0.0).to_kind(Kind::Float);
         let total = self.harmonizers.total(&terms, &lc.scales, &motion_present);
 
         let ent = |d: &crate::dist::OneHotCategorical| {
@@ -453,7 +452,7 @@ impl WorldModel {
             kl: kl.kl.mean(Kind::Float),
             prior_entropy: ent(&prior),
             post_entropy: ent(&post),
-            amas_on: masked_mean(&gate, &valid),
+            amas_on,
         };
         Ok((total, report, obs))
     }
@@ -743,16 +742,22 @@ mod tests {
             .contains("frames"));
     }
 
+    /// A `tiny` world model under `wm/` in `vs` (3 discrete actions) and its optimiser.
+    fn tiny_trainable(vs: &nn::VarStore) -> (WorldModelConfig, WorldModel, AdamW) {
+        let cfg = Preset::Tiny.world_model();
+        let wm =
+            WorldModel::new(&(vs.root() / "wm"), &cfg, &ActionSpace::Discrete { n: 3 }).unwrap();
+        let opt = AdamW::from_vars(wm.variables(vs), cfg.optim);
+        (cfg, wm, opt)
+    }
+
     #[test]
     fn sigma_m_stays_bounded_over_batches_where_amas_is_off_everywhere() {
         // Every pixel moving (masks all 1, far above r_dizzy·HW): AMAS switches the motion term
         // off on every frame. The motion harmonizer gets no gradient from such batches, so
         // σ_m stays at its value instead of drifting towards 0 (spec §4.6, issue 13).
         let vs = nn::VarStore::new(Device::Cpu);
-        let cfg = Preset::Tiny.world_model();
-        let wm =
-            WorldModel::new(&(vs.root() / "wm"), &cfg, &ActionSpace::Discrete { n: 3 }).unwrap();
-        let mut opt = AdamW::from_vars(wm.variables(&vs), cfg.optim);
+        let (cfg, wm, mut opt) = tiny_trainable(&vs);
         let mut batch = random_batch(&cfg, 1, 3, 3);
         batch.masks = batch.masks.ones_like();
         let s_m = || vs.variables()["wm.harmonizers.m"].double_value(&[]);
@@ -774,10 +779,7 @@ mod tests {
     #[test]
     fn train_step_changes_parameters_and_reports_every_term() {
         let vs = nn::VarStore::new(Device::Cpu);
-        let cfg = Preset::Tiny.world_model();
-        let wm =
-            WorldModel::new(&(vs.root() / "wm"), &cfg, &ActionSpace::Discrete { n: 3 }).unwrap();
-        let mut opt = AdamW::from_vars(wm.variables(&vs), cfg.optim);
+        let (cfg, wm, mut opt) = tiny_trainable(&vs);
         let batch = random_batch(&cfg, 2, 4, 3);
         let before = wm.rssm.config().deter;
         let s0 = vs.variables()["wm.harmonizers.o"].double_value(&[]);

@@ -111,21 +111,24 @@ struct InFlight {
     log: PathBuf,
 }
 
-/// Runs every unfinished, selected run of `plan` with `exe` (the `mawm` binary). Returns one
-/// outcome per run, in plan order; `on_line` receives one line per run that ends.
+/// Runs the queued runs of `start` (from [`initial`]) with `exe` (the `mawm` binary). Returns
+/// one outcome per run, in plan order; `on_line` receives one line per run that ends.
 #[allow(clippy::too_many_arguments)]
 pub fn run_all(
     plan: &Plan,
     exe: &Path,
     device: &str,
-    selected: &[bool],
+    start: Initial,
     slots: Slots,
     logs: &Path,
     stop: &Arc<AtomicBool>,
     on_line: &mut dyn FnMut(&str, usize),
 ) -> Result<Vec<Outcome>> {
     std::fs::create_dir_all(logs).with_context(|| format!("creating {}", logs.display()))?;
-    let (mut outcomes, mut queue) = initial(plan, selected);
+    let Initial {
+        mut outcomes,
+        mut queue,
+    } = start;
     let mut running: Vec<InFlight> = Vec::new();
     let mut forwarded = false;
     loop {
@@ -182,13 +185,7 @@ pub fn run_all(
                         // counts as interrupted too: the next pass resumes or restarts it.
                         Outcome::Interrupted
                     } else {
-                        Outcome::Failed {
-                            error: format!(
-                                "{status}; end of {}:\n{}",
-                                r.log.display(),
-                                tail(&r.log, 6)
-                            ),
-                        }
+                        failed(&status.to_string(), &r.log)
                     };
                     on_line(&line(run, &outcomes[r.index]), r.index);
                 }
@@ -264,9 +261,15 @@ pub fn prepare(plan: &Plan, run: &RunSpec, device: &str, logs: &Path) -> Result<
     })
 }
 
-/// Every run's outcome before anything starts (finished ones skipped, unselected ones left
-/// out), and the indices to run, in plan order.
-pub fn initial(plan: &Plan, selected: &[bool]) -> (Vec<Outcome>, VecDeque<usize>) {
+/// Where a study stands before anything starts: every run's outcome so far (finished ones
+/// skipped, unselected ones left out, the rest pending) and the pending ones in plan order.
+#[derive(Debug, Clone)]
+pub struct Initial {
+    pub outcomes: Vec<Outcome>,
+    pub queue: VecDeque<usize>,
+}
+
+pub fn initial(plan: &Plan, selected: &[bool]) -> Initial {
     let mut outcomes = vec![Outcome::Pending; plan.runs.len()];
     let mut queue = VecDeque::new();
     for (i, r) in plan.runs.iter().enumerate() {
@@ -279,7 +282,14 @@ pub fn initial(plan: &Plan, selected: &[bool]) -> (Vec<Outcome>, VecDeque<usize>
             _ => queue.push_back(i),
         }
     }
-    (outcomes, queue)
+    Initial { outcomes, queue }
+}
+
+/// A run that exited with `status` (other than a stop), with the end of its log.
+pub fn failed(status: &str, log: &Path) -> Outcome {
+    Outcome::Failed {
+        error: format!("{status}; end of {}:\n{}", log.display(), tail(log, 6)),
+    }
 }
 
 fn spawn(exe: &Path, launch: &Launch, threads: usize) -> Result<Child> {

@@ -142,28 +142,31 @@ fn run(a: RunArgs) -> Result<ExitCode> {
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let slots = Slots::for_machine(cores, a.jobs, a.threads_per_run);
-    let starts: Vec<Start> = plan
-        .runs
+    let start = local::initial(&plan, &selected);
+    let todo = start.queue.len();
+    let resume = start
+        .queue
         .iter()
-        .zip(&selected)
-        .filter(|(_, &s)| s)
-        .map(|(r, _)| local::start_of(&plan.dir_of(r)))
-        .collect();
-    let count = |s: Start| starts.iter().filter(|&&x| x == s).count();
-    let todo = starts.len() - count(Start::Finished);
-    let left_out = plan.runs.len() - starts.len();
+        .filter(|&&i| local::start_of(&plan.dir_of(&plan.runs[i])) == Start::Resume)
+        .count();
+    let finished = start
+        .outcomes
+        .iter()
+        .filter(|o| **o == Outcome::Skipped)
+        .count();
+    let left_out = plan.runs.len() - finished - todo;
     eprintln!(
         "study `{}`: {} runs{} ({} finished, {} to resume, {} to start) — {}, device {}; output {}",
         plan.name,
-        starts.len(),
+        finished + todo,
         if left_out > 0 {
             format!(" selected of {}", plan.runs.len())
         } else {
             String::new()
         },
-        count(Start::Finished),
-        count(Start::Resume),
-        count(Start::Fresh),
+        finished,
+        resume,
+        todo - resume,
         match a.executor {
             Executor::Local => format!(
                 "{} at once × {} thread(s)",
@@ -202,7 +205,7 @@ fn run(a: RunArgs) -> Result<ExitCode> {
             &plan,
             &exe,
             &a.device,
-            &selected,
+            start,
             slots,
             &logs,
             &stop,
@@ -226,7 +229,7 @@ fn run(a: RunArgs) -> Result<ExitCode> {
                 &exe,
                 py,
                 &a.device,
-                &selected,
+                start,
                 &opts,
                 &logs,
                 &stop,

@@ -79,7 +79,7 @@ pub fn check(python: &Path) -> Result<String> {
     Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
 
-/// Runs every unfinished, selected run of `plan` as a Ray task; one outcome per run, in plan
+/// Runs the queued runs of `start` (from [`local::initial`]) as Ray tasks; one outcome per run, in plan
 /// order, as [`local::run_all`].
 #[allow(clippy::too_many_arguments)]
 pub fn run_all(
@@ -87,14 +87,17 @@ pub fn run_all(
     exe: &Path,
     python: &Path,
     device: &str,
-    selected: &[bool],
+    start: local::Initial,
     opts: &RayOptions,
     logs: &Path,
     stop: &Arc<AtomicBool>,
     on_line: &mut dyn FnMut(&str, usize),
 ) -> Result<Vec<Outcome>> {
     std::fs::create_dir_all(logs).with_context(|| format!("creating {}", logs.display()))?;
-    let (mut outcomes, queue) = local::initial(plan, selected);
+    let local::Initial {
+        mut outcomes,
+        queue,
+    } = start;
     if queue.is_empty() {
         return Ok(outcomes);
     }
@@ -104,12 +107,13 @@ pub fn run_all(
         .with_context(|| format!("{} is not UTF-8", exe.display()))?
         .to_string();
     let mut tasks = Vec::new();
-    let mut resumed = HashMap::new();
+    // Each task's launch (resumed or fresh, log), for the lines its end gives.
+    let mut launched = HashMap::new();
     for &i in &queue {
         let run = &plan.runs[i];
         match local::prepare(plan, run, device, logs) {
             Ok(l) => {
-                resumed.insert(i, l.resumed);
+                launched.insert(i, (l.resumed, l.log.clone()));
                 tasks.push(Task {
                     index: i,
                     argv: std::iter::once(exe_s.clone()).chain(l.args).collect(),
@@ -189,22 +193,19 @@ pub fn run_all(
         let Some(run) = plan.runs.get(e.index) else {
             continue;
         };
+        let Some((resumed, log)) = launched.get(&e.index) else {
+            continue;
+        };
         let stopping = stop.load(Ordering::SeqCst);
         outcomes[e.index] = match (e.code, e.state.as_deref(), e.error) {
             (Some(0), _, _) => Outcome::Finished {
                 secs: e.secs,
-                resumed: resumed.get(&e.index).copied().unwrap_or(false),
+                resumed: *resumed,
             },
             (Some(130), _, _) => Outcome::Interrupted,
             (_, Some("pending"), _) => Outcome::Pending,
             (_, _, Some(_)) | (Some(_), _, _) if stopping => Outcome::Interrupted,
-            (Some(code), _, _) => Outcome::Failed {
-                error: format!(
-                    "exit status {code}; end of {}:\n{}",
-                    local::log_of(logs, run).display(),
-                    local::tail(&local::log_of(logs, run), 6)
-                ),
-            },
+            (Some(code), _, _) => local::failed(&format!("exit status {code}"), log),
             (None, _, Some(err)) => Outcome::Failed {
                 error: format!("Ray task failed: {err}"),
             },
