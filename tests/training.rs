@@ -125,15 +125,38 @@ fn resume_continues_exactly() {
     let mut straight = MemoryRecorder::default();
     let mut t = Trainer::new(tiny(50), env(), masker(), Device::Cpu).unwrap();
     t.run(&mut straight, None, &|| false, &mut |_| {}).unwrap();
-    // Split: 30 steps, save, resume in a fresh trainer, 20 more.
+    // Split in three: 30 steps with a checkpoint every 10 (two of them kept), resume to 40
+    // with checkpoints (the replay segments grow by what is new), resume again for the rest.
     let mut split = MemoryRecorder::default();
-    let mut t = Trainer::new(tiny(30), env(), masker(), Device::Cpu).unwrap();
+    let mut first = tiny(30);
+    first.train.checkpoint_every = 10;
+    first.train.keep_checkpoints = 2;
+    let mut t = Trainer::new(first, env(), masker(), Device::Cpu).unwrap();
+    t.run(&mut split, Some(&ck), &|| false, &mut |_| {})
+        .unwrap();
+    drop(t);
+    let steps: Vec<String> = std::fs::read_dir(&ck)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .filter(|n| n.starts_with("step-"))
+        .collect();
+    assert_eq!(steps.len(), 2, "{steps:?}");
+    let mut t = Trainer::resume(&ck, env(), masker(), Device::Cpu, Some(40)).unwrap();
+    assert_eq!(t.counters.env_steps, 30);
     t.run(&mut split, Some(&ck), &|| false, &mut |_| {})
         .unwrap();
     drop(t);
     let mut t = Trainer::resume(&ck, env(), masker(), Device::Cpu, Some(50)).unwrap();
-    assert_eq!(t.counters.env_steps, 30);
+    assert_eq!(t.counters.env_steps, 40);
     t.run(&mut split, None, &|| false, &mut |_| {}).unwrap();
+    // The manifest stays small: the MOG2 model is in the tensor file.
+    let latest = std::fs::read_to_string(ck.join("latest")).unwrap();
+    let manifest = std::fs::metadata(ck.join(latest.trim()).join("manifest.json")).unwrap();
+    assert!(
+        manifest.len() < 40_000,
+        "manifest.json has {} bytes",
+        manifest.len()
+    );
     let mut a = straight.series("train/world_model", "loss");
     let mut b = split.series("train/world_model", "loss");
     // A run also logs at its end, so a step can appear twice: keep one entry per step.
@@ -146,4 +169,130 @@ fn resume_continues_exactly() {
         a, b,
         "losses after resume must equal the uninterrupted run's"
     );
+}
+
+/// Issue 13: a non-finite update is skipped and counted; `max_nonfinite_updates` in a row stop
+/// the run with an error naming the term, and no checkpoint replaces the last good one.
+#[test]
+fn nonfinite_updates_are_skipped_then_stop_the_run_keeping_the_last_good_checkpoint() {
+    one_thread();
+    let dir = tempfile::tempdir().unwrap();
+    let ck = dir.path().join("checkpoint");
+    let mut cfg = tiny(30);
+    cfg.train.checkpoint_every = 10;
+    let mut t = Trainer::new(
+        cfg,
+        Box::new(DotEnv::new(DotKind::Dot, 2)),
+        Box::new(FrameDiff::new(10)),
+        Device::Cpu,
+    )
+    .unwrap();
+    t.run(&mut NullRecorder, Some(&ck), &|| false, &mut |_| {})
+        .unwrap();
+    let mut t = Trainer::resume(
+        &ck,
+        Box::new(DotEnv::new(DotKind::Dot, 2)),
+        Box::new(FrameDiff::new(10)),
+        Device::Cpu,
+        Some(100),
+    )
+    .unwrap();
+    let updates = t.counters.updates;
+    // Poison the video predictor (training only; acting never reads it).
+    let vars = t.agent.vs.variables();
+    let name = vars
+        .keys()
+        .find(|k| k.starts_with("wm.video."))
+        .unwrap()
+        .clone();
+    tch::no_grad(|| vars[&name].shallow_clone().fill_(f64::NAN));
+    let mut rec = MemoryRecorder::default();
+    let err = t
+        .run(&mut rec, Some(&ck), &|| false, &mut |_| {})
+        .unwrap_err();
+    let msg = err.to_string();
+    assert!(matches!(err, mawm::MawmError::NonFinite(_)), "{msg}");
+    assert!(
+        msg.contains("10 updates in a row") && msg.contains("video loss"),
+        "{msg}"
+    );
+    assert!(!err.is_resumable());
+    assert_eq!(t.counters.skipped_updates, 10);
+    assert_eq!(
+        t.counters.updates, updates,
+        "no skipped update counts as applied"
+    );
+    let events = rec
+        .events
+        .iter()
+        .filter(|(c, _, _)| c == "nonfinite")
+        .count();
+    assert_eq!(events, 10);
+    // The run stopped at step 40, before that step's checkpoint: step 30 is still the latest.
+    assert_eq!(t.counters.env_steps, 40);
+    assert_eq!(mawm::checkpoint::latest_step(&ck), Some(30));
+}
+
+/// Issue 13: a resume may change the schedule, not the model or the environment.
+#[test]
+fn resume_refuses_a_different_model_or_environment_and_allows_schedule_changes() {
+    one_thread();
+    let dir = tempfile::tempdir().unwrap();
+    let ck = dir.path().join("checkpoint");
+    let dot = || Box::new(DotEnv::new(DotKind::Dot, 4));
+    let masker = || Box::new(FrameDiff::new(10));
+    let mut t = Trainer::new(tiny(25), dot(), masker(), Device::Cpu).unwrap();
+    t.run(&mut NullRecorder, Some(&ck), &|| false, &mut |_| {})
+        .unwrap();
+    let edit = |f: fn(&mut Config)| {
+        move |c: &Config| -> mawm::Result<Config> {
+            let mut c = c.clone();
+            f(&mut c);
+            Ok(c)
+        }
+    };
+    let e = Trainer::resume_with(
+        &ck,
+        dot(),
+        masker(),
+        Device::Cpu,
+        edit(|c| c.wm.rssm.deter = 32),
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(
+        e.contains("`wm.rssm.deter`") && e.contains("64") && e.contains("32"),
+        "{e}"
+    );
+    let e = Trainer::resume_with(
+        &ck,
+        dot(),
+        masker(),
+        Device::Cpu,
+        edit(|c| c.train.seed = 9),
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(e.contains("`train.seed`"), "{e}");
+    let scroll = Box::new(DotEnv::new(DotKind::DotScroll, 4));
+    let e = Trainer::resume(&ck, scroll, masker(), Device::Cpu, None)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("`id`") && e.contains("dot-scroll"), "{e}");
+    let t = Trainer::resume_with(
+        &ck,
+        dot(),
+        masker(),
+        Device::Cpu,
+        edit(|c| {
+            c.train.steps = 40;
+            c.train.eval_every = 5;
+            c.train.log_every = 3;
+        }),
+    )
+    .unwrap();
+    assert_eq!((t.cfg.train.steps, t.cfg.train.eval_every), (40, 5));
 }

@@ -74,9 +74,9 @@ struct ConfigArgs {
 
 #[derive(Args, Debug)]
 struct TrainArgs {
-    /// Environment id (see `mawm envs`).
-    #[arg(long, default_value = "dot")]
-    env: String,
+    /// Environment id (see `mawm envs`; default dot). With --resume, the run's own.
+    #[arg(long)]
+    env: Option<String>,
     #[command(flatten)]
     config: ConfigArgs,
     /// Agent-step budget (overrides train.steps).
@@ -91,8 +91,11 @@ struct TrainArgs {
     /// Run directory (default runs/<env>-<time>); must not exist yet.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Continue the run in this directory from its last checkpoint.
-    #[arg(long, conflicts_with_all = ["out", "preset", "config", "sets", "seed"])]
+    /// Continue the run in this directory from its last checkpoint. Only the schedule can
+    /// change (--steps, or --set of train.steps, eval_every, eval_episodes,
+    /// final_eval_episodes, log_every, image_every, checkpoint_every, keep_checkpoints,
+    /// max_nonfinite_updates).
+    #[arg(long, conflicts_with_all = ["out", "preset", "config", "seed"])]
     resume: Option<PathBuf>,
 }
 
@@ -282,14 +285,31 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
     // Resolve everything that can be wrong before anything is written.
     let (mut trainer, dir, env_id, log_name) = if let Some(dir) = &a.resume {
         let run = read_run_info(dir)?;
+        if let Some(e) = a.env.as_deref().filter(|e| *e != run.env) {
+            bail!(
+                "the run in {} trains `{}`, not `{e}`: a checkpoint continues only its own environment (drop --env, or start a new run with --out)",
+                dir.display(),
+                run.env
+            );
+        }
         let env = registry::make(&run.env, run.seed)?;
         let eval = registry::make(&run.env, eval_seed(run.seed))?;
-        let t = Trainer::resume(
+        let (sets, steps) = (a.config.sets.clone(), a.steps);
+        let t = Trainer::resume_with(
             &dir.join("checkpoint"),
             env,
             registry::masker(&run.env)?,
             device,
-            a.steps,
+            |saved| {
+                let mut c = saved.clone();
+                for s in &sets {
+                    c = c.set(s)?;
+                }
+                if let Some(s) = steps {
+                    c.train.steps = s;
+                }
+                Ok(c)
+            },
         )
         .with_context(|| format!("resuming {}", dir.display()))?
         .with_eval_env(eval);
@@ -305,7 +325,8 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
         );
         (t, dir.clone(), run.env, format!("log-resume-{k}.mcap"))
     } else {
-        let mut layered = resolve_config(&a.config, Preset::Tiny, Some(&a.env))?;
+        let env_id = a.env.clone().unwrap_or_else(|| "dot".to_string());
+        let mut layered = resolve_config(&a.config, Preset::Tiny, Some(&env_id))?;
         if let Some(s) = a.steps {
             layered.cfg.train.steps = s;
         }
@@ -314,10 +335,10 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
         }
         let (cfg, preset) = (layered.cfg.clone(), layered.preset);
         cfg.validate()?;
-        eprintln!("{}", layers::protocol_line(&layered, &a.env));
-        let env = registry::make(&a.env, cfg.train.seed)?;
-        let eval = registry::make(&a.env, eval_seed(cfg.train.seed))?;
-        let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&a.env));
+        eprintln!("{}", layers::protocol_line(&layered, &env_id));
+        let env = registry::make(&env_id, cfg.train.seed)?;
+        let eval = registry::make(&env_id, eval_seed(cfg.train.seed))?;
+        let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&env_id));
         if dir.exists()
             && std::fs::read_dir(&dir)
                 .map(|mut d| d.next().is_some())
@@ -326,12 +347,12 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
             bail!("run directory {} already exists; continue it with `mawm train --resume {}` or choose another --out", dir.display(), dir.display());
         }
         let t =
-            Trainer::new(cfg.clone(), env, registry::masker(&a.env)?, device)?.with_eval_env(eval);
+            Trainer::new(cfg.clone(), env, registry::masker(&env_id)?, device)?.with_eval_env(eval);
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         write_json(
             &dir.join("run.json"),
             &RunInfo {
-                env: a.env.clone(),
+                env: env_id.clone(),
                 preset: preset.to_string(),
                 seed: cfg.train.seed,
                 protocol: layered.protocol,
@@ -340,7 +361,7 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
             },
         )?;
         write_json(&dir.join("config.json"), &cfg)?;
-        (t, dir, a.env.clone(), "log.mcap".to_string())
+        (t, dir, env_id, "log.mcap".to_string())
     };
 
     let stop = Arc::new(AtomicBool::new(false));
@@ -385,12 +406,22 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
         Ok(s) => s,
         Err(e) => {
             log_result.ok();
-            return Err(anyhow::Error::new(e).context(format!(
-                "training stopped at step {}; a checkpoint was written to {} — continue with `mawm train --resume {}`",
-                trainer.counters.env_steps,
-                ck.display(),
-                dir.display()
-            )));
+            let step = trainer.counters.env_steps;
+            let context = if e.is_resumable() {
+                format!(
+                    "training stopped at step {step}; a checkpoint was written to {} — once the cause is fixed, continue with `mawm train --resume {}`",
+                    ck.display(),
+                    dir.display()
+                )
+            } else {
+                let kept = mawm_core::checkpoint::latest_step(&ck)
+                    .map(|s| format!("its last checkpoint (step {s}) in {} is kept", ck.display()))
+                    .unwrap_or_else(|| "it has no checkpoint yet".into());
+                format!(
+                    "training stopped at step {step}; {kept}. Resuming would repeat this error: fix its cause (config, learning rate, environment) first"
+                )
+            };
+            return Err(anyhow::Error::new(e).context(context));
         }
     };
     log_result?;

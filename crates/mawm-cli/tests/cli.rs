@@ -87,8 +87,8 @@ fn tiny_train_writes_a_readable_run_and_resumes() {
         "config.json",
         "log.mcap",
         "summary.json",
-        "checkpoint/manifest.json",
-        "checkpoint/tensors.safetensors",
+        "checkpoint/latest",
+        "checkpoint/replay",
     ] {
         assert!(dir.join(f).exists(), "{f} missing");
     }
@@ -138,10 +138,7 @@ fn tiny_train_writes_a_readable_run_and_resumes() {
 
     // --resume continues the step count.
     run_ok(&["train", "--resume", d, "--steps", "90", "--device", "cpu"]);
-    let m: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("checkpoint/manifest.json")).unwrap(),
-    )
-    .unwrap();
+    let m = latest_manifest(&dir);
     assert_eq!(m["counters"]["env_steps"], 90);
     assert!(dir.join("log-resume-1.mcap").exists());
     let rows = decode(&dir.join("log-resume-1.mcap"));
@@ -201,7 +198,7 @@ fn sigint_leaves_a_checkpoint_and_a_finished_log() {
         .unwrap();
     // Wait until training has produced a first checkpoint, then interrupt.
     let start = Instant::now();
-    while !dir.join("checkpoint/manifest.json").exists() {
+    while !dir.join("checkpoint/latest").exists() {
         assert!(
             start.elapsed() < Duration::from_secs(120),
             "no checkpoint appeared"
@@ -250,7 +247,7 @@ fn sigkill_leaves_a_usable_checkpoint_and_a_readable_log() {
     // A checkpoint, and a log longer than one 256 KiB chunk (images every 5 updates).
     let start = Instant::now();
     let log = dir.join("log.mcap");
-    while !(dir.join("checkpoint/manifest.json").exists()
+    while !(dir.join("checkpoint/latest").exists()
         && std::fs::metadata(&log).map_or(0, |m| m.len()) > 400 * 1024)
     {
         assert!(
@@ -265,21 +262,25 @@ fn sigkill_leaves_a_usable_checkpoint_and_a_readable_log() {
         serde_json::from_str(&run_ok(&["inspect", log.to_str().unwrap(), "--json"])).unwrap();
     assert!(j["messages"].as_u64().unwrap() > 0, "{j}");
     assert!(j["channels"]["/train/world_model"].is_object(), "{j}");
-    let m: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("checkpoint/manifest.json")).unwrap(),
-    )
-    .unwrap();
+    let m = latest_manifest(&dir);
     let at = m["counters"]["env_steps"].as_u64().unwrap();
     // Resume from it and run a few more steps.
     let target = (at + 10).to_string();
     run_ok(&[
         "train", "--resume", d, "--steps", &target, "--device", "cpu",
     ]);
-    let m: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("checkpoint/manifest.json")).unwrap(),
-    )
-    .unwrap();
+    let m = latest_manifest(&dir);
     assert_eq!(m["counters"]["env_steps"].as_u64(), Some(at + 10));
+}
+
+/// The manifest of the checkpoint `checkpoint/latest` of run `dir` names.
+fn latest_manifest(dir: &std::path::Path) -> serde_json::Value {
+    let name = std::fs::read_to_string(dir.join("checkpoint/latest")).unwrap();
+    let path = dir
+        .join("checkpoint")
+        .join(name.trim())
+        .join("manifest.json");
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
 fn unsafe_kill(pid: u32, sig: i32) {

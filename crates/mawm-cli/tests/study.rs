@@ -63,9 +63,7 @@ fn a_study_stops_resumes_and_reports() {
             .count();
         let ckpt = dirs
             .iter()
-            .filter(|d| {
-                !d.join("summary.json").exists() && d.join("checkpoint/manifest.json").exists()
-            })
+            .filter(|d| !d.join("summary.json").exists() && d.join("checkpoint/latest").exists())
             .count();
         if done >= 2 && ckpt >= 1 {
             break;

@@ -1,14 +1,13 @@
 //! The MAWM agent: world model, actor-critic, their optimisers, acting and updating
 //! (Algorithm 1's "update θ" and "update ψ, ξ"), and its state for checkpoints.
 
-use std::collections::HashMap;
-
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
 use crate::behavior::{AcReport, ActorCritic};
+use crate::checkpoint::Loaded;
 use crate::config::Config;
-use crate::error::{MawmError, Result};
+use crate::error::Result;
 use crate::layers::count_params;
 use crate::losses::LossReport;
 use crate::optim::AdamW;
@@ -171,7 +170,11 @@ impl Agent {
             self.wm_opt.uncount_step();
             self.ac.actor_opt.uncount_step();
             self.ac.critic_opt.uncount_step();
-            return Err(crate::world_model::non_finite("world-model", &wm_report));
+            return Err(crate::finite::non_finite(
+                "world-model",
+                &wm_report,
+                Some(wm_grad_norm),
+            ));
         }
         self.ac.finish(&ac_report, ac_finite, lo, hi)?;
         Ok(UpdateReport {
@@ -301,23 +304,13 @@ impl Agent {
         out
     }
 
-    /// Restores [`Agent::state_tensors`]; every variable must be present with its shape.
-    pub fn load_state(&mut self, t: &HashMap<String, Tensor>) -> Result<()> {
+    /// Restores [`Agent::state_tensors`]; every variable must be present with its kind and
+    /// shape, else the error names the file, the tensor, what was expected and what was found.
+    pub fn load_state(&mut self, t: &Loaded) -> Result<()> {
         tch::no_grad(|| -> Result<()> {
             for (n, v) in self.vs.variables() {
                 let key = format!("params/{}", n.replace('.', "/"));
-                let src = t.get(&key).ok_or_else(|| {
-                    MawmError::Shape(format!(
-                        "checkpoint lacks `{key}` (different preset or action space?)"
-                    ))
-                })?;
-                if src.size() != v.size() {
-                    return Err(MawmError::Shape(format!(
-                        "`{key}` has shape {:?} in the checkpoint, {:?} in this model",
-                        src.size(),
-                        v.size()
-                    )));
-                }
+                let src = t.checked_like(&key, &v)?;
                 v.shallow_clone().f_copy_(src)?;
             }
             Ok(())
@@ -327,21 +320,11 @@ impl Agent {
             ("actor", &mut self.ac.actor_opt),
             ("critic", &mut self.ac.critic_opt),
         ] {
-            let pre = format!("opt/{prefix}/");
-            let sub: HashMap<String, Tensor> = t
-                .iter()
-                .filter_map(|(k, v)| {
-                    k.strip_prefix(&pre)
-                        .map(|rest| (rest.to_string(), v.shallow_clone()))
-                })
-                .collect();
-            opt.load_state(&sub)?;
+            opt.load_state(&t.with_prefix(&format!("opt/{prefix}/")))?;
         }
-        let rn = t
-            .get("return_norm")
-            .ok_or_else(|| MawmError::Shape("checkpoint lacks `return_norm`".into()))?;
-        self.ac.return_norm.lo = rn.double_value(&[0]);
-        self.ac.return_norm.hi = rn.double_value(&[1]);
+        let rn = t.f64s("return_norm", 2)?;
+        self.ac.return_norm.lo = rn[0];
+        self.ac.return_norm.hi = rn[1];
         Ok(())
     }
 }
@@ -350,6 +333,8 @@ impl Agent {
 mod tests {
     use super::*;
     use crate::config::Preset;
+    use crate::MawmError;
+    use std::collections::HashMap;
 
     #[test]
     fn paper_agent_counts() {
@@ -497,9 +482,9 @@ mod tests {
         let w = |x: &Agent| x.vs.variables()["wm.encoder.conv1.weight"].copy();
         assert!(w(&a).equal(&w(&b)));
         assert!(!w(&a).equal(&w(&c)));
-        let st: HashMap<String, Tensor> = a.state_tensors().into_iter().collect();
-        assert!(st.contains_key("params/wm/encoder/conv1/weight"));
-        assert!(st.contains_key("opt/wm/m/wm.encoder.conv1.weight"));
+        let st = Loaded::from_tensors(std::path::Path::new("t"), a.state_tensors());
+        assert!(st.contains("params/wm/encoder/conv1/weight"));
+        assert!(st.contains("opt/wm/m/wm.encoder.conv1.weight"));
         let mut d = Agent::new(&cfg, &space, Device::Cpu, 6).unwrap();
         d.load_state(&st).unwrap();
         assert!(w(&a).equal(&w(&d)));

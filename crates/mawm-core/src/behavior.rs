@@ -276,7 +276,7 @@ impl ActorCritic {
         if finite == 0.0 {
             self.actor_opt.uncount_step();
             self.critic_opt.uncount_step();
-            return Err(crate::world_model::non_finite("actor-critic", report));
+            return Err(crate::finite::non_finite("actor-critic", report, None));
         }
         self.return_norm.commit(lo, hi);
         Ok(())

@@ -684,6 +684,77 @@ impl Config {
     }
 }
 
+/// Keys a resumed run may change (the schedule); everything else is the model and what it
+/// learns, and stays as the checkpoint has it.
+pub const RESUMABLE_KEYS: &[&str] = &[
+    "train.steps",
+    "train.eval_every",
+    "train.eval_episodes",
+    "train.final_eval_episodes",
+    "train.log_every",
+    "train.image_every",
+    "train.checkpoint_every",
+    "train.keep_checkpoints",
+    "train.max_nonfinite_updates",
+];
+
+fn flatten(
+    v: &serde_json::Value,
+    path: &str,
+    out: &mut std::collections::BTreeMap<String, serde_json::Value>,
+) {
+    match v {
+        serde_json::Value::Object(o) if !o.is_empty() => {
+            for (k, x) in o {
+                let p = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
+                flatten(x, &p, out);
+            }
+        }
+        _ => {
+            out.insert(path.to_string(), v.clone());
+        }
+    }
+}
+
+/// The first key (dotted path, in sorted order) whose value differs between `a` and `b`, with
+/// both values as JSON text (`absent` where a side lacks it).
+pub fn first_difference(
+    a: &serde_json::Value,
+    b: &serde_json::Value,
+) -> Option<(String, String, String)> {
+    let (mut fa, mut fb) = (
+        std::collections::BTreeMap::new(),
+        std::collections::BTreeMap::new(),
+    );
+    flatten(a, "", &mut fa);
+    flatten(b, "", &mut fb);
+    let show =
+        |v: Option<&serde_json::Value>| v.map(|x| x.to_string()).unwrap_or_else(|| "absent".into());
+    let keys: std::collections::BTreeSet<String> = fa.keys().chain(fb.keys()).cloned().collect();
+    let key = keys.into_iter().find(|k| fa.get(k) != fb.get(k))?;
+    let (was, now) = (show(fa.get(&key)), show(fb.get(&key)));
+    Some((key, was, now))
+}
+
+/// The first key outside [`RESUMABLE_KEYS`] that differs between `saved` and `now`.
+pub fn non_schedule_change(saved: &Config, now: &Config) -> Option<(String, String, String)> {
+    let mut a = serde_json::to_value(saved).ok()?;
+    let mut b = serde_json::to_value(now).ok()?;
+    for key in RESUMABLE_KEYS {
+        let (section, field) = key.split_once('.')?;
+        for v in [&mut a, &mut b] {
+            if let Some(o) = v.get_mut(section).and_then(|s| s.as_object_mut()) {
+                o.remove(field);
+            }
+        }
+    }
+    first_difference(&a, &b)
+}
+
 /// Recursive merge of `overlay` into `base`; keys absent from `base` are errors naming the path.
 fn merge_json(base: &mut serde_json::Value, overlay: serde_json::Value, path: &str) -> Result<()> {
     match (base, overlay) {

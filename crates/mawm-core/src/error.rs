@@ -34,5 +34,14 @@ pub enum MawmError {
     Json(#[from] serde_json::Error),
 }
 
+impl MawmError {
+    /// Whether continuing the run from a checkpoint can get past this error: an environment or
+    /// I/O failure (a crashed simulator, a full disk) can; a configuration, shape, checkpoint or
+    /// non-finite error would only repeat.
+    pub fn is_resumable(&self) -> bool {
+        matches!(self, MawmError::Env(_) | MawmError::Io(_))
+    }
+}
+
 /// Shorthand used throughout the crate.
 pub type Result<T, E = MawmError> = std::result::Result<T, E>;

@@ -37,6 +37,7 @@ pub mod dist;
 pub mod encoder;
 pub mod env;
 pub mod error;
+pub mod finite;
 pub mod fused;
 pub mod harmonizer;
 pub mod heads;

@@ -95,7 +95,7 @@ pub struct Mog2 {
 
 #[derive(Serialize, Deserialize)]
 struct Mog2State {
-    comps: Vec<Component>,
+    comps: Vec<f32>,
     used: Vec<u8>,
     frames: u32,
 }
@@ -231,9 +231,16 @@ impl MotionMasker for Mog2 {
     fn describe(&self) -> serde_json::Value {
         serde_json::json!({ "kind": "mog2-rust", "params": self.cfg, "shadows": false })
     }
+    /// The per-pixel model as flat arrays (5 values per component: weight, mean RGB,
+    /// variance), which a checkpoint stores as tensors (see [`crate::checkpoint::bulk`]).
     fn snapshot(&self) -> Option<serde_json::Value> {
+        let comps: Vec<f32> = self
+            .comps
+            .iter()
+            .flat_map(|c| [c.weight, c.mean[0], c.mean[1], c.mean[2], c.var])
+            .collect();
         serde_json::to_value(Mog2State {
-            comps: self.comps.clone(),
+            comps,
             used: self.used.clone(),
             frames: self.frames,
         })
@@ -241,10 +248,16 @@ impl MotionMasker for Mog2 {
     }
     fn restore(&mut self, state: &serde_json::Value) -> Result<()> {
         let s: Mog2State = serde_json::from_value(state.clone())?;
-        if s.comps.len() != self.comps.len() || s.used.len() != MASK_PIXELS {
+        if s.comps.len() != 5 * self.comps.len() || s.used.len() != MASK_PIXELS {
             return Err(MawmError::Env("MOG2 snapshot has the wrong size".into()));
         }
-        self.comps = s.comps;
+        for (c, v) in self.comps.iter_mut().zip(s.comps.chunks_exact(5)) {
+            *c = Component {
+                weight: v[0],
+                mean: [v[1], v[2], v[3]],
+                var: v[4],
+            };
+        }
         self.used = s.used;
         self.frames = s.frames;
         Ok(())

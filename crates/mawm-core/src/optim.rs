@@ -5,12 +5,11 @@
 //! step t: p ← p − lr·wd·p; m ← β1·m + (1 − β1)·g; v ← β2·v + (1 − β2)·g²;
 //! p ← p − lr·(m / (1 − β1^t)) / (√(v / (1 − β2^t)) + ε).
 
-use std::collections::HashMap;
-
 use serde::{Deserialize, Serialize};
 use tch::{nn::VarStore, Kind, Tensor};
 
-use crate::error::{MawmError, Result};
+use crate::checkpoint::Loaded;
+use crate::error::Result;
 
 /// Optimiser settings. `Default` is the world model's (Table 8: AdamW, lr 1e-4, ε 1e-8,
 /// betas (0.9, 0.999), clipping 1000; weight decay 0.01 as spec §4.7 resolves).
@@ -351,29 +350,16 @@ impl AdamW {
     }
 
     /// Restores a state written by [`AdamW::state_tensors`]; every parameter must be present
-    /// with the same shape.
-    pub fn load_state(&mut self, state: &HashMap<String, Tensor>) -> Result<()> {
-        let get = |key: &str| -> Result<&Tensor> {
-            state
-                .get(key)
-                .ok_or_else(|| MawmError::Shape(format!("optimiser state lacks `{key}`")))
-        };
+    /// with its kind and shape.
+    pub fn load_state(&mut self, state: &Loaded) -> Result<()> {
         let (m, v) = (self.unflatten(&self.m), self.unflatten(&self.v));
         for ((s, m), v) in self.slots.iter().zip(m).zip(v) {
             for (which, mut dst) in [("m", m), ("v", v)] {
-                let key = format!("{which}/{}", s.name);
-                let src = get(&key)?;
-                if src.size() != dst.size() {
-                    return Err(MawmError::Shape(format!(
-                        "optimiser state `{key}` has shape {:?}, parameter has {:?}",
-                        src.size(),
-                        dst.size()
-                    )));
-                }
+                let src = state.checked_like(&format!("{which}/{}", s.name), &dst)?;
                 tch::no_grad(|| dst.f_copy_(src))?;
             }
         }
-        self.step = get("step")?.int64_value(&[0]);
+        self.step = state.i64s("step", 1)?[0];
         Ok(())
     }
 }
@@ -381,6 +367,7 @@ impl AdamW {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::collections::HashMap;
     use tch::{nn, Device};
 
     fn close(a: f64, b: f64, tol: f64) {
@@ -636,7 +623,11 @@ mod tests {
                     ..OptimConfig::default()
                 },
             );
-            opt2.load_state(&state).unwrap();
+            opt2.load_state(&Loaded::from_tensors(
+                std::path::Path::new("t"),
+                state.into_iter().collect(),
+            ))
+            .unwrap();
             assert_eq!(opt2.steps(), 3);
             for _ in 0..3 {
                 opt2.backward_step(&loss_of(&w2));
@@ -651,12 +642,32 @@ mod tests {
         let vs = nn::VarStore::new(Device::Cpu);
         let _ = vs.root().var_copy("w", &Tensor::from_slice(&[1.0f32, 2.0]));
         let mut opt = AdamW::new(&vs, OptimConfig::default());
-        let mut st: HashMap<String, Tensor> = HashMap::new();
-        assert!(opt.load_state(&st).is_err());
-        st.insert("m/w".into(), Tensor::zeros([3], (Kind::Float, Device::Cpu)));
-        st.insert("v/w".into(), Tensor::zeros([2], (Kind::Float, Device::Cpu)));
-        st.insert("step".into(), Tensor::from_slice(&[1i64]));
-        let err = opt.load_state(&st).unwrap_err().to_string();
-        assert!(err.contains("m/w"), "{err}");
+        let load = |st: Vec<(&str, Tensor)>| {
+            let st = st.into_iter().map(|(k, t)| (k.to_string(), t)).collect();
+            Loaded::from_tensors(std::path::Path::new("ck/tensors.safetensors"), st)
+        };
+        assert!(opt.load_state(&load(vec![])).is_err());
+        let err = opt
+            .load_state(&load(vec![
+                ("m/w", Tensor::zeros([3], (Kind::Float, Device::Cpu))),
+                ("v/w", Tensor::zeros([2], (Kind::Float, Device::Cpu))),
+                ("step", Tensor::from_slice(&[1i64])),
+            ]))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("m/w") && err.contains("ck/tensors.safetensors"),
+            "{err}"
+        );
+        // A step counter of the wrong kind is an error, not an abort.
+        let err = opt
+            .load_state(&load(vec![
+                ("m/w", Tensor::zeros([2], (Kind::Float, Device::Cpu))),
+                ("v/w", Tensor::zeros([2], (Kind::Float, Device::Cpu))),
+                ("step", Tensor::from_slice(&[1.5f32])),
+            ]))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("`step`") && err.contains("Int64"), "{err}");
     }
 }

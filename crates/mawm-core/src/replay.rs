@@ -2,11 +2,10 @@
 //! actions, rewards and flags, allocated in chunks as it fills; uniform sequence sampling whose
 //! cost does not depend on the buffer's size.
 
-use std::collections::HashMap;
-
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
+use crate::checkpoint::Loaded;
 use crate::env::{FRAME_BYTES, FRAME_SIDE};
 use crate::error::{MawmError, Result};
 use crate::motion::MASK_PIXELS;
@@ -133,6 +132,11 @@ impl Replay {
         self.cfg.capacity
     }
 
+    /// Values per stored action.
+    pub fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+
     /// Steps ever added (including overwritten ones).
     pub fn added(&self) -> u64 {
         self.added
@@ -175,10 +179,14 @@ impl Replay {
         c.flags[i] = (t.is_first as u8) * FIRST
             | (t.is_terminal as u8) * TERMINAL
             | (t.is_last as u8) * LAST;
+        self.advance();
+        Ok(())
+    }
+
+    fn advance(&mut self) {
         self.head = (self.head + 1) % self.cfg.capacity;
         self.len = (self.len + 1).min(self.cfg.capacity);
         self.added += 1;
-        Ok(())
     }
 
     /// Position of the oldest stored step.
@@ -277,9 +285,23 @@ impl Replay {
         })
     }
 
-    /// The stored steps, oldest first, as named tensors for a checkpoint.
-    pub fn state_tensors(&self) -> Vec<(String, Tensor)> {
-        let n = self.len;
+    /// The oldest step still stored, as an index into every step ever added.
+    pub fn first_stored(&self) -> u64 {
+        self.added - self.len as u64
+    }
+
+    /// The stored steps `from..to` (indices into every step ever added) as the named tensors
+    /// of a checkpoint segment, packed as stored: `frames` [n, 12288] u8, `masks` [n, 512] u8
+    /// (bit-packed), `actions` [n, A] f32, `rewards` [n] f32, `flags` [n] u8.
+    pub fn rows(&self, from: u64, to: u64) -> Result<Vec<(String, Tensor)>> {
+        if from < self.first_stored() || to > self.added || from > to {
+            return Err(MawmError::Shape(format!(
+                "replay rows {from}..{to} requested; {}..{} are stored",
+                self.first_stored(),
+                self.added
+            )));
+        }
+        let n = (to - from) as usize;
         let a = self.action_dim;
         let (mut f, mut m, mut act, mut r, mut fl) = (
             Vec::with_capacity(n * FRAME_BYTES),
@@ -288,8 +310,9 @@ impl Replay {
             Vec::with_capacity(n),
             Vec::with_capacity(n),
         );
+        let offset = (from - self.first_stored()) as usize;
         for k in 0..n {
-            let pos = (self.oldest() + k) % self.cfg.capacity;
+            let pos = (self.oldest() + offset + k) % self.cfg.capacity;
             let (c, i) = self.at(pos);
             f.extend_from_slice(&c.frames[i * FRAME_BYTES..(i + 1) * FRAME_BYTES]);
             m.extend_from_slice(&c.masks[i * MASK_BYTES..(i + 1) * MASK_BYTES]);
@@ -298,66 +321,87 @@ impl Replay {
             fl.push(c.flags[i]);
         }
         let n = n as i64;
-        vec![
+        Ok(vec![
             (
-                "replay/frames".into(),
+                "frames".into(),
                 Tensor::from_slice(&f).view([n, FRAME_BYTES as i64]),
             ),
             (
-                "replay/masks".into(),
+                "masks".into(),
                 Tensor::from_slice(&m).view([n, MASK_BYTES as i64]),
             ),
             (
-                "replay/actions".into(),
+                "actions".into(),
                 Tensor::from_slice(&act).view([n, a as i64]),
             ),
-            ("replay/rewards".into(), Tensor::from_slice(&r)),
-            ("replay/flags".into(), Tensor::from_slice(&fl)),
-            (
-                "replay/added".into(),
-                Tensor::from_slice(&[self.added as i64]),
-            ),
-        ]
+            ("rewards".into(), Tensor::from_slice(&r)),
+            ("flags".into(), Tensor::from_slice(&fl)),
+        ])
     }
 
-    /// Refills an empty buffer from [`Replay::state_tensors`].
-    pub fn load_state(&mut self, t: &HashMap<String, Tensor>) -> Result<()> {
-        let get = |k: &str| {
-            t.get(k)
-                .ok_or_else(|| MawmError::Shape(format!("checkpoint lacks `{k}`")))
-        };
-        let frames = Vec::<u8>::try_from(get("replay/frames")?.flatten(0, -1))?;
-        let masks = Vec::<u8>::try_from(get("replay/masks")?.flatten(0, -1))?;
-        let actions =
-            Vec::<f32>::try_from(get("replay/actions")?.flatten(0, -1).to_kind(Kind::Float))?;
-        let rewards = Vec::<f32>::try_from(get("replay/rewards")?)?;
-        let flags = Vec::<u8>::try_from(get("replay/flags")?)?;
-        let n = rewards.len();
+    /// Appends the rows of a segment written from [`Replay::rows`] (names after `prefix`),
+    /// skipping its first `skip`; every tensor is checked for kind and shape. Returns the rows
+    /// appended.
+    pub fn push_rows(&mut self, t: &Loaded, prefix: &str, skip: i64) -> Result<i64> {
+        let name = |k: &str| format!("{prefix}{k}");
+        let a = self.action_dim as i64;
+        let n = t.rows(&name("rewards"), Kind::Float, &[])?;
+        t.checked(&name("frames"), Kind::Uint8, &[n, FRAME_BYTES as i64])?;
+        t.checked(&name("masks"), Kind::Uint8, &[n, MASK_BYTES as i64])?;
+        t.checked(&name("actions"), Kind::Float, &[n, a])?;
+        t.checked(&name("flags"), Kind::Uint8, &[n])?;
+        if !(0..=n).contains(&skip) {
+            return Err(MawmError::Checkpoint {
+                path: t.file().to_path_buf(),
+                reason: format!("segment has {n} rows, {skip} of them to skip"),
+            });
+        }
+        let frames = Vec::<u8>::try_from(
+            t.get(&name("frames"))?
+                .narrow(0, skip, n - skip)
+                .flatten(0, -1),
+        )?;
+        let masks = Vec::<u8>::try_from(
+            t.get(&name("masks"))?
+                .narrow(0, skip, n - skip)
+                .flatten(0, -1),
+        )?;
+        let actions = Vec::<f32>::try_from(
+            t.get(&name("actions"))?
+                .narrow(0, skip, n - skip)
+                .flatten(0, -1),
+        )?;
+        let rewards = Vec::<f32>::try_from(t.get(&name("rewards"))?.narrow(0, skip, n - skip))?;
+        let flags = Vec::<u8>::try_from(t.get(&name("flags"))?.narrow(0, skip, n - skip))?;
         let a = self.action_dim;
-        if frames.len() != n * FRAME_BYTES
-            || masks.len() != n * MASK_BYTES
-            || actions.len() != n * a
-            || flags.len() != n
-        {
-            return Err(MawmError::Shape(
-                "replay tensors in the checkpoint disagree in length".into(),
-            ));
+        for k in 0..rewards.len() {
+            let pos = self.head;
+            while pos / CHUNK >= self.chunks.len() {
+                self.chunks.push(Chunk::new(a));
+            }
+            let c = &mut self.chunks[pos / CHUNK];
+            let i = pos % CHUNK;
+            c.frames[i * FRAME_BYTES..(i + 1) * FRAME_BYTES]
+                .copy_from_slice(&frames[k * FRAME_BYTES..(k + 1) * FRAME_BYTES]);
+            c.masks[i * MASK_BYTES..(i + 1) * MASK_BYTES]
+                .copy_from_slice(&masks[k * MASK_BYTES..(k + 1) * MASK_BYTES]);
+            c.actions[i * a..(i + 1) * a].copy_from_slice(&actions[k * a..(k + 1) * a]);
+            c.rewards[i] = rewards[k];
+            c.flags[i] = flags[k];
+            self.advance();
         }
-        *self = Replay::new(self.cfg, a)?;
-        let mut mask = vec![0u8; MASK_PIXELS];
-        for k in 0..n {
-            unpack_mask(&masks[k * MASK_BYTES..(k + 1) * MASK_BYTES], &mut mask);
-            self.add(&Transition {
-                frame: &frames[k * FRAME_BYTES..(k + 1) * FRAME_BYTES],
-                mask: &mask,
-                action: &actions[k * a..(k + 1) * a],
-                reward: rewards[k],
-                is_first: flags[k] & FIRST != 0,
-                is_terminal: flags[k] & TERMINAL != 0,
-                is_last: flags[k] & LAST != 0,
-            })?;
+        Ok(n - skip)
+    }
+
+    /// Sets the count of steps ever added after a restore (the stored steps are its last ones).
+    pub fn set_added(&mut self, added: u64) -> Result<()> {
+        if added < self.len as u64 {
+            return Err(MawmError::Shape(format!(
+                "replay: {added} steps added but {} stored",
+                self.len
+            )));
         }
-        self.added = get("replay/added")?.int64_value(&[0]) as u64;
+        self.added = added;
         Ok(())
     }
 }
@@ -468,9 +512,14 @@ mod tests {
     fn checkpoint_round_trip_and_errors() {
         let mut r = Replay::new(ReplayConfig { capacity: 64 }, 1).unwrap();
         fill(&mut r, 12, 7);
-        let state: HashMap<String, Tensor> = r.state_tensors().into_iter().collect();
+        assert_eq!((r.first_stored(), r.added()), (84 - 64, 84));
+        // Two segments, the first partly older than what is needed, as a resume reads them.
+        let seg =
+            |from, to| Loaded::from_tensors(std::path::Path::new("seg"), r.rows(from, to).unwrap());
         let mut s = Replay::new(ReplayConfig { capacity: 64 }, 1).unwrap();
-        s.load_state(&state).unwrap();
+        assert_eq!(s.push_rows(&seg(20, 50), "", 0).unwrap(), 30);
+        assert_eq!(s.push_rows(&seg(40, 84), "", 10).unwrap(), 34);
+        s.set_added(84).unwrap();
         assert_eq!((s.len(), s.added()), (r.len(), r.added()));
         let (a, b) = (
             r.sample(4, 9, &mut Rng::new(3), Device::Cpu).unwrap(),
@@ -479,6 +528,12 @@ mod tests {
         assert!(
             a.frames.equal(&b.frames) && a.is_first.equal(&b.is_first) && a.masks.equal(&b.masks)
         );
+        assert!(r.rows(10, 30).is_err(), "rows already overwritten");
+        assert!(r.rows(80, 90).is_err(), "rows not added yet");
+        // A segment of another action size is refused with the tensor's name.
+        let mut wide = Replay::new(ReplayConfig { capacity: 64 }, 2).unwrap();
+        let e = wide.push_rows(&seg(20, 30), "", 0).unwrap_err().to_string();
+        assert!(e.contains("`actions`") && e.contains("[10, 2]"), "{e}");
         assert!(Replay::new(ReplayConfig { capacity: 8 }, 1)
             .unwrap()
             .sample(1, 1, &mut Rng::new(0), Device::Cpu)

@@ -2,14 +2,14 @@
 //! environment steps and updates at a configurable ratio, with periodic evaluation, metrics
 //! through a [`Recorder`], and checkpoints from which a run resumes exactly.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::agent::{ActCarry, Agent, UpdateReport};
-use crate::checkpoint::{read_checkpoint, write_checkpoint, Manifest};
+use crate::checkpoint::{self, bulk, segments, Manifest, ReplayIndex};
 use crate::config::Config;
 use crate::env::{Action, Env, FRAME_BYTES, FRAME_SIDE};
 use crate::error::{MawmError, Result};
@@ -50,6 +50,10 @@ pub struct TrainConfig {
     pub checkpoint_every: u64,
     /// Store the replay buffer in checkpoints (needed for an exact resume).
     pub save_replay: bool,
+    /// Complete checkpoints kept in the run's `checkpoint/` directory (the newest K; ≥ 1).
+    pub keep_checkpoints: usize,
+    /// A non-finite loss or gradient skips its update; this many in a row stop the run (≥ 1).
+    pub max_nonfinite_updates: u32,
     /// Seeds parameter initialisation, the policy, replay sampling and environment resets.
     pub seed: u64,
 }
@@ -71,6 +75,8 @@ impl Default for TrainConfig {
             image_every: 1000,
             checkpoint_every: 10_000,
             save_replay: true,
+            keep_checkpoints: 3,
+            max_nonfinite_updates: 10,
             seed: 0,
         }
     }
@@ -100,6 +106,12 @@ impl TrainConfig {
         if self.replay.capacity < 2 {
             return bad("replay.capacity", "must be at least 2");
         }
+        if self.keep_checkpoints < 1 {
+            return bad("keep_checkpoints", "must be at least 1");
+        }
+        if self.max_nonfinite_updates < 1 {
+            return bad("max_nonfinite_updates", "must be at least 1");
+        }
         Ok(())
     }
 }
@@ -109,9 +121,13 @@ impl TrainConfig {
 pub struct Counters {
     /// Agent steps (each may repeat the action several frames).
     pub env_steps: u64,
+    /// Updates applied (a skipped non-finite update does not count).
     pub updates: u64,
     pub episodes: u64,
     pub pretrained: bool,
+    /// Updates skipped because a loss or gradient was not finite.
+    #[serde(default)]
+    pub skipped_updates: u64,
 }
 
 /// Returns of a set of evaluation episodes.
@@ -189,6 +205,9 @@ struct TrainerExtra {
     env_protocol: serde_json::Value,
     has_carry: bool,
     action_space: ActionSpace,
+    /// Non-finite updates in a row at the time of the checkpoint.
+    #[serde(default)]
+    nonfinite_streak: u32,
 }
 
 /// Owns the agent, the environment, the masker and the replay, and runs Algorithm 1.
@@ -213,6 +232,10 @@ pub struct Trainer {
     debt: f64,
     space: ActionSpace,
     last_update: Option<UpdateReport>,
+    nonfinite_streak: u32,
+    /// The checkpoint root and replay index of this run's last save (or resume), so that the
+    /// next save there writes only the steps added since.
+    saved_replay: Option<(PathBuf, ReplayIndex)>,
 }
 
 /// The seed of the evaluation environment (and of the random baseline) for a run with training
@@ -286,16 +309,17 @@ pub fn evaluate_random(env: &mut dyn Env, episodes: usize, rng: &mut Rng) -> Res
     Ok(EvalStats::from_returns(returns))
 }
 
-/// Loads the agent of a checkpoint directory (no replay, no trainer state) for evaluation.
+/// Loads the agent of a checkpoint (a run's checkpoint root or one checkpoint directory; no
+/// replay, no trainer state) for evaluation.
 pub fn load_agent(
     dir: &Path,
     space: &ActionSpace,
     device: Device,
 ) -> Result<(Agent, Config, Manifest)> {
-    let (manifest, tensors) = read_checkpoint(dir, Device::Cpu)?;
+    let (at, manifest, tensors) = checkpoint::open(dir, Device::Cpu)?;
     let cfg: Config =
         serde_json::from_value(manifest.config.clone()).map_err(|e| MawmError::Checkpoint {
-            path: dir.to_path_buf(),
+            path: at.dir.clone(),
             reason: format!("config: {e}"),
         })?;
     let mut agent = Agent::new(&cfg, space, device, cfg.train.seed)?;
@@ -345,6 +369,8 @@ impl Trainer {
             debt: 0.0,
             space,
             last_update: None,
+            nonfinite_streak: 0,
+            saved_replay: None,
             cfg,
         };
         t.start_episode()?;
@@ -471,8 +497,11 @@ impl Trainer {
         Ok(None)
     }
 
-    /// One update on a freshly sampled batch.
-    pub fn update(&mut self, rec: &mut dyn Recorder) -> Result<UpdateReport> {
+    /// One update on a freshly sampled batch. A non-finite loss or gradient skips the update
+    /// (no parameter, optimiser or harmonizer changes; an event on `nonfinite`) and gives
+    /// `Ok(None)`; `train.max_nonfinite_updates` of them in a row are a
+    /// [`MawmError::NonFinite`] naming the terms that were not finite.
+    pub fn update(&mut self, rec: &mut dyn Recorder) -> Result<Option<UpdateReport>> {
         let t = self.cfg.train;
         let batch = self.replay.sample(
             t.batch_size as usize,
@@ -480,13 +509,39 @@ impl Trainer {
             &mut self.train_rng,
             self.agent.device(),
         )?;
-        let report = self.agent.update(&batch, &mut self.train_rng)?;
+        let report = match self.agent.update(&batch, &mut self.train_rng) {
+            Ok(r) => r,
+            Err(MawmError::NonFinite(why)) => {
+                self.counters.skipped_updates += 1;
+                self.nonfinite_streak += 1;
+                rec.event(
+                    "nonfinite",
+                    self.counters.env_steps,
+                    &serde_json::json!({
+                        "skipped_updates": self.counters.skipped_updates,
+                        "in_a_row": self.nonfinite_streak,
+                        "reason": why,
+                    }),
+                );
+                if self.nonfinite_streak >= t.max_nonfinite_updates {
+                    return Err(MawmError::NonFinite(format!(
+                        "{} updates in a row were not finite (train.max_nonfinite_updates = {}), the \
+                         last at agent step {}; the run stopped and its last checkpoint is the last \
+                         good state. {why}",
+                        self.nonfinite_streak, t.max_nonfinite_updates, self.counters.env_steps
+                    )));
+                }
+                return Ok(None);
+            }
+            Err(e) => return Err(e),
+        };
+        self.nonfinite_streak = 0;
         self.counters.updates += 1;
         self.last_update = Some(report);
         if t.image_every > 0 && self.counters.updates % t.image_every == 0 {
             self.record_images(rec, &batch);
         }
-        Ok(report)
+        Ok(Some(report))
     }
 
     /// Runs the updates that are due after an agent step (pretraining after prefill, then
@@ -671,7 +726,8 @@ impl Trainer {
 
     /// Runs until the step budget is spent or `stop()` says so (checked between agent steps, so
     /// the current update always finishes). With `checkpoint_dir`, writes periodic checkpoints,
-    /// a final one, and one before returning an environment error.
+    /// a final one, and one before returning an environment or I/O error
+    /// ([`MawmError::is_resumable`]); other errors leave the last periodic checkpoint.
     pub fn run(
         &mut self,
         rec: &mut dyn Recorder,
@@ -696,8 +752,9 @@ impl Trainer {
                 self.train_due(rec)
             });
             if let Err(e) = stepped {
-                if let Some(dir) = checkpoint_dir {
+                if let (Some(dir), true) = (checkpoint_dir, e.is_resumable()) {
                     // Keep the run: the state is consistent up to the last completed step.
+                    // Anything else keeps the last periodic checkpoint as the last good state.
                     self.save(dir)?;
                 }
                 rec.flush()?;
@@ -752,14 +809,13 @@ impl Trainer {
         })
     }
 
-    /// Writes a checkpoint of everything needed to continue: parameters, optimiser moments,
+    /// Writes a checkpoint of everything needed to continue — parameters, optimiser moments,
     /// return normaliser, counters, RNG states, the acting carry, the environment and masker
-    /// state (when they support it) and, if configured, the replay buffer.
-    pub fn save(&self, dir: &Path) -> Result<()> {
+    /// state (when they support it) and, if configured, the replay — as a new `step-*`
+    /// checkpoint under `root` (see [`crate::checkpoint::store`]): of the replay only the steps
+    /// added since this run's last checkpoint in `root` are written. Returns its directory.
+    pub fn save(&mut self, root: &Path) -> Result<PathBuf> {
         let mut tensors = self.agent.state_tensors();
-        if self.cfg.train.save_replay {
-            tensors.extend(self.replay.state_tensors());
-        }
         tensors.push(("trainer/frame".into(), Tensor::from_slice(&self.frame)));
         if let Some(c) = &self.carry {
             tensors.push(("trainer/carry/deter".into(), c.state.deter.shallow_clone()));
@@ -770,6 +826,14 @@ impl Trainer {
             ));
             tensors.push(("trainer/carry/action".into(), c.action.shallow_clone()));
         }
+        let env = self
+            .env
+            .snapshot()
+            .map(|v| bulk::split(&v, "trainer/env", &mut tensors));
+        let masker = self
+            .masker
+            .snapshot()
+            .map(|v| bulk::split(&v, "trainer/masker", &mut tensors));
         let extra = TrainerExtra {
             policy_rng: self.policy_rng.state(),
             train_rng: self.train_rng.state(),
@@ -780,11 +844,12 @@ impl Trainer {
             ep_return: self.ep_return,
             ep_len: self.ep_len,
             recent_returns: self.recent_returns.clone(),
-            env: self.env.snapshot(),
-            masker: self.masker.snapshot(),
+            env,
+            masker,
             env_protocol: self.env.protocol(),
             has_carry: self.carry.is_some(),
             action_space: self.space.clone(),
+            nonfinite_streak: self.nonfinite_streak,
         };
         let mut m = Manifest::new(serde_json::to_value(&self.cfg)?);
         m.counters
@@ -793,13 +858,30 @@ impl Trainer {
         m.counters.insert("episodes".into(), self.counters.episodes);
         m.counters
             .insert("pretrained".into(), self.counters.pretrained as u64);
+        m.counters
+            .insert("skipped_updates".into(), self.counters.skipped_updates);
         m.extra = serde_json::to_value(&extra)?;
-        write_checkpoint(dir, &tensors, &m)
+        let prev = self
+            .saved_replay
+            .as_ref()
+            .filter(|(r, _)| r == root)
+            .map(|(_, ix)| ix);
+        let replay = self.cfg.train.save_replay.then_some((&self.replay, prev));
+        let c = checkpoint::commit(
+            root,
+            self.counters.env_steps,
+            &tensors,
+            m,
+            replay,
+            self.cfg.train.keep_checkpoints,
+        )?;
+        self.saved_replay = c.index.map(|ix| (root.to_path_buf(), ix));
+        Ok(c.dir)
     }
 
-    /// Continues the run saved in `dir` with a new environment and masker (of the same kind).
-    /// `steps` optionally raises the budget. Where the environment or masker cannot restore
-    /// their state, a new episode starts.
+    /// Continues the run saved at `dir` (a run's checkpoint root, following `latest`, or one
+    /// checkpoint directory) with a new environment and masker of the same kind. `steps`
+    /// optionally changes the budget.
     pub fn resume(
         dir: &Path,
         env: Box<dyn Env>,
@@ -807,29 +889,57 @@ impl Trainer {
         device: Device,
         steps: Option<u64>,
     ) -> Result<Self> {
-        let (manifest, tensors) = read_checkpoint(dir, Device::Cpu)?;
-        let mut cfg: Config =
-            serde_json::from_value(manifest.config.clone()).map_err(|e| MawmError::Checkpoint {
-                path: dir.to_path_buf(),
-                reason: format!("config: {e}"),
-            })?;
-        if let Some(s) = steps {
-            cfg.train.steps = s;
+        Self::resume_with(dir, env, masker, device, |c| {
+            let mut c = c.clone();
+            if let Some(s) = steps {
+                c.train.steps = s;
+            }
+            Ok(c)
+        })
+    }
+
+    /// [`Trainer::resume`] with the saved configuration edited by `edit`, which may change only
+    /// the schedule ([`crate::config::RESUMABLE_KEYS`]: the budget, evaluation, logging and
+    /// checkpoint intervals); any other change, a different environment (its id or protocol)
+    /// or action space, and every tensor of the wrong name, kind or shape are errors naming
+    /// what differs.
+    pub fn resume_with(
+        dir: &Path,
+        env: Box<dyn Env>,
+        masker: Box<dyn MotionMasker>,
+        device: Device,
+        edit: impl FnOnce(&Config) -> Result<Config>,
+    ) -> Result<Self> {
+        let (at, manifest, tensors) = checkpoint::open(dir, Device::Cpu)?;
+        let ck = |reason: String| MawmError::Checkpoint {
+            path: at.dir.clone(),
+            reason,
+        };
+        let saved: Config = serde_json::from_value(manifest.config.clone())
+            .map_err(|e| ck(format!("config: {e}")))?;
+        let cfg = edit(&saved)?;
+        cfg.validate()?;
+        if let Some((key, was, now)) = crate::config::non_schedule_change(&saved, &cfg) {
+            return Err(MawmError::Config(format!(
+                "a resumed run can change only its schedule ({}); `{key}` would change from {was} to {now}",
+                crate::config::RESUMABLE_KEYS.join(", ")
+            )));
         }
-        let extra: TrainerExtra =
-            serde_json::from_value(manifest.extra.clone()).map_err(|e| MawmError::Checkpoint {
-                path: dir.to_path_buf(),
-                reason: format!("trainer state: {e}"),
-            })?;
+        let extra: TrainerExtra = serde_json::from_value(manifest.extra.clone())
+            .map_err(|e| ck(format!("trainer state: {e}")))?;
         if env.action_space() != extra.action_space {
-            return Err(MawmError::Checkpoint {
-                path: dir.to_path_buf(),
-                reason: format!(
-                    "environment action space {:?} differs from the checkpoint's {:?}",
-                    env.action_space(),
-                    extra.action_space
-                ),
-            });
+            return Err(ck(format!(
+                "environment action space {:?} differs from the checkpoint's {:?}",
+                env.action_space(),
+                extra.action_space
+            )));
+        }
+        if let Some((key, was, now)) =
+            crate::config::first_difference(&extra.env_protocol, &env.protocol())
+        {
+            return Err(ck(format!(
+                "the environment differs from the checkpoint's: `{key}` is {now}, the checkpoint's {was}"
+            )));
         }
         let mut t = Self::new(cfg, env, masker, device)?;
         t.agent.load_state(&tensors)?;
@@ -839,6 +949,7 @@ impl Trainer {
             updates: counter("updates"),
             episodes: counter("episodes"),
             pretrained: counter("pretrained") == 1,
+            skipped_updates: counter("skipped_updates"),
         };
         t.policy_rng = Rng::from_state(&extra.policy_rng);
         t.train_rng = Rng::from_state(&extra.train_rng);
@@ -846,41 +957,47 @@ impl Trainer {
         t.eval_rng = Rng::from_state(&extra.eval_rng);
         t.debt = extra.debt;
         t.recent_returns = extra.recent_returns;
+        t.nonfinite_streak = extra.nonfinite_streak;
         t.replay = Replay::new(t.cfg.train.replay, t.space.dim() as usize)?;
-        if tensors.contains_key("replay/frames") {
-            t.replay.load_state(&tensors)?;
+        match &manifest.replay {
+            Some(ix) => {
+                segments::read(&at.root, ix, &mut t.replay)?;
+                t.saved_replay = Some((at.root.clone(), ix.clone()));
+            }
+            // Format 1: the whole replay inside the tensor file.
+            None if tensors.contains("replay/frames") => {
+                t.replay.push_rows(&tensors, "replay/", 0)?;
+                t.replay
+                    .set_added(tensors.i64s("replay/added", 1)?[0].max(0) as u64)?;
+            }
+            None => {}
         }
-        let restored = match (&extra.env, &extra.masker) {
-            (Some(e), Some(m)) => t.env.restore(e).is_ok() && t.masker.restore(m).is_ok(),
+        let snapshot = |v: &Option<serde_json::Value>| -> Result<Option<serde_json::Value>> {
+            v.as_ref().map(|v| bulk::join(v, &tensors)).transpose()
+        };
+        let restored = match (snapshot(&extra.env)?, snapshot(&extra.masker)?) {
+            (Some(e), Some(m)) => t.env.restore(&e).is_ok() && t.masker.restore(&m).is_ok(),
             _ => false,
         };
         if restored {
-            let frame = Vec::<u8>::try_from(
-                tensors
-                    .get("trainer/frame")
-                    .ok_or_else(|| MawmError::Shape("checkpoint lacks trainer/frame".into()))?,
-            )?;
-            if frame.len() != FRAME_BYTES {
-                return Err(MawmError::Shape("trainer/frame has the wrong size".into()));
-            }
-            t.frame = frame;
+            let frame = tensors.checked("trainer/frame", Kind::Uint8, &[FRAME_BYTES as i64])?;
+            t.frame = Vec::<u8>::try_from(frame)?;
             t.first = extra.first;
             t.ep_return = extra.ep_return;
             t.ep_len = extra.ep_len;
             t.carry = if extra.has_carry {
-                let get = |k: &str| {
-                    tensors
-                        .get(k)
-                        .map(|x| x.to_device(device))
-                        .ok_or_else(|| MawmError::Shape(format!("checkpoint lacks {k}")))
+                let r = &t.cfg.wm.rssm;
+                let a = t.space.dim();
+                let get = |k: &str, shape: &[i64]| -> Result<Tensor> {
+                    Ok(tensors.checked(k, Kind::Float, shape)?.to_device(device))
                 };
                 Some(ActCarry {
                     state: RssmState {
-                        deter: get("trainer/carry/deter")?,
-                        stoch: get("trainer/carry/stoch")?,
-                        logits: get("trainer/carry/logits")?,
+                        deter: get("trainer/carry/deter", &[1, r.deter])?,
+                        stoch: get("trainer/carry/stoch", &[1, r.z_num * r.z_class])?,
+                        logits: get("trainer/carry/logits", &[1, r.z_num, r.z_class])?,
                     },
-                    action: get("trainer/carry/action")?,
+                    action: get("trainer/carry/action", &[1, a])?,
                 })
             } else {
                 None

@@ -478,7 +478,11 @@ impl WorldModel {
         };
         if step.finite == 0.0 {
             opt.uncount_step();
-            return Err(non_finite("world-model", &step.report));
+            return Err(crate::finite::non_finite(
+                "world-model",
+                &step.report,
+                Some(step.grad_norm),
+            ));
         }
         Ok(step)
     }
@@ -500,14 +504,6 @@ impl WorldModel {
             starts: obs.posterior_states(),
         })
     }
-}
-
-/// The error for a step that was skipped because it was not finite.
-pub fn non_finite(what: &str, report: &impl std::fmt::Debug) -> MawmError {
-    MawmError::NonFinite(format!(
-        "{what} loss or gradient is not finite, so the update was not applied; resuming would \
-         repeat it — lower the learning rate or check the inputs. Report: {report:?}"
-    ))
 }
 
 /// Reads a device report back to the host.

@@ -65,7 +65,7 @@ pub enum Start {
 pub fn start_of(dir: &Path) -> Start {
     if dir.join("summary.json").exists() {
         Start::Finished
-    } else if dir.join("checkpoint/manifest.json").exists() {
+    } else if mawm_core::checkpoint::store::locate(&dir.join("checkpoint")).is_ok() {
         Start::Resume
     } else {
         Start::Fresh

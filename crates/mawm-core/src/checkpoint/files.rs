@@ -1,12 +1,12 @@
-//! Checkpoint primitives: named tensors in a safetensors file plus a JSON manifest (config,
-//! versions, counters), written atomically as one directory. No pickle.
+//! One checkpoint directory: named tensors in a safetensors file plus a small JSON manifest
+//! (config, versions, counters, where its replay segments are), written atomically. No pickle.
 //!
 //! Layout of a checkpoint directory `DIR`: `DIR/tensors.safetensors` and `DIR/manifest.json`.
 //! [`write_checkpoint`] fills a hidden sibling directory, fsyncs both files and the directory,
 //! then renames it into place, so a reader sees either the old or the new checkpoint, never a
 //! half-written one, even if the process is killed.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::fs::{self, File};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -14,12 +14,15 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use tch::{Device, Tensor};
 
+use crate::checkpoint::segments::ReplayIndex;
+use crate::checkpoint::tensors::Loaded;
 use crate::error::{MawmError, Result};
 
-/// Version of the on-disk layout; bumped on incompatible changes.
-pub const FORMAT_VERSION: u32 = 1;
-const TENSORS: &str = "tensors.safetensors";
-const MANIFEST: &str = "manifest.json";
+/// Version of the on-disk layout; bumped on incompatible changes. Format 1 (one directory,
+/// the replay inside the tensor file) is still read.
+pub const FORMAT_VERSION: u32 = 2;
+pub(crate) const TENSORS: &str = "tensors.safetensors";
+pub(crate) const MANIFEST: &str = "manifest.json";
 
 /// Everything about a checkpoint except its tensors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -37,6 +40,12 @@ pub struct Manifest {
     pub extra: serde_json::Value,
     /// Names of the tensors stored next to the manifest, sorted.
     pub tensors: Vec<String>,
+    /// The replay segments this checkpoint continues from (format 2; none without a replay).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replay: Option<ReplayIndex>,
+    /// The checkpoint written before this one in the same run (format 2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub previous: Option<String>,
 }
 
 impl Manifest {
@@ -54,11 +63,13 @@ impl Manifest {
             counters: BTreeMap::new(),
             extra: serde_json::Value::Null,
             tensors: Vec::new(),
+            replay: None,
+            previous: None,
         }
     }
 }
 
-fn ck_err(path: &Path, reason: impl Into<String>) -> MawmError {
+pub(crate) fn ck_err(path: &Path, reason: impl Into<String>) -> MawmError {
     MawmError::Checkpoint {
         path: path.to_path_buf(),
         reason: reason.into(),
@@ -76,7 +87,7 @@ fn sibling(dir: &Path, tag: &str) -> Result<PathBuf> {
     )))
 }
 
-fn sync_dir(dir: &Path) -> Result<()> {
+pub(crate) fn sync_dir(dir: &Path) -> Result<()> {
     File::open(dir)?.sync_all()?;
     Ok(())
 }
@@ -157,23 +168,24 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest> {
 }
 
 /// Reads the checkpoint in `dir` onto `device`; checks that the tensors are the ones the
-/// manifest lists.
-pub fn read_checkpoint(dir: &Path, device: Device) -> Result<(Manifest, HashMap<String, Tensor>)> {
+/// manifest lists (each is checked again, for kind and shape, where it is used).
+pub fn read_checkpoint(dir: &Path, device: Device) -> Result<(Manifest, Loaded)> {
     let manifest = read_manifest(dir)?;
-    let list = Tensor::read_safetensors(dir.join(TENSORS))
-        .map_err(|e| ck_err(dir, format!("cannot read {TENSORS}: {e}")))?;
-    let tensors: HashMap<String, Tensor> = list
-        .into_iter()
-        .map(|(n, t)| (n, t.to_device(device)))
-        .collect();
-    let mut found: Vec<&String> = tensors.keys().collect();
-    found.sort();
-    if found.len() != manifest.tensors.len()
-        || found.iter().zip(&manifest.tensors).any(|(a, b)| *a != b)
-    {
+    let tensors = Loaded::read(&dir.join(TENSORS), device)?;
+    let found = tensors.names();
+    if found != manifest.tensors {
+        let missing: Vec<&String> = manifest
+            .tensors
+            .iter()
+            .filter(|n| !found.contains(n))
+            .collect();
+        let extra: Vec<&String> = found
+            .iter()
+            .filter(|n| !manifest.tensors.contains(n))
+            .collect();
         return Err(ck_err(
             dir,
-            "tensor file does not match the manifest's tensor list",
+            format!("{TENSORS} does not match the manifest's tensor list (missing {missing:?}, unlisted {extra:?})"),
         ));
     }
     Ok((manifest, tensors))
@@ -209,7 +221,7 @@ mod tests {
         assert_eq!(back.extra, m.extra);
         assert_eq!(back.tensors.len(), 3);
         for (name, orig) in sample() {
-            let got = &t[&name];
+            let got = t.get(&name).unwrap();
             assert_eq!(got.kind(), orig.kind(), "{name}");
             assert_eq!(got.size(), orig.size(), "{name}");
             assert!(got.equal(&orig), "{name}");
@@ -234,7 +246,7 @@ mod tests {
         write_checkpoint(&dir, &newer, &m).unwrap();
         let (back, t) = read_checkpoint(&dir, Device::Cpu).unwrap();
         assert_eq!(back.tensors, vec!["x".to_string()]);
-        assert_eq!(t["x"].double_value(&[0]), 9.0);
+        assert_eq!(t.get("x").unwrap().double_value(&[0]), 9.0);
         assert_eq!(fs::read_dir(tmp.path()).unwrap().count(), 1);
     }
 

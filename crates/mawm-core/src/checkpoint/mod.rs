@@ -1,0 +1,20 @@
+//! Checkpoints (issue 13): a run's `checkpoint/` directory holds versioned checkpoints
+//! `step-NNNNNNN/`, a `latest` pointer replaced atomically, and the replay as append-only
+//! segments in `replay/` that each checkpoint extends with only what is new.
+//!
+//! - [`files`]: one checkpoint directory (tensor file + manifest), written atomically.
+//! - [`store`]: the versioned directory: `latest`, keeping the last K, finding a checkpoint.
+//! - [`segments`]: the replay as segment files.
+//! - [`tensors`]: checked reading of tensors (name, kind, shape) with errors naming the file.
+//! - [`bulk`]: long numeric arrays of JSON state kept in the tensor file, not the manifest.
+
+pub mod bulk;
+pub mod files;
+pub mod segments;
+pub mod store;
+pub mod tensors;
+
+pub use files::{read_checkpoint, read_manifest, write_checkpoint, Manifest, FORMAT_VERSION};
+pub use segments::{ReplayIndex, Segment};
+pub use store::{commit, latest_step, open, Located};
+pub use tensors::Loaded;

@@ -1,0 +1,355 @@
+//! The versioned checkpoint directory of a run:
+//!
+//! ```text
+//! checkpoint/
+//!   latest              the name of the newest complete checkpoint (replaced atomically)
+//!   step-0005000/       manifest.json + tensors.safetensors
+//!   step-0010000/
+//!   replay/             segment files shared by the checkpoints (see `segments`)
+//! ```
+//!
+//! [`commit`] writes a new `step-*` directory completely (fsynced) before `latest` moves to it,
+//! and only then removes what the newest K checkpoints no longer need, so at every moment
+//! `latest` names a complete checkpoint. [`open`] follows `latest`, or takes a `step-*`
+//! directory or a format-1 checkpoint directory directly.
+
+use std::collections::BTreeSet;
+use std::fs::{self, File};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use tch::Device;
+
+use crate::checkpoint::files::{
+    ck_err, read_checkpoint, read_manifest, sync_dir, write_checkpoint, Manifest, MANIFEST,
+};
+use crate::checkpoint::segments;
+use crate::checkpoint::tensors::Loaded;
+use crate::error::Result;
+use tch::Tensor;
+
+/// The pointer file.
+pub const LATEST: &str = "latest";
+
+/// Where a checkpoint was found.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Located {
+    /// The directory holding `latest` and `replay/` (the run's `checkpoint/`).
+    pub root: PathBuf,
+    /// The checkpoint directory itself (`root/step-…`, or `root` for format 1).
+    pub dir: PathBuf,
+}
+
+fn valid_name(name: &str) -> bool {
+    name.starts_with("step-") && !name.contains('/') && !name.contains('\\') && name != "step-"
+}
+
+/// The checkpoint `latest` in `root` names, if any.
+fn read_latest(root: &Path) -> Result<Option<String>> {
+    let p = root.join(LATEST);
+    match fs::read_to_string(&p) {
+        Ok(s) => {
+            let name = s.trim().to_string();
+            if !valid_name(&name) {
+                return Err(ck_err(
+                    &p,
+                    format!("`{LATEST}` names `{name}`, not a step-… checkpoint"),
+                ));
+            }
+            Ok(Some(name))
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(ck_err(&p, format!("cannot read: {e}"))),
+    }
+}
+
+/// Finds the checkpoint at `path`: a run's checkpoint root (its `latest`), one `step-*`
+/// directory, or a format-1 checkpoint directory.
+pub fn locate(path: &Path) -> Result<Located> {
+    if let Some(name) = read_latest(path)? {
+        let dir = path.join(&name);
+        if !dir.join(MANIFEST).is_file() {
+            return Err(ck_err(
+                path,
+                format!("`{LATEST}` names {name}, which is missing or incomplete"),
+            ));
+        }
+        return Ok(Located {
+            root: path.to_path_buf(),
+            dir,
+        });
+    }
+    if path.join(MANIFEST).is_file() {
+        let is_step = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .is_some_and(valid_name);
+        let root = match (is_step, path.parent()) {
+            (true, Some(p)) => p.to_path_buf(),
+            _ => path.to_path_buf(),
+        };
+        return Ok(Located {
+            root,
+            dir: path.to_path_buf(),
+        });
+    }
+    Err(ck_err(
+        path,
+        format!("no checkpoint here (neither a `{LATEST}` pointer nor a {MANIFEST})"),
+    ))
+}
+
+/// Finds and reads the checkpoint at `path` (see [`locate`]) onto `device`.
+pub fn open(path: &Path, device: Device) -> Result<(Located, Manifest, Loaded)> {
+    let at = locate(path)?;
+    let (m, t) = read_checkpoint(&at.dir, device)?;
+    Ok((at, m, t))
+}
+
+/// The agent step of the newest checkpoint under `root`, if one can be read.
+pub fn latest_step(root: &Path) -> Option<u64> {
+    let at = locate(root).ok()?;
+    read_manifest(&at.dir)
+        .ok()?
+        .counters
+        .get("env_steps")
+        .copied()
+}
+
+/// A `step-*` name for `step` not taken in `root`.
+fn fresh_name(root: &Path, step: u64) -> String {
+    let base = format!("step-{step:07}");
+    if !root.join(&base).exists() {
+        return base;
+    }
+    (1..)
+        .map(|k| format!("{base}.{k}"))
+        .find(|n| !root.join(n).exists())
+        .unwrap_or(base)
+}
+
+/// What [`commit`] wrote.
+#[derive(Debug, Clone)]
+pub struct Committed {
+    pub dir: PathBuf,
+    pub index: Option<segments::ReplayIndex>,
+    /// Bytes written: the tensor file, the manifest and new replay segments.
+    pub bytes: u64,
+}
+
+/// Writes a checkpoint of agent step `step` under `root`: the new replay segments (after
+/// `prev`, this run's index of its last commit to `root`), the `step-*` directory, then the
+/// `latest` pointer; then removes the checkpoints beyond the newest `keep` of this run and the
+/// segments none of the kept ones uses.
+pub fn commit(
+    root: &Path,
+    step: u64,
+    tensors: &[(String, Tensor)],
+    mut manifest: Manifest,
+    replay: Option<(&crate::replay::Replay, Option<&segments::ReplayIndex>)>,
+    keep: usize,
+) -> Result<Committed> {
+    fs::create_dir_all(root).map_err(|e| ck_err(root, format!("cannot create: {e}")))?;
+    let name = fresh_name(root, step);
+    let mut bytes = 0;
+    manifest.replay = match replay {
+        Some((r, prev)) => {
+            let w = segments::write(root, r, prev, &name)?;
+            bytes += w.bytes;
+            Some(w.index)
+        }
+        None => None,
+    };
+    manifest.previous = read_latest(root).ok().flatten();
+    let dir = root.join(&name);
+    write_checkpoint(&dir, tensors, &manifest)?;
+    for f in fs::read_dir(&dir)? {
+        bytes += f?.metadata()?.len();
+    }
+    let tmp = root.join(format!(".{LATEST}.tmp-{}", std::process::id()));
+    let mut f = File::create(&tmp)?;
+    f.write_all(format!("{name}\n").as_bytes())?;
+    f.sync_all()?;
+    drop(f);
+    fs::rename(&tmp, root.join(LATEST))?;
+    sync_dir(root)?;
+    prune(root, keep)?;
+    Ok(Committed {
+        dir,
+        index: manifest.replay,
+        bytes,
+    })
+}
+
+/// Keeps `latest` and the `keep − 1` checkpoints before it in its run (following
+/// `previous`); removes every other `step-*` directory, leftovers of interrupted writes, and
+/// replay segments no kept checkpoint lists.
+fn prune(root: &Path, keep: usize) -> Result<()> {
+    let mut kept: Vec<String> = Vec::new();
+    let mut used: BTreeSet<String> = BTreeSet::new();
+    let mut next = read_latest(root)?;
+    while let Some(name) = next.take() {
+        if kept.len() >= keep.max(1) || kept.contains(&name) {
+            break;
+        }
+        let Ok(m) = read_manifest(&root.join(&name)) else {
+            break;
+        };
+        if let Some(ix) = &m.replay {
+            used.extend(ix.segments.iter().map(|s| s.file.clone()));
+        }
+        kept.push(name);
+        next = m.previous.filter(|p| valid_name(p));
+    }
+    for e in fs::read_dir(root)? {
+        let e = e?;
+        let n = e.file_name().to_string_lossy().to_string();
+        let stale_step = valid_name(&n) && !kept.contains(&n);
+        let leftover = n.starts_with(".step-") || n.starts_with(&format!(".{LATEST}.tmp"));
+        if stale_step || leftover {
+            let p = e.path();
+            if p.is_dir() {
+                fs::remove_dir_all(&p)?;
+            } else {
+                fs::remove_file(&p)?;
+            }
+        }
+    }
+    let seg_dir = root.join(segments::DIR);
+    if seg_dir.is_dir() {
+        for e in fs::read_dir(&seg_dir)? {
+            let e = e?;
+            let rel = format!("{}/{}", segments::DIR, e.file_name().to_string_lossy());
+            if !used.contains(&rel) {
+                fs::remove_file(e.path())?;
+            }
+        }
+    }
+    sync_dir(root)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::FRAME_BYTES;
+    use crate::motion::MASK_PIXELS;
+    use crate::replay::{Replay, ReplayConfig, Transition};
+
+    fn add(r: &mut Replay, n: usize) {
+        for _ in 0..n {
+            let k = r.added();
+            let frame = vec![(k % 251) as u8; FRAME_BYTES];
+            r.add(&Transition {
+                frame: &frame,
+                mask: &vec![(k % 2) as u8; MASK_PIXELS],
+                action: &[k as f32],
+                reward: k as f32,
+                is_first: k % 50 == 0,
+                is_terminal: false,
+                is_last: false,
+            })
+            .unwrap();
+        }
+    }
+
+    fn replay_files(root: &Path) -> Vec<String> {
+        let mut v: Vec<String> = fs::read_dir(root.join("replay"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+            .collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn commits_write_only_new_steps_keep_k_and_resume_reads_them_back() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path().join("checkpoint");
+        let mut r = Replay::new(ReplayConfig { capacity: 200 }, 1).unwrap();
+        let mut prev: Option<segments::ReplayIndex> = None;
+        let t = vec![("x".to_string(), Tensor::from_slice(&[1.0f32]))];
+        for (i, n) in [120usize, 100, 150, 10].into_iter().enumerate() {
+            add(&mut r, n);
+            let mut m = Manifest::new(serde_json::Value::Null);
+            m.counters.insert("env_steps".into(), r.added());
+            let c = commit(&root, r.added(), &t, m, Some((&r, prev.as_ref())), 2).unwrap();
+            let ix = c.index.clone().unwrap();
+            // Only the new steps were written: the newest segment ends at `added` and starts at
+            // the previous commit's end.
+            let last = ix.segments.last().unwrap();
+            assert_eq!(last.end, r.added());
+            if let Some(p) = &prev {
+                assert_eq!(last.start, p.added, "commit {i}");
+            }
+            prev = Some(ix);
+            // A resume from `latest` has exactly the replay's content.
+            let (at, man, _) = open(&root, Device::Cpu).unwrap();
+            assert_eq!(at.dir, c.dir);
+            let mut back = Replay::new(ReplayConfig { capacity: 200 }, 1).unwrap();
+            segments::read(&at.root, man.replay.as_ref().unwrap(), &mut back).unwrap();
+            assert_eq!((back.len(), back.added()), (r.len(), r.added()));
+            let all = |x: &Replay| x.rows(x.first_stored(), x.added()).unwrap();
+            for ((n, a), (_, b)) in all(&r).iter().zip(all(&back).iter()) {
+                assert!(a.equal(b), "{n} after commit {i}");
+            }
+        }
+        // Two checkpoints kept, the older reachable through `previous`.
+        let mut steps: Vec<String> = fs::read_dir(&root)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+            .filter(|n| n.starts_with("step-"))
+            .collect();
+        steps.sort();
+        assert_eq!(steps, vec!["step-0000370", "step-0000380"]);
+        assert_eq!(latest_step(&root), Some(380));
+        // The segment older than both kept checkpoints' replays (steps 0..120; they store
+        // 170.. and 180..) was removed; the others are shared.
+        let files: Vec<String> = replay_files(&root)
+            .iter()
+            .map(|f| f[..25].to_string())
+            .collect();
+        assert_eq!(
+            files,
+            vec![
+                "000000000120-000000000220",
+                "000000000220-000000000370",
+                "000000000370-000000000380"
+            ]
+        );
+    }
+
+    #[test]
+    fn an_interrupted_commit_leaves_the_previous_one_reachable_and_is_cleaned_up() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path().join("checkpoint");
+        let mut r = Replay::new(ReplayConfig { capacity: 1000 }, 1).unwrap();
+        add(&mut r, 40);
+        let t = vec![("x".to_string(), Tensor::from_slice(&[1.0f32]))];
+        let m = Manifest::new(serde_json::Value::Null);
+        let c = commit(&root, 40, &t, m.clone(), Some((&r, None)), 3).unwrap();
+        // A later commit killed after its segment and directory but before `latest` moved,
+        // plus a half-written directory and segment.
+        add(&mut r, 20);
+        segments::write(&root, &r, c.index.as_ref(), "step-0000060").unwrap();
+        write_checkpoint(&root.join("step-0000060"), &t, &m).unwrap();
+        fs::create_dir(root.join(".step-0000060.tmp-1")).unwrap();
+        fs::write(root.join("replay/.x.tmp"), b"half").unwrap();
+        assert_eq!(locate(&root).unwrap().dir, root.join("step-0000040"));
+        // The resumed run writes 60 again: a fresh name, and the lost attempt is removed.
+        let c2 = commit(&root, 60, &t, m, Some((&r, c.index.as_ref())), 3).unwrap();
+        assert_eq!(c2.dir, root.join("step-0000060.1"));
+        assert!(!root.join("step-0000060").exists() && !root.join(".step-0000060.tmp-1").exists());
+        let files = replay_files(&root);
+        assert_eq!(files.len(), 2, "{files:?}");
+        assert!(
+            files.iter().all(|f| !f.contains("-step-0000060.safe")),
+            "{files:?}"
+        );
+        // A broken pointer is an error naming it, not a panic.
+        fs::write(root.join(LATEST), "../etc\n").unwrap();
+        assert!(locate(&root).unwrap_err().to_string().contains("latest"));
+        fs::write(root.join(LATEST), "step-0000099\n").unwrap();
+        assert!(locate(&root).unwrap_err().to_string().contains("missing"));
+    }
+}
