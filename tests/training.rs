@@ -296,3 +296,90 @@ fn resume_refuses_a_different_model_or_environment_and_allows_schedule_changes()
     .unwrap();
     assert_eq!((t.cfg.train.steps, t.cfg.train.eval_every), (40, 5));
 }
+
+/// A Rust environment that misbehaves in one way.
+#[derive(Clone, Copy, Debug)]
+enum Fault {
+    ShortResetFrame,
+    ShortStepFrame,
+    NanReward,
+    InfiniteReward,
+    StepError,
+    ResetError,
+}
+
+struct FaultyEnv {
+    fault: Fault,
+    t: usize,
+}
+
+impl Env for FaultyEnv {
+    fn action_space(&self) -> ActionSpace {
+        ActionSpace::Discrete { n: 2 }
+    }
+    fn reset(&mut self, _seed: Option<u64>) -> mawm::Result<Vec<u8>> {
+        self.t = 0;
+        match self.fault {
+            Fault::ShortResetFrame => Ok(vec![0; 100]),
+            Fault::ResetError => Err(mawm::MawmError::Env("the emulator did not start".into())),
+            _ => Ok(vec![0; FRAME_BYTES]),
+        }
+    }
+    fn step(&mut self, _a: &Action) -> mawm::Result<Step> {
+        self.t += 1;
+        let late = self.t >= 5;
+        let frame = if late && matches!(self.fault, Fault::ShortStepFrame) {
+            vec![0; 64 * 64]
+        } else {
+            vec![0; FRAME_BYTES]
+        };
+        let reward = match self.fault {
+            Fault::NanReward if late => f32::NAN,
+            Fault::InfiniteReward if late => f32::INFINITY,
+            _ => 0.0,
+        };
+        if late && matches!(self.fault, Fault::StepError) {
+            return Err(mawm::MawmError::Env("lost the simulator".into()));
+        }
+        Ok(Step {
+            frame,
+            reward,
+            terminated: false,
+            truncated: self.t % 8 == 0,
+        })
+    }
+}
+
+/// Issue 13, the bad-input corpus's Rust side: each fault is an error naming it — from
+/// `Trainer::new`, from `run` (training) or from an evaluation — never a panic.
+#[test]
+fn a_misbehaving_rust_env_is_an_error_naming_the_problem() {
+    one_thread();
+    let cases = [
+        (Fault::ShortResetFrame, "100 bytes"),
+        (Fault::ShortStepFrame, "4096 bytes"),
+        (Fault::NanReward, "non-finite reward (NaN)"),
+        (Fault::InfiniteReward, "non-finite reward (inf)"),
+        (Fault::StepError, "lost the simulator"),
+        (Fault::ResetError, "did not start"),
+    ];
+    for (fault, needle) in cases {
+        let env = || Box::new(FaultyEnv { fault, t: 0 });
+        let msg = match Trainer::new(tiny(30), env(), Box::new(FrameDiff::new(10)), Device::Cpu) {
+            Err(e) => e.to_string(),
+            Ok(mut t) => t
+                .run(&mut NullRecorder, None, &|| false, &mut |_| {})
+                .unwrap_err()
+                .to_string(),
+        };
+        assert!(msg.contains(needle), "{fault:?}: {msg}");
+        // The same environment in an evaluation.
+        let agent =
+            mawm::Agent::new(&tiny(30), &ActionSpace::Discrete { n: 2 }, Device::Cpu, 0).unwrap();
+        let e =
+            mawm::trainer::evaluate_agent(&agent, env().as_mut(), 1, &mut mawm::rng::Rng::new(0))
+                .unwrap_err()
+                .to_string();
+        assert!(e.contains(needle), "{fault:?} in evaluation: {e}");
+    }
+}

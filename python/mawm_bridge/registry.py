@@ -1,4 +1,7 @@
-"""Environment ids: 'atari:pong' / 'ALE/Pong-v5', 'dmc:cheetah_run', 'gym:CartPole-v1'."""
+"""Environment ids: 'atari:pong' / 'ALE/Pong-v5', 'dmc:cheetah_run', 'gym:CartPole-v1', and
+'py:<module>:<Class>' for an environment class of your own (importable, e.g. via PYTHONPATH)."""
+
+import importlib
 
 from . import atari, dmc
 
@@ -14,9 +17,18 @@ def make(env_id: str, seed: int):
         from .gym_env import GymEnv
 
         return GymEnv(env_id[len("gym:"):], seed)
+    if env_id.startswith("py:"):
+        module, _, cls = env_id[len("py:"):].rpartition(":")
+        if not module or not cls:
+            raise ValueError(f"'{env_id}': expected py:<module>:<Class>, e.g. py:my_envs:Corridor")
+        try:
+            factory = getattr(importlib.import_module(module), cls)
+        except AttributeError:
+            raise ValueError(f"'{env_id}': module '{module}' has no '{cls}'") from None
+        return factory(seed)
     raise ValueError(
         f"unknown environment '{env_id}'; use atari:<game> (e.g. atari:pong or ALE/Pong-v5), "
-        "dmc:<domain>_<task> (e.g. dmc:cheetah_run) or gym:<gymnasium id>"
+        "dmc:<domain>_<task> (e.g. dmc:cheetah_run), gym:<gymnasium id> or py:<module>:<Class>"
     )
 
 

@@ -106,6 +106,9 @@ enum BenchKind {
     /// One training update (world model, actor-critic, both) and one acting step: times,
     /// FLOPs, GFLOP/s against this machine's matmul rate, peak RSS.
     Update,
+    /// Checkpoints of a replay of `--stored` synthetic steps: the first, an incremental one
+    /// after `--new` more, and the read-back of a resume (time, transient memory, bytes).
+    Checkpoint,
 }
 
 #[derive(Args, Debug)]
@@ -134,6 +137,15 @@ struct BenchArgs {
     /// `update`: acting steps per round.
     #[arg(long, default_value_t = 50)]
     act_steps: usize,
+    /// `checkpoint`: steps in the replay (its capacity) and steps added before the second
+    /// checkpoint.
+    #[arg(long, default_value_t = 100_000)]
+    stored: u64,
+    #[arg(long, default_value_t = 10_000)]
+    new: u64,
+    /// `checkpoint`: where to write (default: the system's temporary directory).
+    #[arg(long)]
+    dir: Option<PathBuf>,
     /// Print exactly one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -690,6 +702,14 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
     }
     match a.what {
         BenchKind::Logging => bench::logging(cfg, &a.env, device, a.json)?,
+        BenchKind::Checkpoint => {
+            let report = bench::checkpoint::run(a.stored, a.new, a.dir.clone())?;
+            if a.json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                bench::checkpoint::print(&report);
+            }
+        }
         BenchKind::Update => {
             let report = bench::update::run(&bench::update::Plan {
                 preset: preset.to_string(),

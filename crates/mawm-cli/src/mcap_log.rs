@@ -282,8 +282,11 @@ pub fn read_log(path: &Path, keep_rows: bool) -> Result<LogSummary> {
             }
         }
     }
-    if let Ok(Some(summary)) = mcap::Summary::read(&bytes) {
-        let _ = summary;
+    if let (0, Some(why)) = (s.messages, &s.truncated) {
+        anyhow::bail!(
+            "{} is not a readable MCAP log (no message could be read: {why})",
+            path.display()
+        );
     }
     // Metadata records.
     if let Ok(mut reader) = mcap::read::LinearReader::new(&bytes) {

@@ -55,6 +55,15 @@ pub fn list() -> Vec<EnvInfo> {
             .into(),
         available: true,
     });
+    v.push(EnvInfo {
+        id: "py:<module>:<Class>".into(),
+        suite: "python",
+        description: "a Python class of your own (on PYTHONPATH): Class(seed) with action_space(), \
+                      protocol(), reset(seed) -> uint8 (64, 64, 3), step(action) -> (frame, reward, \
+                      terminated, truncated)"
+            .into(),
+        available: true,
+    });
     v
 }
 
@@ -115,7 +124,7 @@ pub fn check_id(id: &str) -> Result<()> {
 }
 
 fn is_python(id: &str) -> bool {
-    ["atari:", "dmc:", "gym:", "ALE/"]
+    ["atari:", "dmc:", "gym:", "ALE/", "py:"]
         .iter()
         .any(|p| id.starts_with(p))
 }
@@ -124,7 +133,7 @@ fn valid_ids() -> String {
     let v: Vec<&str> = DotKind::ALL.iter().map(|k| k.id()).collect();
     format!(
         "{}, atari:<game> (e.g. atari:pong or ALE/Pong-v5), dmc:<domain>_<task> \
-         (e.g. dmc:cheetah_run), gym:<gymnasium id>",
+         (e.g. dmc:cheetah_run), gym:<gymnasium id>, py:<module>:<Class>",
         v.join(", ")
     )
 }

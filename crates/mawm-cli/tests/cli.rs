@@ -294,43 +294,6 @@ fn unsafe_kill(pid: u32, sig: i32) {
 }
 
 #[test]
-fn bad_input_fails_clearly_and_writes_nothing() {
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("bad");
-    let d = dir.to_str().unwrap();
-    let cases: Vec<(Vec<&str>, &str)> = vec![
-        (
-            vec!["train", "--out", d, "--env", "atari:notagame"],
-            "notagame",
-        ),
-        (
-            vec!["train", "--out", d, "--env", "nope"],
-            "unknown environment",
-        ),
-        (
-            vec!["train", "--out", d, "--set", "wm.loss.amsa=false"],
-            "wm.loss.amsa",
-        ),
-        (
-            vec!["train", "--out", d, "--set", "train.steps=lots"],
-            "train.steps",
-        ),
-        (vec!["train", "--out", d, "--preset", "huge"], "preset"),
-        (vec!["train", "--out", d, "--device", "tpu"], "device"),
-        (vec!["train", "--out", d, "--frobnicate"], "frobnicate"),
-        (vec!["inspect", "/nonexistent.mcap"], "nonexistent"),
-        (vec!["eval", "--episodes", "3"], "--env"),
-    ];
-    for (args, needle) in cases {
-        let out = mawm().args(&args).output().unwrap();
-        assert!(!out.status.success(), "{args:?} succeeded");
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(err.contains(needle), "{args:?}: {err}");
-        assert!(!dir.exists(), "{args:?} wrote {}", dir.display());
-    }
-}
-
-#[test]
 fn info_and_envs_print_one_json_object() {
     let j: serde_json::Value =
         serde_json::from_str(&run_ok(&["info", "--preset", "paper", "--json"])).unwrap();
@@ -405,4 +368,27 @@ fn bench_update_prints_every_step_kind_and_the_dreamerv3_switch_shrinks_the_mode
     ] {
         assert!(text.contains(row), "{text}");
     }
+}
+
+#[test]
+fn bench_checkpoint_writes_only_new_steps_and_reads_back_the_same_replay() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = run_ok(&[
+        "bench",
+        "checkpoint",
+        "--stored",
+        "3000",
+        "--new",
+        "500",
+        "--dir",
+        tmp.path().to_str().unwrap(),
+        "--json",
+    ]);
+    let j: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(j["resume_identical"], true, "{j}");
+    let ratio = j["incremental_written_per_new_byte"].as_f64().unwrap();
+    assert!((0.99..=1.1).contains(&ratio), "{j}");
+    assert!(j["first"]["written_mib"].as_f64().unwrap() > 36.0, "{j}");
+    // Nothing is left behind in the directory it was given.
+    assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0);
 }

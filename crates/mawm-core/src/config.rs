@@ -661,26 +661,15 @@ impl Config {
     }
 
     fn from_json(v: serde_json::Value) -> Result<Self> {
-        let c: Config = serde_json::from_value(v).map_err(|e| MawmError::Config(e.to_string()))?;
+        let c: Config = serde_path_to_error::deserialize(v)
+            .map_err(|e| MawmError::Config(format!("{}: {}", e.path(), e.inner())))?;
         c.validate()?;
         Ok(c)
     }
 
+    /// Checks every key (see [`crate::validate`]); the error names the first bad one.
     pub fn validate(&self) -> Result<()> {
-        self.wm.validate()?;
-        self.train.validate()?;
-        let b = &self.behavior;
-        if b.horizon < 2 {
-            return Err(MawmError::Config(
-                "behavior.horizon must be at least 2".into(),
-            ));
-        }
-        if !(0.0..=1.0).contains(&b.gamma) || !(0.0..=1.0).contains(&b.lambda) {
-            return Err(MawmError::Config(
-                "behavior.gamma and behavior.lambda must be in [0, 1]".into(),
-            ));
-        }
-        Ok(())
+        crate::validate::config(self)
     }
 }
 

@@ -328,6 +328,18 @@ pub fn check_frame(frame: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Checks what an environment step returned: the frame's size and a finite reward.
+pub fn check_step(step: &Step) -> Result<()> {
+    check_frame(&step.frame)?;
+    if !step.reward.is_finite() {
+        return Err(MawmError::Env(format!(
+            "the environment returned a non-finite reward ({})",
+            step.reward
+        )));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -59,6 +59,7 @@ pub mod stats;
 pub mod synthetic;
 pub mod trainer;
 pub mod twohot;
+pub mod validate;
 pub mod world_model;
 
 pub use agent::Agent;

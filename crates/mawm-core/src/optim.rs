@@ -21,8 +21,41 @@ pub struct OptimConfig {
     pub beta1: f64,
     pub beta2: f64,
     pub weight_decay: f64,
-    /// Global gradient-norm clipping threshold; `None` disables clipping.
+    /// Global gradient-norm clipping threshold; `None` disables clipping (written `"off"` in
+    /// TOML and JSON: `--set wm.optim.clip=off`).
+    #[serde(with = "clip_setting")]
     pub clip: Option<f64>,
+}
+
+/// `clip` as a number, or `"off"` (also accepted: `false`, `"none"`) for no clipping. Not
+/// null: a NaN from TOML arrives as null and must be refused, not read as "off".
+mod clip_setting {
+    use serde::{de, Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(x) => s.serialize_f64(*x),
+            None => s.serialize_str("off"),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Num(f64),
+            Flag(bool),
+            Word(String),
+        }
+        match Raw::deserialize(d) {
+            Ok(Raw::Num(x)) => Ok(Some(x)),
+            Ok(Raw::Flag(false)) => Ok(None),
+            Ok(Raw::Word(w)) if w == "off" || w == "none" => Ok(None),
+            _ => Err(de::Error::custom(
+                "expected a positive clipping threshold or \"off\"",
+            )),
+        }
+    }
 }
 
 impl Default for OptimConfig {

@@ -269,6 +269,7 @@ pub fn evaluate_agent(
                 &space,
             );
             let s = env.step(&action)?;
+            crate::env::check_step(&s)?;
             total += s.reward as f64;
             first = false;
             let last = s.is_last();
@@ -299,6 +300,7 @@ pub fn evaluate_random(env: &mut dyn Env, episodes: usize, rng: &mut Rng) -> Res
                 ),
             };
             let s = env.step(&a)?;
+            crate::env::check_step(&s)?;
             total += s.reward as f64;
             if s.is_last() {
                 break;
@@ -344,6 +346,12 @@ impl Trainer {
         device: Device,
     ) -> Result<Self> {
         cfg.validate()?;
+        if cfg.wm.image_size != FRAME_SIDE as i64 || cfg.wm.image_channels != 3 {
+            return Err(MawmError::Config(format!(
+                "wm.image_size = {} and wm.image_channels = {}: environments give {FRAME_SIDE}×{FRAME_SIDE}×3 frames, so they must be {FRAME_SIDE} and 3",
+                cfg.wm.image_size, cfg.wm.image_channels
+            )));
+        }
         crate::runtime::tune_allocator();
         let space = env.action_space();
         let agent = Agent::new(&cfg, &space, device, cfg.train.seed)?;
@@ -462,7 +470,9 @@ impl Trainer {
             )
         };
         let step = self.env.step(&action)?;
-        crate::env::check_frame(&step.frame)?;
+        crate::env::check_step(&step).map_err(|e| {
+            MawmError::Env(format!("{e} at agent step {}", self.counters.env_steps + 1))
+        })?;
         let mask = self.masker.mask(&step.frame)?;
         self.replay.add(&Transition {
             frame: &step.frame,

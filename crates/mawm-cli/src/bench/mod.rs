@@ -3,8 +3,10 @@
 //! - [`logging`]: the same seeded run with and without the MCAP log;
 //! - [`update`]: one training update (world model, actor-critic, both) and one acting step,
 //!   with FLOPs from the layer shapes, achieved GFLOP/s against this machine's matmul rate,
-//!   and peak memory.
+//!   and peak memory;
+//! - [`checkpoint`]: checkpoints of a large replay (first, incremental, read back).
 
+pub mod checkpoint;
 pub mod logging;
 pub mod update;
 
