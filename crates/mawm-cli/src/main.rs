@@ -3,6 +3,7 @@
 //! Flags are first turned into a resolved plan (merged config, device, paths), then run.
 
 mod bench;
+mod doctor;
 mod layers;
 mod mcap_log;
 mod progress;
@@ -46,8 +47,19 @@ enum Command {
     Inspect(InspectArgs),
     /// Show the resolved configuration and the parameter count of every module.
     Info(InfoArgs),
-    /// Measure what costs time: `mawm bench update` (one training update), `mawm bench logging` (the MCAP log).
+    /// Measure what costs time: `mawm bench update` (one training update), `mawm bench logging` (the MCAP log), `mawm bench checkpoint` (a large replay's checkpoints), `mawm bench soak` (SIGKILLs and resumes).
     Bench(BenchArgs),
+    /// Check this installation: libtorch and CUDA, the venv and its pins, the bridge's Python
+    /// packages, Atari ROMs, headless DMC rendering, OpenCV MOG2, free disk; each ✔ or ✘ with
+    /// the command that fixes it. Exit status 1 if a required check fails.
+    Doctor {
+        /// Where runs go (its free disk is checked).
+        #[arg(long, default_value = "runs")]
+        dir: PathBuf,
+        /// Print exactly one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Studies: environments × variants × seeds (`mawm study run FILE`), and their report with
     /// bootstrap confidence intervals (`mawm study report DIR`).
     Study(study::StudyArgs),
@@ -109,6 +121,12 @@ enum BenchKind {
     /// Checkpoints of a replay of `--stored` synthetic steps: the first, an incremental one
     /// after `--new` more, and the read-back of a resume (time, transient memory, bytes).
     Checkpoint,
+    /// A tiny training SIGKILLed `--kills` times at random moments and resumed each time;
+    /// checks checkpoints, logs, work lost and the final state against an uninterrupted run.
+    Soak,
+    /// Resident memory over `--updates` updates of a training with the MCAP log, against the
+    /// replay's allocation (a leak shows as growth beyond it).
+    Memory,
 }
 
 #[derive(Args, Debug)]
@@ -119,7 +137,7 @@ struct BenchArgs {
     env: String,
     #[command(flatten)]
     config: ConfigArgs,
-    /// Agent steps per run (`logging`; default: 1,000).
+    /// Agent steps per run (`logging`, `soak`; default: 1,000).
     #[arg(long, default_value_t = 1000)]
     steps: u64,
     #[arg(long, default_value = "cpu")]
@@ -143,9 +161,18 @@ struct BenchArgs {
     stored: u64,
     #[arg(long, default_value_t = 10_000)]
     new: u64,
-    /// `checkpoint`: where to write (default: the system's temporary directory).
+    /// `checkpoint`, `soak`: where to write (default: the system's temporary directory).
     #[arg(long)]
     dir: Option<PathBuf>,
+    /// `memory`: updates to run.
+    #[arg(long, default_value_t = 10_000)]
+    updates: u64,
+    /// `soak`: kills (each followed by a resume).
+    #[arg(long, default_value_t = 20)]
+    kills: usize,
+    /// `soak`: seed of the run and of the kill moments.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
     /// Print exactly one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -702,6 +729,30 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
     }
     match a.what {
         BenchKind::Logging => bench::logging(cfg, &a.env, device, a.json)?,
+        BenchKind::Memory => {
+            let report = bench::memory::run(cfg, &a.env, device, a.updates)?;
+            if a.json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                bench::memory::print(&report);
+            }
+        }
+        BenchKind::Soak => {
+            let report = bench::soak::run(&bench::soak::Plan {
+                kills: a.kills,
+                steps: a.steps,
+                seed: a.seed,
+                dir: a.dir.clone(),
+            })?;
+            if a.json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                bench::soak::print(&report);
+            }
+            if !report.passed {
+                return Ok(ExitCode::from(1));
+            }
+        }
         BenchKind::Checkpoint => {
             let report = bench::checkpoint::run(a.stored, a.new, a.dir.clone())?;
             if a.json {
@@ -727,6 +778,24 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn doctor_cmd(dir: &Path, json: bool) -> Result<ExitCode> {
+    let checks = doctor::run(dir);
+    let ok = checks.iter().all(|c| c.ok || !c.required);
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(&json!({ "ok": ok, "checks": checks }))?
+        );
+    } else {
+        doctor::print(&checks);
+    }
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
 
 /// Launchers may start us with SIGINT blocked (a Ray worker does, and a blocked mask survives
@@ -755,6 +824,7 @@ fn main() -> ExitCode {
         Command::Envs { json } => envs(json),
         Command::Bench(a) => bench_cmd(a),
         Command::Study(a) => study::main(a),
+        Command::Doctor { dir, json } => doctor_cmd(&dir, json),
     };
     match r {
         Ok(code) => code,

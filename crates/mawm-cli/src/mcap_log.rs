@@ -236,6 +236,13 @@ pub struct ChannelSummary {
 /// Reads a log message by message (schemas included).
 pub fn read_log(path: &Path, keep_rows: bool) -> Result<LogSummary> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    // A log cut short keeps what it has; a file that does not even start as MCAP is an error.
+    if !bytes.starts_with(mcap::MAGIC) {
+        anyhow::bail!(
+            "{} is not an MCAP log (it does not start with the MCAP magic bytes)",
+            path.display()
+        );
+    }
     let mut s = LogSummary {
         path: path.display().to_string(),
         ..Default::default()
@@ -281,12 +288,6 @@ pub fn read_log(path: &Path, keep_rows: bool) -> Result<LogSummary> {
                 entry.rows.push(value);
             }
         }
-    }
-    if let (0, Some(why)) = (s.messages, &s.truncated) {
-        anyhow::bail!(
-            "{} is not a readable MCAP log (no message could be read: {why})",
-            path.display()
-        );
     }
     // Metadata records.
     if let Ok(mut reader) = mcap::read::LinearReader::new(&bytes) {

@@ -36,7 +36,14 @@ impl Reporter {
             last_steps: start,
             recent_rate: None,
             updates_at_start: Some(start_updates),
-            every: Duration::from_secs(15),
+            // MAWM_PROGRESS_SECS (e.g. 0: a line per step, for `mawm bench soak`).
+            every: Duration::from_secs_f64(
+                std::env::var("MAWM_PROGRESS_SECS")
+                    .ok()
+                    .and_then(|s| s.parse::<f64>().ok())
+                    .filter(|s| s.is_finite() && *s >= 0.0)
+                    .unwrap_or(15.0),
+            ),
         }
     }
 

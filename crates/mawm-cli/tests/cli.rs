@@ -392,3 +392,101 @@ fn bench_checkpoint_writes_only_new_steps_and_reads_back_the_same_replay() {
     // Nothing is left behind in the directory it was given.
     assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0);
 }
+
+#[test]
+fn doctor_passes_here_and_names_the_fix_when_the_venv_is_broken() {
+    let out = mawm().args(["doctor", "--json"]).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    // One JSON object on stdout, even though the ALE prints a banner while it is checked.
+    let j: serde_json::Value =
+        serde_json::from_str(&stdout).unwrap_or_else(|e| panic!("{e}: {stdout}"));
+    let names: Vec<&str> = j["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|c| c["name"].as_str())
+        .collect();
+    for n in [
+        "libtorch",
+        "CUDA",
+        "disk",
+        "python",
+        "venv pins",
+        "bridge imports",
+        "Atari ROMs",
+        "DMC rendering (headless)",
+        "OpenCV MOG2",
+    ] {
+        assert!(names.contains(&n), "{n} missing from {names:?}");
+    }
+    for c in j["checks"].as_array().unwrap() {
+        if c["required"] == true {
+            assert_eq!(c["ok"], true, "{c}");
+        }
+    }
+    assert!(out.status.success() && j["ok"] == true, "{j}");
+
+    // A venv without the bridge's packages: a ✘ line with the fix, and exit status 1.
+    let tmp = tempfile::tempdir().unwrap();
+    let real = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/pyvenv.cfg"),
+    )
+    .unwrap();
+    let version = real
+        .lines()
+        .find_map(|l| l.strip_prefix("version = "))
+        .unwrap()
+        .trim()
+        .to_string();
+    let short: Vec<&str> = version.split('.').take(2).collect();
+    std::fs::create_dir_all(
+        tmp.path()
+            .join(format!("lib/python{}/site-packages", short.join("."))),
+    )
+    .unwrap();
+    std::fs::write(
+        tmp.path().join("pyvenv.cfg"),
+        format!("version = {version}\ninclude-system-site-packages = false\n"),
+    )
+    .unwrap();
+    let out = mawm()
+        .args(["doctor"])
+        .env("MAWM_VENV", tmp.path())
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    assert!(
+        text.contains("✘ python bridge") && text.contains("fix: make setup"),
+        "{text}"
+    );
+    assert!(text.contains("✔ libtorch"), "{text}");
+}
+
+#[test]
+fn bench_memory_samples_rss_and_the_replay_over_the_run() {
+    let out = run_ok(&[
+        "bench",
+        "memory",
+        "--updates",
+        "40",
+        "--preset",
+        "tiny",
+        "--set",
+        "train.batch_size=2",
+        "--set",
+        "train.batch_length=8",
+        "--set",
+        "train.prefill=20",
+        "--set",
+        "train.pretrain=2",
+        "--json",
+    ]);
+    let j: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let s = j["samples"].as_array().unwrap();
+    assert!(s.len() >= 20, "{j}");
+    let updates: Vec<u64> = s.iter().map(|x| x["updates"].as_u64().unwrap()).collect();
+    assert!(updates.windows(2).all(|w| w[1] > w[0]), "{updates:?}");
+    assert!(s.iter().all(|x| x["rss_mib"].as_f64().unwrap() > 10.0));
+    assert!(j["growth_beyond_replay_mib"].as_f64().unwrap().is_finite());
+}

@@ -78,3 +78,18 @@ pub fn bridge_module(py: Python<'_>) -> Result<Bound<'_, PyModule>, MawmError> {
 pub fn env_err(py: Python<'_>, what: &str, e: PyErr) -> MawmError {
     MawmError::Env(format!("{what}: Python raised {}", format_err(py, &e)))
 }
+
+/// The checks of `mawm doctor` that run in the interpreter (`mawm_bridge.doctor.checks`), as
+/// JSON: a list of {name, ok, detail, fix, required}.
+pub fn call_doctor(project_root: &str) -> Result<serde_json::Value, MawmError> {
+    init()?;
+    Python::attach(|py| {
+        let m = py
+            .import("mawm_bridge.doctor")
+            .map_err(|e| env_err(py, "importing mawm_bridge.doctor", e))?;
+        let r = m
+            .call_method1("checks", (project_root,))
+            .map_err(|e| env_err(py, "mawm_bridge.doctor.checks", e))?;
+        crate::env::to_json(py, &r)
+    })
+}

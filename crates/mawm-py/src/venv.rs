@@ -38,6 +38,8 @@ pub struct ProjectPython {
     pub site_packages: PathBuf,
     /// `version` from `pyvenv.cfg`, e.g. "3.11.7".
     pub version: String,
+    /// `include-system-site-packages` from `pyvenv.cfg` (a venv's default: false).
+    pub system_site_packages: bool,
 }
 
 impl ProjectPython {
@@ -80,10 +82,16 @@ impl ProjectPython {
             .join("lib")
             .join(format!("python{major}.{minor}"))
             .join("site-packages");
+        let system_site_packages = cfg.lines().any(|l| {
+            l.split_once('=').is_some_and(|(k, v)| {
+                k.trim() == "include-system-site-packages" && v.trim().eq_ignore_ascii_case("true")
+            })
+        });
         site_packages.is_dir().then(|| Self {
             venv: venv.to_path_buf(),
             site_packages,
             version,
+            system_site_packages,
         })
     }
 
@@ -100,7 +108,22 @@ impl ProjectPython {
                 running,
             });
         }
-        py.import("site")?.call_method1(
+        let site = py.import("site")?;
+        if !self.system_site_packages {
+            // As the venv's own interpreter would: without the base interpreter's
+            // site-packages, so that no package installed there shadows a pinned one.
+            let mut base: Vec<String> = site.call_method0("getsitepackages")?.extract()?;
+            if let Ok(user) = site
+                .call_method0("getusersitepackages")
+                .and_then(|u| u.extract::<String>())
+            {
+                base.push(user);
+            }
+            let path: Vec<String> = sys.getattr("path")?.extract()?;
+            let keep: Vec<String> = path.into_iter().filter(|p| !base.contains(p)).collect();
+            sys.setattr("path", keep)?;
+        }
+        site.call_method1(
             "addsitedir",
             (self.site_packages.to_string_lossy().to_string(),),
         )?;

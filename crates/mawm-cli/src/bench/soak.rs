@@ -1,0 +1,345 @@
+//! `mawm bench soak`: SIGKILL a `tiny` training at random moments and resume it each time
+//! (issue 13). Most kills come a random 0–400 ms after the run passes a random agent step
+//! between its last checkpoint and 1.5 checkpoint intervals later, so they land in updates,
+//! evaluations and log writes; every third waits for a checkpoint write to begin (a partly
+//! written `step-*` directory or replay segment appears) and kills it there. After every kill: the newest
+//! checkpoint must open (manifest, tensor file), every MCAP log of the run must open, and the
+//! work lost (steps reached − steps of the newest checkpoint) must be at most one checkpoint
+//! interval. At the end the run must have reached its budget once with the counters and the
+//! final evaluation of an uninterrupted run of the same seed (exact resume).
+
+use std::collections::BTreeSet;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use mawm_core::checkpoint;
+use mawm_core::rng::Rng;
+use serde::Serialize;
+use tch::Device;
+
+/// Agent steps between checkpoints in the soak's configuration.
+pub const CHECKPOINT_EVERY: u64 = 25;
+
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub kills: usize,
+    pub steps: u64,
+    pub seed: u64,
+    /// Where the runs go (a temporary directory by default).
+    pub dir: Option<PathBuf>,
+}
+
+/// What one kill found.
+#[derive(Debug, Clone, Serialize)]
+pub struct Kill {
+    /// The agent step the run had reported when it was killed.
+    pub reached: u64,
+    /// The agent step of the newest checkpoint afterwards (0: none yet).
+    pub checkpoint: u64,
+    pub lost_steps: u64,
+    /// A partly written checkpoint or segment was left behind (the kill hit a checkpoint write).
+    pub during_checkpoint_write: bool,
+    pub logs_opened: usize,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Report {
+    pub kills: Vec<Kill>,
+    pub steps: u64,
+    pub checkpoint_every: u64,
+    pub max_lost_steps: u64,
+    pub kills_during_checkpoint_write: usize,
+    pub unreadable_checkpoints: usize,
+    pub unreadable_logs: usize,
+    /// The final counters equal the uninterrupted run's, and so does the final evaluation.
+    pub counters_match: bool,
+    pub final_eval_matches: bool,
+    pub reference_secs: f64,
+    pub soak_secs: f64,
+    pub passed: bool,
+}
+
+fn train_args(out_or_resume: &[&str], steps: u64, seed: u64) -> Vec<String> {
+    let mut a: Vec<String> = vec!["train".into()];
+    a.extend(out_or_resume.iter().map(|s| s.to_string()));
+    for s in [
+        "train.batch_size=4",
+        "train.batch_length=16",
+        "train.prefill=60",
+        "train.pretrain=10",
+        "train.eval_every=50",
+        "train.eval_episodes=1",
+        "train.log_every=10",
+        "train.image_every=10",
+        &format!("train.checkpoint_every={CHECKPOINT_EVERY}"),
+    ] {
+        // A resumed run keeps its checkpoint's configuration.
+        if out_or_resume[0] == "--out" {
+            a.extend(["--set".into(), s.to_string()]);
+        }
+    }
+    if out_or_resume[0] == "--out" {
+        a.extend([
+            "--preset".into(),
+            "tiny".into(),
+            "--seed".into(),
+            seed.to_string(),
+            "--env".into(),
+            "dot".into(),
+        ]);
+    }
+    a.extend([
+        "--steps".into(),
+        steps.to_string(),
+        "--device".into(),
+        "cpu".into(),
+    ]);
+    a
+}
+
+/// Starts `mawm ARGS` with one thread and a progress line per agent step, and a thread that
+/// keeps the last reported step in the returned counter.
+fn spawn(args: &[String]) -> Result<(Child, Arc<AtomicU64>)> {
+    let exe = std::env::current_exe().context("locating the mawm binary")?;
+    let mut child = Command::new(exe)
+        .args(args)
+        .env("MAWM_THREADS", "1")
+        .env("MAWM_PROGRESS_SECS", "0")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .context("starting mawm train")?;
+    let step = Arc::new(AtomicU64::new(0));
+    let s = step.clone();
+    let err = child.stderr.take().context("the child's stderr")?;
+    std::thread::spawn(move || {
+        for line in BufReader::new(err).lines().map_while(|l| l.ok()) {
+            if let Some(rest) = line.strip_prefix("step ") {
+                if let Some(n) = rest.split('/').next().and_then(|n| n.parse().ok()) {
+                    s.store(n, Ordering::SeqCst);
+                }
+            }
+        }
+    });
+    Ok((child, step))
+}
+
+/// Hidden entries of the checkpoint root and its replay directory: what an interrupted write
+/// leaves (until the next checkpoint removes it).
+fn leftovers(root: &Path) -> BTreeSet<PathBuf> {
+    let mut out = BTreeSet::new();
+    for d in [root.to_path_buf(), root.join("replay")] {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            if e.file_name().to_string_lossy().starts_with('.') {
+                out.insert(e.path());
+            }
+        }
+    }
+    out
+}
+
+fn logs_open(run: &Path) -> (usize, usize) {
+    let (mut ok, mut bad) = (0, 0);
+    for e in std::fs::read_dir(run).into_iter().flatten().flatten() {
+        let p = e.path();
+        if p.extension().is_some_and(|x| x == "mcap") {
+            match crate::mcap_log::read_log(&p, false) {
+                Ok(_) => ok += 1,
+                Err(_) => bad += 1,
+            }
+        }
+    }
+    (ok, bad)
+}
+
+fn summary(run: &Path) -> Result<serde_json::Value> {
+    let p = run.join("summary.json");
+    let s = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    Ok(serde_json::from_str(&s)?)
+}
+
+pub fn run(plan: &Plan) -> Result<Report> {
+    anyhow::ensure!(
+        plan.steps > 4 * CHECKPOINT_EVERY,
+        "--steps must exceed {}",
+        4 * CHECKPOINT_EVERY
+    );
+    let tmp = tempfile::tempdir_in(plan.dir.clone().unwrap_or_else(std::env::temp_dir))
+        .context("creating the soak's directory")?;
+    let reference = tmp.path().join("reference");
+    let run = tmp.path().join("soak");
+    let (r, s) = (
+        reference.to_string_lossy().to_string(),
+        run.to_string_lossy().to_string(),
+    );
+
+    eprintln!("uninterrupted reference run of {} steps…", plan.steps);
+    let t0 = Instant::now();
+    let (mut child, _) = spawn(&train_args(&["--out", &r], plan.steps, plan.seed))?;
+    if !child.wait()?.success() {
+        bail!("the reference run failed");
+    }
+    let reference_secs = t0.elapsed().as_secs_f64();
+    let want = summary(&reference)?;
+
+    let t1 = Instant::now();
+    let mut rng = Rng::new(plan.seed ^ 0x50a6);
+    let root = run.join("checkpoint");
+    let mut kills = Vec::new();
+    let mut unreadable_checkpoints = 0;
+    let mut unreadable_logs = 0;
+    while kills.len() < plan.kills {
+        let at = checkpoint::latest_step(&root);
+        let args = match at {
+            Some(_) => train_args(&["--resume", &s], plan.steps, plan.seed),
+            None => {
+                // Killed before its first checkpoint: nothing to keep, start again.
+                if run.exists() {
+                    std::fs::remove_dir_all(&run)?;
+                }
+                train_args(&["--out", &s], plan.steps, plan.seed)
+            }
+        };
+        let from = at.unwrap_or(0);
+        // Every third kill: inside the next checkpoint write.
+        let in_write = kills.len() % 3 == 2;
+        let target = if in_write {
+            ((from / CHECKPOINT_EVERY + 1) * CHECKPOINT_EVERY - 1).min(plan.steps - 1)
+        } else {
+            (from + 1 + rng.below(CHECKPOINT_EVERY * 3 / 2)).min(plan.steps - 1)
+        };
+        let before = leftovers(&root);
+        let (mut child, step) = spawn(&args)?;
+        let started = Instant::now();
+        let mut finished = false;
+        while step.load(Ordering::SeqCst) < target {
+            if child.try_wait()?.is_some() {
+                finished = true;
+                break;
+            }
+            if started.elapsed() > Duration::from_secs(600) {
+                let _ = child.kill();
+                bail!("a soak run made no progress for 10 minutes");
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        if finished {
+            bail!(
+                "the run ended before kill {} (step {target} never came); pass a larger --steps",
+                kills.len() + 1
+            );
+        }
+        if in_write {
+            // Poll for the write's temporary files; give up (and kill anyway) after 20 s.
+            let t = Instant::now();
+            while leftovers(&root).is_subset(&before) && t.elapsed() < Duration::from_secs(20) {
+                if child.try_wait()?.is_some() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_micros(200));
+            }
+        } else {
+            std::thread::sleep(Duration::from_millis(rng.below(400)));
+        }
+        let reached = step.load(Ordering::SeqCst);
+        child.kill()?;
+        child.wait()?;
+        let during = !leftovers(&root).is_subset(&before);
+        let ck = match checkpoint::store::locate(&root) {
+            Ok(loc) => match checkpoint::read_checkpoint(&loc.dir, Device::Cpu) {
+                Ok((m, _)) => m.counters.get("env_steps").copied().unwrap_or(0),
+                Err(e) => {
+                    eprintln!("unreadable checkpoint after a kill: {e}");
+                    unreadable_checkpoints += 1;
+                    0
+                }
+            },
+            Err(_) => 0,
+        };
+        let (opened, bad) = logs_open(&run);
+        unreadable_logs += bad;
+        let k = Kill {
+            reached,
+            checkpoint: ck,
+            lost_steps: reached.saturating_sub(ck),
+            during_checkpoint_write: during,
+            logs_opened: opened,
+        };
+        eprintln!(
+            "kill {}: at step {reached}, newest checkpoint {ck} (lost {}){}",
+            kills.len() + 1,
+            k.lost_steps,
+            if during {
+                ", during a checkpoint write"
+            } else {
+                ""
+            }
+        );
+        kills.push(k);
+    }
+    eprintln!("resuming to the end…");
+    let args = match checkpoint::latest_step(&root) {
+        Some(_) => train_args(&["--resume", &s], plan.steps, plan.seed),
+        None => {
+            std::fs::remove_dir_all(&run)?;
+            train_args(&["--out", &s], plan.steps, plan.seed)
+        }
+    };
+    let (mut child, _) = spawn(&args)?;
+    if !child.wait()?.success() {
+        bail!("the final resume failed");
+    }
+    let got = summary(&run)?;
+    let (_, bad) = logs_open(&run);
+    unreadable_logs += bad;
+    let counters_match = got["summary"]["counters"] == want["summary"]["counters"]
+        && got["summary"]["counters"]["env_steps"] == plan.steps;
+    let final_eval_matches = got["summary"]["final_eval"] == want["summary"]["final_eval"];
+    let max_lost_steps = kills.iter().map(|k| k.lost_steps).max().unwrap_or(0);
+    let kills_during_checkpoint_write = kills.iter().filter(|k| k.during_checkpoint_write).count();
+    let passed = counters_match
+        && final_eval_matches
+        && unreadable_checkpoints == 0
+        && unreadable_logs == 0
+        && max_lost_steps <= CHECKPOINT_EVERY;
+    Ok(Report {
+        kills,
+        steps: plan.steps,
+        checkpoint_every: CHECKPOINT_EVERY,
+        max_lost_steps,
+        kills_during_checkpoint_write,
+        unreadable_checkpoints,
+        unreadable_logs,
+        counters_match,
+        final_eval_matches,
+        reference_secs,
+        soak_secs: t1.elapsed().as_secs_f64(),
+        passed,
+    })
+}
+
+pub fn print(r: &Report) {
+    println!(
+        "{} kills of a {}-step tiny run (checkpoint every {}): max work lost {} steps, {} kills during a checkpoint write",
+        r.kills.len(),
+        r.steps,
+        r.checkpoint_every,
+        r.max_lost_steps,
+        r.kills_during_checkpoint_write
+    );
+    println!(
+        "unreadable checkpoints {}, unreadable logs {}; final counters equal the uninterrupted run's: {}, final evaluation: {}",
+        r.unreadable_checkpoints, r.unreadable_logs, r.counters_match, r.final_eval_matches
+    );
+    println!(
+        "reference run {:.0} s, soak {:.0} s — {}",
+        r.reference_secs,
+        r.soak_secs,
+        if r.passed { "PASSED" } else { "FAILED" }
+    );
+}
