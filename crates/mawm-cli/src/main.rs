@@ -49,6 +49,15 @@ enum Command {
     Info(InfoArgs),
     /// Measure what costs time: `mawm bench update` (one training update), `mawm bench logging` (the MCAP log), `mawm bench checkpoint` (a large replay's checkpoints), `mawm bench soak` (SIGKILLs and resumes).
     Bench(BenchArgs),
+    /// Write the acting part of a trained run (encoder, RSSM, actor; a few MB) to a directory
+    /// that `mawm_core::policy::Policy::load` reads without the training stack or Python.
+    ExportPolicy {
+        /// A run directory (its newest checkpoint) or a checkpoint directory.
+        run: PathBuf,
+        /// The directory to write; must not exist yet.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Check this installation: libtorch and CUDA, the venv and its pins, the bridge's Python
     /// packages, Atari ROMs, headless DMC rendering, OpenCV MOG2, free disk; each ✔ or ✘ with
     /// the command that fixes it. Exit status 1 if a required check fails.
@@ -780,6 +789,29 @@ fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn export_policy(run: &Path, out: &Path) -> Result<ExitCode> {
+    if out.exists() {
+        bail!("{} already exists; choose another --out", out.display());
+    }
+    let from = if run.join("checkpoint").is_dir() {
+        run.join("checkpoint")
+    } else {
+        run.to_path_buf()
+    };
+    let n = mawm_core::policy::export(&from, out)
+        .with_context(|| format!("exporting the policy of {}", run.display()))?;
+    let bytes: u64 = std::fs::read_dir(out)?
+        .filter_map(|e| e.ok()?.metadata().ok())
+        .map(|m| m.len())
+        .sum();
+    println!(
+        "wrote {n} tensors ({:.1} MiB) to {}; load it with mawm_core::policy::Policy::load",
+        bytes as f64 / 1048576.0,
+        out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
 fn doctor_cmd(dir: &Path, json: bool) -> Result<ExitCode> {
     let checks = doctor::run(dir);
     let ok = checks.iter().all(|c| c.ok || !c.required);
@@ -825,6 +857,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => bench_cmd(a),
         Command::Study(a) => study::main(a),
         Command::Doctor { dir, json } => doctor_cmd(&dir, json),
+        Command::ExportPolicy { run, out } => export_policy(&run, &out),
     };
     match r {
         Ok(code) => code,

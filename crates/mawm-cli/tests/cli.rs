@@ -136,6 +136,22 @@ fn tiny_train_writes_a_readable_run_and_resumes() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--resume"));
 
+    // The acting part exports to a directory of its own, which a second export refuses.
+    let policy = tmp.path().join("policy");
+    let out = run_ok(&["export-policy", d, "--out", policy.to_str().unwrap()]);
+    assert!(
+        out.contains("tensors") && policy.join("manifest.json").exists(),
+        "{out}"
+    );
+    let again = mawm()
+        .args(["export-policy", d, "--out", policy.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        !again.status.success()
+            && String::from_utf8_lossy(&again.stderr).contains("already exists")
+    );
+
     // --resume continues the step count.
     run_ok(&["train", "--resume", d, "--steps", "90", "--device", "cpu"]);
     let m = latest_manifest(&dir);

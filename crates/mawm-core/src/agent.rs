@@ -2,7 +2,7 @@
 //! (Algorithm 1's "update θ" and "update ψ, ξ"), and its state for checkpoints.
 
 use serde::{Deserialize, Serialize};
-use tch::{nn, Device, Kind, Tensor};
+use tch::{nn, Device, Tensor};
 
 use crate::behavior::{AcReport, ActorCritic};
 use crate::checkpoint::Loaded;
@@ -11,7 +11,7 @@ use crate::error::Result;
 use crate::layers::count_params;
 use crate::losses::LossReport;
 use crate::optim::AdamW;
-use crate::rng::{with_init_seed, Noise, Rng};
+use crate::rng::{with_init_seed, Rng};
 use crate::rssm::RssmState;
 use crate::space::ActionSpace;
 use crate::world_model::{Batch, WmParamCounts, WmStep, WorldModel};
@@ -209,11 +209,7 @@ impl Agent {
         }
     }
 
-    /// One acting step for E environments (spec §5.8): encode o_t, filter with the sampled
-    /// posterior from the carried state (reset where `is_first`), then sample the actor
-    /// (`explore`) or take its mode. `is_first` is read on the host, so a step where no
-    /// environment starts an episode skips the reset arithmetic (its result is the carried state
-    /// exactly) and never copies the flags to the device.
+    /// One acting step for E environments (spec §5.8); see [`crate::acting::act`].
     /// # Shapes
     /// frames (E, 3, 64, 64) u8, is_first: E flags → actions (E, A) and the new carry.
     pub fn act(
@@ -224,61 +220,21 @@ impl Agent {
         explore: bool,
         rng: &mut Rng,
     ) -> (Tensor, ActCarry) {
-        tch::no_grad(|| {
-            let dev = self.device();
-            let frames = frames.to_device(dev);
-            let e = frames.size()[0];
-            debug_assert_eq!(is_first.len() as i64, e, "one is_first flag per frame");
-            let embed = self.wm.encoder.forward(&WorldModel::preprocess(&frames));
-            let rssm = &self.wm.rssm;
-            // Prior and posterior samples, then the action: one noise tape per step.
-            let z = self.wm.config().rssm.z_num;
-            let actor_noise = if explore {
-                self.ac.actor.noise_len(e)
-            } else {
-                0
-            };
-            let mut noise = Noise::draw(rng, 2 * e * z + actor_noise, dev);
-            let post = match carry {
-                Some(c) if !is_first.iter().any(|f| *f) => {
-                    rssm.filter_step_from(&c.state, &c.action, &embed, &mut noise)
-                        .1
-                }
-                Some(c) => {
-                    // Reset the rows that start an episode (only here are the flags uploaded).
-                    let flags: Vec<f32> = is_first.iter().map(|f| *f as u8 as f32).collect();
-                    let first = Tensor::from_slice(&flags).to_device(dev).unsqueeze(-1);
-                    let keep = -&first + 1.0;
-                    let init = rssm.initial(e);
-                    let prev = RssmState {
-                        deter: &c.state.deter * &keep + &init.deter * &first,
-                        stoch: &c.state.stoch * &keep + &init.stoch * &first,
-                        logits: c.state.logits.shallow_clone(),
-                    };
-                    rssm.filter_step_from(&prev, &(&c.action * &keep), &embed, &mut noise)
-                        .1
-                }
-                None => {
-                    let init = rssm.initial(e);
-                    let action = Tensor::zeros([e, self.space.dim()], (Kind::Float, dev));
-                    rssm.filter_step_from(&init, &action, &embed, &mut noise).1
-                }
-            };
-            let policy = self.ac.actor.policy(&post.feat());
-            let action = if explore {
-                policy.sample_from(&mut noise)
-            } else {
-                policy.mode()
-            }
-            .detach();
-            (
-                action.shallow_clone(),
-                ActCarry {
-                    state: post.detach(),
-                    action,
-                },
-            )
-        })
+        let nets = crate::acting::ActingNets {
+            encoder: &self.wm.encoder,
+            rssm: &self.wm.rssm,
+            actor: &self.ac.actor,
+            z_num: self.wm.config().rssm.z_num,
+            action_dim: self.space.dim(),
+        };
+        crate::acting::act(
+            &nets,
+            &frames.to_device(self.device()),
+            is_first,
+            carry,
+            explore,
+            rng,
+        )
     }
 
     /// Every variable and optimiser moment as named tensors (`params/wm/encoder/conv1/weight`,
@@ -335,6 +291,7 @@ mod tests {
     use crate::config::Preset;
     use crate::MawmError;
     use std::collections::HashMap;
+    use tch::Kind;
 
     #[test]
     fn paper_agent_counts() {

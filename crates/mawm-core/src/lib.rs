@@ -24,6 +24,7 @@
 //! assert!((symlog(&Tensor::from_slice(&[1.0f32])).double_value(&[0]) - 2f64.ln()).abs() < 1e-6);
 //! ```
 
+pub mod acting;
 pub mod actor;
 pub mod agent;
 pub mod behavior;
@@ -45,6 +46,7 @@ pub mod layers;
 pub mod losses;
 pub mod motion;
 pub mod optim;
+pub mod policy;
 pub mod protocol;
 pub mod readback;
 pub mod recorder;

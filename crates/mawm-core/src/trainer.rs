@@ -697,6 +697,7 @@ impl Trainer {
             ("env_steps", step as f64),
             ("updates", self.counters.updates as f64),
             ("episodes", self.counters.episodes as f64),
+            ("skipped_updates", self.counters.skipped_updates as f64),
             ("env_steps_per_sec", (step - steps_at_start) as f64 / secs),
             (
                 "updates_per_sec",
