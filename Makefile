@@ -15,9 +15,11 @@ train: setup
 	cargo run --release -p mawm-cli -- train $(ARGS)
 
 # The suite tests the Ray executor too, so it adds the Ray extra; MAWM_REQUIRE_RAY makes a
-# missing Ray a failure there instead of a skipped test.
+# missing Ray a failure there instead of a skipped test. Then the CLI without the Python bridge
+# (--no-default-features) must build and train a Rust environment.
 test: setup-ray
 	MAWM_REQUIRE_RAY=1 cargo test --workspace
+	bash scripts/check-no-python.sh
 
 bench: setup
 	cargo bench --workspace

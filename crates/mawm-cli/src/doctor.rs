@@ -117,6 +117,7 @@ fn disk(dir: &Path) -> Result<String, String> {
     }
 }
 
+#[cfg(feature = "python")]
 /// Runs `f` with the process's stdout sent to stderr: native libraries the checks load (the
 /// ALE) print banners on stdout, which must stay one JSON object with `--json`.
 fn stdout_to_stderr<T>(f: impl FnOnce() -> T) -> T {
@@ -139,6 +140,17 @@ fn stdout_to_stderr<T>(f: impl FnOnce() -> T) -> T {
     out
 }
 
+#[cfg(not(feature = "python"))]
+fn python() -> Vec<Check> {
+    vec![check(
+        "python bridge",
+        Err("this mawm was built without the `python` feature: Rust environments only".into()),
+        "cargo build --release -p mawm-cli (default features)",
+        false,
+    )]
+}
+
+#[cfg(feature = "python")]
 fn python() -> Vec<Check> {
     let root = option_env!("MAWM_PROJECT_ROOT").unwrap_or(".");
     match stdout_to_stderr(|| mawm_py::bridge::call_doctor(root)) {

@@ -108,7 +108,26 @@ pub fn make(id: &str, seed: u64) -> Result<Box<dyn Env>> {
         return Ok(Box::new(DotEnv::new(kind, seed)));
     }
     check_id(id)?;
+    python_env(id, seed)
+}
+
+#[cfg(feature = "python")]
+fn python_env(id: &str, seed: u64) -> Result<Box<dyn Env>> {
     Ok(Box::new(mawm_py::PyEnv::make(id, seed)?))
+}
+
+#[cfg(not(feature = "python"))]
+fn python_env(id: &str, _seed: u64) -> Result<Box<dyn Env>> {
+    bail!("`{id}` runs through the Python bridge, and this mawm was built without it (`--no-default-features`); rebuild with the default `python` feature, or use a Rust environment ({})", rust_ids())
+}
+
+#[cfg(not(feature = "python"))]
+fn rust_ids() -> String {
+    DotKind::ALL
+        .iter()
+        .map(|k| k.id())
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Checks that `id` names an environment this binary knows, without building it (the Python
@@ -142,10 +161,20 @@ fn valid_ids() -> String {
 /// paper's masks), the Rust MOG2 port for the synthetic ones.
 pub fn masker(id: &str) -> Result<Box<dyn MotionMasker>> {
     if is_python(id) {
-        Ok(Box::new(mawm_py::CvMog2::new(Default::default())?))
+        python_masker()
     } else {
         Ok(Box::new(Mog2::new(Mog2Config::default())))
     }
+}
+
+#[cfg(feature = "python")]
+fn python_masker() -> Result<Box<dyn MotionMasker>> {
+    Ok(Box::new(mawm_py::CvMog2::new(Default::default())?))
+}
+
+#[cfg(not(feature = "python"))]
+fn python_masker() -> Result<Box<dyn MotionMasker>> {
+    bail!("OpenCV's MOG2 runs through the Python bridge, and this mawm was built without it (`--no-default-features`)")
 }
 
 /// The benchmark protocol of an environment id (Atari 100k or DeepMind Control), if any.

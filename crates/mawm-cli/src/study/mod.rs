@@ -110,10 +110,7 @@ fn run(a: RunArgs) -> Result<ExitCode> {
     let python = match a.executor {
         Executor::Local => None,
         Executor::Ray => {
-            let py = mawm_py::ProjectPython::locate()?
-                .venv
-                .join("bin")
-                .join("python");
+            let py = ray::venv_python()?;
             let version = ray::check(&py)?;
             eprintln!(
                 "executor: Ray {version} ({})",

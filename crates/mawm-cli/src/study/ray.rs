@@ -235,3 +235,32 @@ pub fn run_all(
     }
     Ok(outcomes)
 }
+
+/// The project venv's interpreter, which runs the Ray driver.
+#[cfg(feature = "python")]
+pub fn venv_python() -> Result<std::path::PathBuf> {
+    Ok(mawm_py::ProjectPython::locate()?
+        .venv
+        .join("bin")
+        .join("python"))
+}
+
+/// The project venv's interpreter (`$MAWM_VENV`, the build's `.venv`, or `./.venv`), which runs
+/// the Ray driver; a build without the bridge still finds it.
+#[cfg(not(feature = "python"))]
+pub fn venv_python() -> Result<std::path::PathBuf> {
+    let mut c: Vec<std::path::PathBuf> = Vec::new();
+    if let Some(v) = std::env::var_os("MAWM_VENV") {
+        c.push(v.into());
+    }
+    if let Some(root) = option_env!("MAWM_PROJECT_ROOT") {
+        c.push(std::path::Path::new(root).join(".venv"));
+    }
+    c.push(".venv".into());
+    c.into_iter()
+        .map(|v| v.join("bin").join("python"))
+        .find(|p| p.exists())
+        .ok_or_else(|| {
+            anyhow::anyhow!("no project venv found for the Ray executor; run `make setup-ray`")
+        })
+}
