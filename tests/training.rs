@@ -306,6 +306,7 @@ enum Fault {
     InfiniteReward,
     StepError,
     ResetError,
+    DeclaresAnotherShape,
 }
 
 struct FaultyEnv {
@@ -316,6 +317,12 @@ struct FaultyEnv {
 impl Env for FaultyEnv {
     fn action_space(&self) -> ActionSpace {
         ActionSpace::Discrete { n: 2 }
+    }
+    fn frame_shape(&self) -> [usize; 3] {
+        match self.fault {
+            Fault::DeclaresAnotherShape => [84, 84, 1],
+            _ => mawm::env::FRAME_SHAPE,
+        }
     }
     fn reset(&mut self, _seed: Option<u64>) -> mawm::Result<Vec<u8>> {
         self.t = 0;
@@ -362,6 +369,7 @@ fn a_misbehaving_rust_env_is_an_error_naming_the_problem() {
         (Fault::InfiniteReward, "non-finite reward (inf)"),
         (Fault::StepError, "lost the simulator"),
         (Fault::ResetError, "did not start"),
+        (Fault::DeclaresAnotherShape, "[84, 84, 1]"),
     ];
     for (fault, needle) in cases {
         let env = || Box::new(FaultyEnv { fault, t: 0 });
@@ -373,6 +381,10 @@ fn a_misbehaving_rust_env_is_an_error_naming_the_problem() {
                 .to_string(),
         };
         assert!(msg.contains(needle), "{fault:?}: {msg}");
+        if matches!(fault, Fault::DeclaresAnotherShape) {
+            assert!(msg.contains("[64, 64, 3]"), "both shapes: {msg}");
+            continue;
+        }
         // The same environment in an evaluation.
         let agent =
             mawm::Agent::new(&tiny(30), &ActionSpace::Discrete { n: 2 }, Device::Cpu, 0).unwrap();

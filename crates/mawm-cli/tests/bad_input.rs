@@ -639,8 +639,8 @@ fn every_bad_input_fails_clearly_and_overwrites_nothing() {
     };
     let all = cases();
     assert!(all.len() >= 30, "{} cases", all.len());
-    let mut failures = Vec::new();
-    for (i, case) in all.iter().enumerate() {
+    // Two cases at a time (each is one short `mawm` process): the corpus takes half as long.
+    let check = |i: usize, case: &Case| -> Option<String> {
         let dir = tmp.path().join(format!("case{i}"));
         copy_dir(&base, &dir.join("run"));
         (case.setup)(&dir);
@@ -657,8 +657,7 @@ fn every_bad_input_fails_clearly_and_overwrites_nothing() {
             .output()
             .unwrap();
         let err = String::from_utf8_lossy(&out.stderr).to_string();
-        let code = out.status.code();
-        let problem = match code {
+        let problem = match out.status.code() {
             None => Some(format!("killed by a signal ({:?})", out.status)),
             Some(0) => Some("succeeded".into()),
             Some(101) => Some("panicked (101)".into()),
@@ -677,21 +676,39 @@ fn every_bad_input_fails_clearly_and_overwrites_nothing() {
             .filter(|(p, b)| after.get(*p) != Some(*b))
             .map(|(p, _)| p.strip_prefix(&dir).unwrap_or(p).display().to_string())
             .collect();
-        if let Some(p) = problem {
-            failures.push(format!(
-                "[{}] {}: {p}\n  args {:?}\n  stderr: {}",
-                i,
+        match problem {
+            Some(p) => Some(format!(
+                "[{i}] {}: {p}\n  args {:?}\n  stderr: {}",
                 case.name,
                 case.args,
                 err.trim()
-            ));
-        } else if !changed.is_empty() {
-            failures.push(format!(
-                "[{}] {}: changed or removed {changed:?}",
-                i, case.name
-            ));
+            )),
+            None if !changed.is_empty() => Some(format!(
+                "[{i}] {}: changed or removed {changed:?}",
+                case.name
+            )),
+            None => None,
         }
-    }
+    };
+    let failures: Vec<String> = std::thread::scope(|s| {
+        let workers: Vec<_> = (0..2)
+            .map(|w| {
+                let (all, check) = (&all, &check);
+                s.spawn(move || {
+                    all.iter()
+                        .enumerate()
+                        .skip(w)
+                        .step_by(2)
+                        .filter_map(|(i, c)| check(i, c))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
+    });
     assert!(
         failures.is_empty(),
         "{} of {} cases failed:\n{}",

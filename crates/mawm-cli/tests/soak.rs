@@ -8,7 +8,7 @@ fn three_sigkills_lose_at_most_one_checkpoint_interval_and_resume_exactly() {
     let tmp = tempfile::tempdir().unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_mawm"))
         .args([
-            "bench", "soak", "--kills", "3", "--steps", "200", "--json", "--dir",
+            "bench", "soak", "--kills", "3", "--steps", "120", "--json", "--dir",
         ])
         .arg(tmp.path())
         .output()

@@ -58,6 +58,9 @@ impl Action {
     }
 }
 
+/// The frame shape every environment gives the trainer: (64, 64, 3).
+pub const FRAME_SHAPE: [usize; 3] = [FRAME_SIDE, FRAME_SIDE, 3];
+
 /// What one environment step returns.
 #[derive(Debug, Clone)]
 pub struct Step {
@@ -80,6 +83,13 @@ impl Step {
 pub trait Env: Send {
     /// The environment's action space (constant).
     fn action_space(&self) -> ActionSpace;
+
+    /// The shape of its frames, (height, width, channels) of u8 values, HWC. The trainer and
+    /// the world model take 64×64×3 ([`FRAME_SHAPE`]); an environment that states another
+    /// shape is refused when the trainer is built, with both shapes in the message.
+    fn frame_shape(&self) -> [usize; 3] {
+        FRAME_SHAPE
+    }
 
     /// Starts an episode; `seed` re-seeds the environment's randomness. Returns the first frame.
     fn reset(&mut self, seed: Option<u64>) -> Result<Vec<u8>>;
@@ -116,6 +126,9 @@ pub struct ActionRepeat<E> {
 impl<E: Env> Env for ActionRepeat<E> {
     fn action_space(&self) -> ActionSpace {
         self.inner.action_space()
+    }
+    fn frame_shape(&self) -> [usize; 3] {
+        self.inner.frame_shape()
     }
     fn reset(&mut self, seed: Option<u64>) -> Result<Vec<u8>> {
         self.inner.reset(seed)
@@ -172,6 +185,9 @@ impl<E: Env> Env for TimeLimit<E> {
     fn action_space(&self) -> ActionSpace {
         self.inner.action_space()
     }
+    fn frame_shape(&self) -> [usize; 3] {
+        self.inner.frame_shape()
+    }
     fn reset(&mut self, seed: Option<u64>) -> Result<Vec<u8>> {
         self.elapsed = 0;
         self.inner.reset(seed)
@@ -206,6 +222,9 @@ impl<E: Env> Env for TimeLimit<E> {
 impl Env for Box<dyn Env> {
     fn action_space(&self) -> ActionSpace {
         (**self).action_space()
+    }
+    fn frame_shape(&self) -> [usize; 3] {
+        (**self).frame_shape()
     }
     fn reset(&mut self, seed: Option<u64>) -> Result<Vec<u8>> {
         (**self).reset(seed)

@@ -3,31 +3,49 @@
 //! MAWM, the Motion-Aware World Model (DreamerV3 with a CBAM encoder, next-frame video
 //! prediction, a motion predictor trained with focal loss on GMM motion masks, AMAS and loss
 //! harmonizers), on `tch` tensors. This crate has no Python dependency: any Rust program can
-//! embed it with its own environment.
+//! embed it with its own environment (`use mawm_core::prelude::*`; [`tch`] is re-exported so
+//! the versions cannot mismatch).
 //!
-//! Building blocks in this version:
-//! - [`twohot`]: symlog / symexp and the 255-bin two-hot distribution (reward head, critic);
-//! - [`dist`]: one-hot categoricals with unimix and straight-through samples (latents, discrete
-//!   actor), the bounded Normal of the continuous actor, the Bernoulli continue head;
-//! - [`returns`]: λ-returns and the percentile return normaliser;
-//! - [`optim`]: AdamW with global-norm clipping and a savable state;
-//! - [`device`]: CUDA-when-available device selection;
-//! - [`checkpoint`]: atomic safetensors + JSON checkpoints.
+//! ## The pieces, in the order data flows
+//! - [`env`]: the [`Env`] trait (64×64×3 u8 frames, [`Action`]s, [`ActionSpace`]) and
+//!   [`motion`]: per-pixel motion masks (a Rust MOG2 port, [`motion::Mog2`]);
+//! - [`replay`]: the step ring buffer and sequence sampling;
+//! - [`encoder`] with [`cbam`] → [`rssm`] (the latent dynamics) → [`decoder`] (next-frame
+//!   video, motion masks) and [`heads`] (reward, continue): the [`world_model`], with its
+//!   [`losses`], [`harmonizer`]s and [`optim`]iser;
+//! - [`behavior`]: [`actor`] and [`critic`] learned in imagination ([`returns`], [`twohot`]);
+//! - [`agent`]: world model + behaviour, one update and one acting step ([`acting`]);
+//! - [`trainer`]: Algorithm 1 — collect, store, update, evaluate, log through a
+//!   [`recorder::Recorder`], [`checkpoint`] and resume exactly; [`builder`] is its embedding API;
+//! - [`policy`]: a trained agent's acting part, for deployment without the training stack;
+//! - [`config`] (every Table 8 value), [`validate`], [`protocol`] (Atari 100k, DMC), [`stats`]
+//!   (bootstrap intervals for studies), [`error`].
 //!
 //! ```
-//! use mawm_core::twohot::{symlog, TwoHot, TwoHotConfig};
-//! use tch::{Device, Tensor};
+//! use mawm_core::prelude::*;
+//! use mawm_core::synthetic::{DotEnv, DotKind};
 //!
-//! let th = TwoHot::new(TwoHotConfig::default(), Device::Cpu);
-//! let target = th.encode(&Tensor::from_slice(&[1.0f32]));
-//! assert_eq!(target.size(), vec![1, 255]);
-//! assert!((symlog(&Tensor::from_slice(&[1.0f32])).double_value(&[0]) - 2f64.ln()).abs() < 1e-6);
+//! let mut cfg = Config::preset(Preset::Tiny);
+//! cfg.train.steps = 30; // CI size; the demo runs 5,000
+//! cfg.train.prefill = 20;
+//! cfg.train.batch_size = 2;
+//! cfg.train.batch_length = 8;
+//! cfg.train.eval_episodes = 1;
+//! let dir = tempfile::tempdir().unwrap();
+//! let mut t = Trainer::builder(cfg, |seed| Ok(Box::new(DotEnv::new(DotKind::Dot, seed)) as Box<dyn Env>)).build()?;
+//! let summary = t.run_with(RunOptions { checkpoint_dir: Some(&dir.path().join("checkpoint")), ..Default::default() })?;
+//! println!("agent return {:?}", summary.final_eval.map(|e| e.mean));
+//! let mut policy = Policy::load(&dir.path().join("checkpoint"), tch::Device::Cpu)?;
+//! let action = policy.act(&vec![0u8; 64 * 64 * 3])?;
+//! # let _ = action;
+//! # Ok::<(), mawm_core::MawmError>(())
 //! ```
 
 pub mod acting;
 pub mod actor;
 pub mod agent;
 pub mod behavior;
+pub mod builder;
 pub mod cbam;
 pub mod checkpoint;
 pub mod config;
@@ -64,7 +82,10 @@ pub mod twohot;
 pub mod validate;
 pub mod world_model;
 
+pub use tch;
+
 pub use agent::Agent;
+pub use builder::{RunOptions, TrainerBuilder};
 pub use config::{Config, Preset, WorldModelConfig};
 pub use device::DeviceSpec;
 pub use env::{Action, Env, Step};
@@ -73,3 +94,17 @@ pub use protocol::{Protocol, Suite};
 pub use space::ActionSpace;
 pub use trainer::{TrainConfig, Trainer};
 pub use world_model::{Batch, WorldModel};
+
+/// What an embedder needs: `use mawm_core::prelude::*`.
+pub mod prelude {
+    pub use crate::builder::{RunOptions, TrainerBuilder};
+    pub use crate::config::{Config, Preset};
+    pub use crate::env::{Action, Env, Step};
+    pub use crate::error::{MawmError, Result};
+    pub use crate::motion::{Mog2, MotionMasker};
+    pub use crate::policy::Policy;
+    pub use crate::recorder::{MemoryRecorder, NullRecorder, Recorder};
+    pub use crate::space::ActionSpace;
+    pub use crate::trainer::{EvalStats, Summary, Trainer};
+    pub use tch;
+}

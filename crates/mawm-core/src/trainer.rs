@@ -236,6 +236,9 @@ pub struct Trainer {
     /// The checkpoint root and replay index of this run's last save (or resume), so that the
     /// next save there writes only the steps added since.
     saved_replay: Option<(PathBuf, ReplayIndex)>,
+    /// The checkpoint root and agent step of the last checkpoint this trainer wrote or
+    /// resumed from.
+    saved_at: Option<(PathBuf, u64)>,
 }
 
 /// The seed of the evaluation environment (and of the random baseline) for a run with training
@@ -352,6 +355,13 @@ impl Trainer {
                 cfg.wm.image_size, cfg.wm.image_channels
             )));
         }
+        let shape = env.frame_shape();
+        if shape != crate::env::FRAME_SHAPE {
+            return Err(MawmError::Shape(format!(
+                "the environment's frames are {shape:?} (height, width, channels), the world model takes {:?}; resize them to 64×64 RGB in the environment",
+                crate::env::FRAME_SHAPE
+            )));
+        }
         crate::runtime::tune_allocator();
         let space = env.action_space();
         let agent = Agent::new(&cfg, &space, device, cfg.train.seed)?;
@@ -379,6 +389,7 @@ impl Trainer {
             last_update: None,
             nonfinite_streak: 0,
             saved_replay: None,
+            saved_at: None,
             cfg,
         };
         t.start_episode()?;
@@ -766,7 +777,7 @@ impl Trainer {
                 if let (Some(dir), true) = (checkpoint_dir, e.is_resumable()) {
                     // Keep the run: the state is consistent up to the last completed step.
                     // Anything else keeps the last periodic checkpoint as the last good state.
-                    self.save(dir)?;
+                    self.save_if_new(dir)?;
                 }
                 rec.flush()?;
                 return Err(e);
@@ -808,7 +819,7 @@ impl Trainer {
         }
         self.record_metrics(rec, started, steps0, updates0);
         if let Some(dir) = checkpoint_dir {
-            self.save(dir)?;
+            self.save_if_new(dir)?;
         }
         rec.flush()?;
         Ok(Summary {
@@ -818,6 +829,20 @@ impl Trainer {
             final_eval,
             interrupted,
         })
+    }
+
+    /// [`Trainer::save`] unless `root` already has this run's checkpoint of the current agent
+    /// step (a periodic checkpoint at the end of the budget): training state is the same, and a
+    /// duplicate would cost a full model write and a slot of `keep_checkpoints`.
+    fn save_if_new(&mut self, root: &Path) -> Result<()> {
+        let current = self
+            .saved_at
+            .as_ref()
+            .is_some_and(|(r, s)| r == root && *s == self.counters.env_steps);
+        if !(current && root.join(crate::checkpoint::store::LATEST).exists()) {
+            self.save(root)?;
+        }
+        Ok(())
     }
 
     /// Writes a checkpoint of everything needed to continue — parameters, optimiser moments,
@@ -887,6 +912,7 @@ impl Trainer {
             self.cfg.train.keep_checkpoints,
         )?;
         self.saved_replay = c.index.map(|ix| (root.to_path_buf(), ix));
+        self.saved_at = Some((root.to_path_buf(), self.counters.env_steps));
         Ok(c.dir)
     }
 
@@ -969,6 +995,7 @@ impl Trainer {
         t.debt = extra.debt;
         t.recent_returns = extra.recent_returns;
         t.nonfinite_streak = extra.nonfinite_streak;
+        t.saved_at = Some((at.root.clone(), t.counters.env_steps));
         t.replay = Replay::new(t.cfg.train.replay, t.space.dim() as usize)?;
         match &manifest.replay {
             Some(ix) => {

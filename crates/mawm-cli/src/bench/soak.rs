@@ -1,7 +1,8 @@
 //! `mawm bench soak`: SIGKILL a `tiny` training at random moments and resume it each time
 //! (issue 13). Most kills come a random 0–400 ms after the run passes a random agent step
-//! between its last checkpoint and 1.5 checkpoint intervals later, so they land in updates,
-//! evaluations and log writes; every third waits for a checkpoint write to begin (a partly
+//! after its last checkpoint (up to 1.5 checkpoint intervals later, or further so that the
+//! kills spread over the whole run), so they land in prefill, updates, evaluations and log
+//! writes; every third waits for a checkpoint write to begin (a partly
 //! written `step-*` directory or replay segment appears) and kills it there. After every kill: the newest
 //! checkpoint must open (manifest, tensor file), every MCAP log of the run must open, and the
 //! work lost (steps reached − steps of the newest checkpoint) must be at most one checkpoint
@@ -211,7 +212,11 @@ pub fn run(plan: &Plan) -> Result<Report> {
         let target = if in_write {
             ((from / CHECKPOINT_EVERY + 1) * CHECKPOINT_EVERY - 1).min(plan.steps - 1)
         } else {
-            (from + 1 + rng.below(CHECKPOINT_EVERY * 3 / 2)).min(plan.steps - 1)
+            // Up to 1.5 intervals past the checkpoint, or further where the kills left must
+            // spread over the rest of the run.
+            let left = (plan.kills - kills.len()) as u64;
+            let span = (CHECKPOINT_EVERY * 3 / 2).max((plan.steps - from) / (left + 1));
+            (from + 1 + rng.below(span)).min(plan.steps - 1)
         };
         let before = leftovers(&root);
         let (mut child, step) = spawn(&args)?;
