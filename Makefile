@@ -16,10 +16,12 @@ train: setup
 
 # The suite tests the Ray executor too, so it adds the Ray extra; MAWM_REQUIRE_RAY makes a
 # missing Ray a failure there instead of a skipped test. Then the CLI without the Python bridge
-# (--no-default-features) must build and train a Rust environment.
+# (--no-default-features) must build and train a Rust environment, and mawm-core must build and run
+# as a dependency of a crate outside the workspace (examples/embed).
 test: setup-ray
 	MAWM_REQUIRE_RAY=1 cargo test --workspace
 	bash scripts/check-no-python.sh
+	bash scripts/check-embed.sh
 
 bench: setup
 	cargo bench --workspace

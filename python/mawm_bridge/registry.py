@@ -1,5 +1,6 @@
 """Environment ids: 'atari:pong' / 'ALE/Pong-v5', 'dmc:cheetah_run', 'gym:CartPole-v1', and
-'py:<module>:<Class>' for an environment class of your own (importable, e.g. via PYTHONPATH)."""
+'py:<module>:<factory>' for an environment of your own (importable, e.g. via PYTHONPATH):
+either an object with mawm's protocol or a gymnasium-style environment."""
 
 import importlib
 
@@ -25,7 +26,14 @@ def make(env_id: str, seed: int):
             factory = getattr(importlib.import_module(module), cls)
         except AttributeError:
             raise ValueError(f"'{env_id}': module '{module}' has no '{cls}'") from None
-        return factory(seed)
+        env = factory(seed)
+        # A mawm-protocol object has an action_space() method; anything else is taken as a
+        # gymnasium-style environment, under gym:<id>'s frame protocol.
+        if callable(getattr(env, "action_space", None)):
+            return env
+        from .gym_env import GymEnv
+
+        return GymEnv(env_id, seed, env=env)
     raise ValueError(
         f"unknown environment '{env_id}'; use atari:<game> (e.g. atari:pong or ALE/Pong-v5), "
         "dmc:<domain>_<task> (e.g. dmc:cheetah_run), gym:<gymnasium id> or py:<module>:<Class>"

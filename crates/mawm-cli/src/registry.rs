@@ -56,11 +56,12 @@ pub fn list() -> Vec<EnvInfo> {
         available: true,
     });
     v.push(EnvInfo {
-        id: "py:<module>:<Class>".into(),
+        id: "py:<module>:<factory>".into(),
         suite: "python",
-        description: "a Python class of your own (on PYTHONPATH): Class(seed) with action_space(), \
-                      protocol(), reset(seed) -> uint8 (64, 64, 3), step(action) -> (frame, reward, \
-                      terminated, truncated)"
+        description: "an environment of your own (on PYTHONPATH): factory(seed) returns a \
+                      gymnasium-style env (rgb_array render or image observations, as gym:<id>) \
+                      or an object with mawm's protocol (action_space(), protocol(), reset(seed), \
+                      step(action) -> (frame, reward, terminated, truncated))"
             .into(),
         available: true,
     });
@@ -152,7 +153,7 @@ fn valid_ids() -> String {
     let v: Vec<&str> = DotKind::ALL.iter().map(|k| k.id()).collect();
     format!(
         "{}, atari:<game> (e.g. atari:pong or ALE/Pong-v5), dmc:<domain>_<task> \
-         (e.g. dmc:cheetah_run), gym:<gymnasium id>, py:<module>:<Class>",
+         (e.g. dmc:cheetah_run), gym:<gymnasium id>, py:<module>:<factory>",
         v.join(", ")
     )
 }

@@ -75,6 +75,14 @@ class NanReward(Base):
 class BadReset(Base):
     def reset(self, seed=None):
         return "not a frame"
+
+def no_frames(seed):
+    import gymnasium as gym
+    return gym.make("CartPole-v1")
+
+def cartpole(seed):
+    import gymnasium as gym
+    return gym.make("CartPole-v1", render_mode="rgb_array")
 "#;
 
 fn mawm() -> Command {
@@ -637,6 +645,27 @@ fn every_bad_input_fails_clearly_and_overwrites_nothing() {
         Ok(p) if !p.is_empty() => format!("{}:{p}", pydir.display()),
         _ => pydir.display().to_string(),
     };
+    // A gymnasium-style factory (rgb_array render) trains like gym:CartPole-v1.
+    let good = tmp.path().join("cartpole");
+    let out = mawm()
+        .args([
+            "train",
+            "--env",
+            "py:badenvs:cartpole",
+            "--out",
+            good.to_str().unwrap(),
+            "--steps",
+            "30",
+        ])
+        .args(QUICK)
+        .env("PYTHONPATH", &python_path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let all = cases();
     assert!(all.len() >= 30, "{} cases", all.len());
     // Two cases at a time (each is one short `mawm` process): the corpus takes half as long.

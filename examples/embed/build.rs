@@ -1,0 +1,3 @@
+fn main() {
+    mawm_build::link_libtorch();
+}
