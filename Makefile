@@ -19,6 +19,7 @@ train: setup
 # (--no-default-features) must build and train a Rust environment, and mawm-core must build and run
 # as a dependency of a crate outside the workspace (examples/embed).
 test: setup-ray
+	cargo fmt --all --check
 	MAWM_REQUIRE_RAY=1 cargo test --workspace
 	bash scripts/check-no-python.sh
 	bash scripts/check-embed.sh

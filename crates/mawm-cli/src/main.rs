@@ -549,10 +549,21 @@ fn eval(a: EvalArgs) -> Result<ExitCode> {
                     .unwrap_or_default(),
                 (None, None) => bail!("pass --run DIR or --checkpoint DIR (or --policy random)"),
             };
-            let space: ActionSpace = env.action_space();
-            let (agent, _, _): (Agent, _, _) = load_agent(&ck, &space, device)
-                .with_context(|| format!("loading checkpoint {}", ck.display()))?;
-            evaluate_agent(&agent, env.as_mut(), a.episodes, &mut rng)?
+            let exported = mawm_core::checkpoint::read_manifest(&ck)
+                .map(|m| m.extra["kind"] == "policy")
+                .unwrap_or(false);
+            if exported {
+                // A directory from `mawm export-policy`: the acting networks only.
+                let mut p = mawm_core::policy::Policy::load(&ck, device)
+                    .with_context(|| format!("loading the policy {}", ck.display()))?
+                    .with_seed(a.seed);
+                evaluate_policy(&mut p, env.as_mut(), a.episodes, &mut rng)?
+            } else {
+                let space: ActionSpace = env.action_space();
+                let (agent, _, _): (Agent, _, _) = load_agent(&ck, &space, device)
+                    .with_context(|| format!("loading checkpoint {}", ck.display()))?;
+                evaluate_agent(&agent, env.as_mut(), a.episodes, &mut rng)?
+            }
         }
     };
     let hns = registry::atari_game(&env_id)
@@ -570,6 +581,40 @@ fn eval(a: EvalArgs) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Episodes of an exported policy (actor mode); reset seeds from `rng`.
+fn evaluate_policy(
+    p: &mut mawm_core::policy::Policy,
+    env: &mut dyn mawm_core::Env,
+    episodes: usize,
+    rng: &mut Rng,
+) -> Result<EvalStats> {
+    if env.action_space() != *p.action_space() {
+        bail!(
+            "the policy acts in {:?}, the environment's action space is {:?}",
+            p.action_space(),
+            env.action_space()
+        );
+    }
+    let mut returns = Vec::with_capacity(episodes);
+    for _ in 0..episodes {
+        let mut frame = env.reset(Some(rng.next_u64()))?;
+        p.reset();
+        let mut total = 0.0;
+        loop {
+            let s = env.step(&p.act(&frame)?)?;
+            mawm_core::env::check_step(&s)?;
+            total += s.reward as f64;
+            let last = s.is_last();
+            frame = s.frame;
+            if last {
+                break;
+            }
+        }
+        returns.push(total);
+    }
+    Ok(EvalStats::from_returns(returns))
 }
 
 fn inspect(a: InspectArgs) -> Result<ExitCode> {

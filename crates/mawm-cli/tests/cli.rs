@@ -151,6 +151,21 @@ fn tiny_train_writes_a_readable_run_and_resumes() {
         !again.status.success()
             && String::from_utf8_lossy(&again.stderr).contains("already exists")
     );
+    // `mawm eval` plays the exported policy.
+    let e: serde_json::Value = serde_json::from_str(&run_ok(&[
+        "eval",
+        "--checkpoint",
+        policy.to_str().unwrap(),
+        "--env",
+        "dot",
+        "--episodes",
+        "2",
+        "--device",
+        "cpu",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(e["episodes"], 2, "{e}");
 
     // --resume continues the step count.
     run_ok(&["train", "--resume", d, "--steps", "90", "--device", "cpu"]);
