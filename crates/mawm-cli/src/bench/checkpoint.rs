@@ -40,9 +40,29 @@ pub struct Report {
 }
 
 fn status_kib(key: &str) -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with(key))?;
-    line.split_whitespace().nth(1)?.parse().ok()
+    super::proc_status_mib(key).map(|m| m * 1024.0)
+}
+
+/// The step counter written into the first frame bytes and the reward of the oldest and the
+/// newest stored step, to compare a replay with its read-back.
+fn probe(r: &Replay) -> Vec<(u64, f32)> {
+    [r.first_stored(), r.added() - 1]
+        .iter()
+        .map(|&k| {
+            let rows = r.rows(k, k + 1).ok();
+            let f = rows
+                .as_ref()
+                .and_then(|t| Vec::<u8>::try_from(&t[0].1).ok());
+            let rew = rows
+                .as_ref()
+                .and_then(|t| Vec::<f32>::try_from(&t[3].1).ok());
+            (
+                f.map(|f| u64::from_le_bytes(f[..8].try_into().unwrap_or([0; 8])))
+                    .unwrap_or(u64::MAX),
+                rew.map(|v| v[0]).unwrap_or(f32::NAN),
+            )
+        })
+        .collect()
 }
 
 /// Runs `f`, measuring time and the transient memory it needed.
@@ -128,23 +148,7 @@ pub fn run(stored: u64, new: u64, dir: Option<PathBuf>) -> Result<Report> {
         .index
         .clone()
         .context("the checkpoint has a replay index")?;
-    let check: Vec<(u64, f32)> = [r.first_stored(), r.added() - 1]
-        .iter()
-        .map(|&k| {
-            let rows = r.rows(k, k + 1).ok();
-            let f = rows
-                .as_ref()
-                .and_then(|t| Vec::<u8>::try_from(&t[0].1).ok());
-            let rew = rows
-                .as_ref()
-                .and_then(|t| Vec::<f32>::try_from(&t[3].1).ok());
-            (
-                f.map(|f| u64::from_le_bytes(f[..8].try_into().unwrap_or([0; 8])))
-                    .unwrap_or(u64::MAX),
-                rew.map(|v| v[0]).unwrap_or(f32::NAN),
-            )
-        })
-        .collect();
+    let check = probe(&r);
     drop(r);
     eprintln!("reading it back…");
     let (back, s3, t3) = measure(|| {
@@ -152,23 +156,7 @@ pub fn run(stored: u64, new: u64, dir: Option<PathBuf>) -> Result<Report> {
         segments::read(&root, &ix, &mut b)?;
         Ok(b)
     })?;
-    let again: Vec<(u64, f32)> = [back.first_stored(), back.added() - 1]
-        .iter()
-        .map(|&k| {
-            let rows = back.rows(k, k + 1).ok();
-            let f = rows
-                .as_ref()
-                .and_then(|t| Vec::<u8>::try_from(&t[0].1).ok());
-            let rew = rows
-                .as_ref()
-                .and_then(|t| Vec::<f32>::try_from(&t[3].1).ok());
-            (
-                f.map(|f| u64::from_le_bytes(f[..8].try_into().unwrap_or([0; 8])))
-                    .unwrap_or(u64::MAX),
-                rew.map(|v| v[0]).unwrap_or(f32::NAN),
-            )
-        })
-        .collect();
+    let again = probe(&back);
     Ok(Report {
         stored,
         new,

@@ -30,15 +30,7 @@ pub struct Report {
 }
 
 fn rss_mib() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmRSS:"))
-                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
-        })
-        .map(|kb| kb / 1024.0)
-        .unwrap_or(f64::NAN)
+    super::proc_status_mib("VmRSS:").unwrap_or(f64::NAN)
 }
 
 pub fn run(mut cfg: Config, env_id: &str, device: tch::Device, updates: u64) -> Result<Report> {

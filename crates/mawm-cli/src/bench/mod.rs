@@ -15,3 +15,11 @@ pub mod soak;
 pub mod update;
 
 pub use logging::logging;
+
+/// A `/proc/self/status` memory field (`VmRSS:`, `VmHWM:`) in MiB; `None` without /proc.
+pub fn proc_status_mib(key: &str) -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with(key))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}

@@ -147,10 +147,7 @@ fn matmul_rate(device: Device) -> f64 {
 
 /// The process's peak resident set (VmHWM), in MiB; `None` where /proc is not available.
 pub fn peak_rss_mib() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
+    super::proc_status_mib("VmHWM:")
 }
 
 /// Runs the measurement.
