@@ -66,7 +66,7 @@ fn learns_the_rewarded_action_of_a_bandit() {
     let mut cfg = Config::preset(Preset::Tiny);
     cfg.train.steps = 1100;
     cfg.train.eval_every = 0;
-    cfg.train.image_every = 0;
+    cfg.train.image_clip = 0;
     cfg.train.checkpoint_every = 0;
     cfg.train.batch_size = 8;
     cfg.train.batch_length = 16;
@@ -119,7 +119,7 @@ fn learns_the_dot_task() {
     let episodes = 50;
     cfg.train.eval_episodes = episodes;
     cfg.train.checkpoint_every = 0;
-    cfg.train.image_every = 0;
+    cfg.train.image_clip = 0;
     let mut t = Trainer::new(
         cfg.clone(),
         Box::new(DotEnv::new(DotKind::Dot, cfg.train.seed)),

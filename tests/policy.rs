@@ -1,4 +1,5 @@
-//! Issue 14: the deployable policy acts exactly as the trained agent does.
+//! Issue 14: the deployable policy (loaded, exported, or copied from the agent in memory) acts
+//! exactly as the trained agent does.
 
 use mawm::checkpoint;
 use mawm::env::{Env, FRAME_BYTES};
@@ -9,6 +10,7 @@ use mawm::rng::Rng;
 use mawm::synthetic::{DotEnv, DotKind};
 use mawm::trainer::frame_tensor;
 use mawm::{Config, Preset, Trainer};
+use std::path::Path;
 use tch::Device;
 
 fn cfg() -> Config {
@@ -19,7 +21,7 @@ fn cfg() -> Config {
     c.train.prefill = 20;
     c.train.pretrain = 3;
     c.train.eval_every = 0;
-    c.train.image_every = 0;
+    c.train.image_clip = 0;
     c
 }
 
@@ -46,8 +48,8 @@ fn a_loaded_or_exported_policy_acts_like_the_trained_agent() {
         for _ in 0..12 {
             let s = env
                 .step(&mawm::env::Action::from_vec(
-                    &vec![0.0; t.agent.action_space().dim() as usize],
-                    t.agent.action_space(),
+                    &vec![0.0; t.agent().action_space().dim() as usize],
+                    t.agent().action_space(),
                 ))
                 .unwrap();
             frames.push((s.frame, false));
@@ -59,7 +61,7 @@ fn a_loaded_or_exported_policy_acts_like_the_trained_agent() {
             let mut carry = None;
             let mut want = Vec::new();
             for (f, first) in &frames {
-                let (a, c) = t.agent.act(
+                let (a, c) = t.agent().act(
                     &frame_tensor(f),
                     &[*first],
                     carry.as_ref(),
@@ -69,8 +71,13 @@ fn a_loaded_or_exported_policy_acts_like_the_trained_agent() {
                 carry = Some(c);
                 want.push(Vec::<f32>::try_from(a.squeeze_dim(0)).unwrap());
             }
-            for source in [&ck, &exported] {
-                let p = Policy::load(source, Device::Cpu).unwrap();
+            let in_memory = Path::new("(in memory)");
+            for source in [ck.as_path(), exported.as_path(), in_memory] {
+                let p = if source == in_memory {
+                    Policy::from_agent(t.config(), t.agent()).unwrap()
+                } else {
+                    Policy::load(source, Device::Cpu).unwrap()
+                };
                 let mut p = if explore {
                     p.sampled(7)
                 } else {
@@ -82,7 +89,7 @@ fn a_loaded_or_exported_policy_acts_like_the_trained_agent() {
                         if *first {
                             p.reset();
                         }
-                        p.act(f).unwrap().to_vec(t.agent.action_space())
+                        p.act(f).unwrap().to_vec(t.agent().action_space())
                     })
                     .collect();
                 assert_eq!(
@@ -93,6 +100,17 @@ fn a_loaded_or_exported_policy_acts_like_the_trained_agent() {
                 );
             }
         }
+        // An agent with other sizes than the configuration is an error naming the variable.
+        let mut other = cfg();
+        other.wm.rssm.deter = 32;
+        let e = Policy::from_agent(&other, t.agent())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("the agent has") && e.contains("the configuration gives"),
+            "{e}"
+        );
         // A frame of the wrong size is an error naming it.
         let mut p = Policy::load(&exported, Device::Cpu).unwrap();
         let e = p.act(&vec![0u8; FRAME_BYTES - 3]).unwrap_err().to_string();

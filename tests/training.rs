@@ -55,7 +55,7 @@ fn tiny(steps: u64) -> Config {
     c.train.pretrain = 5;
     c.train.eval_every = 0;
     c.train.log_every = 1;
-    c.train.image_every = 0;
+    c.train.image_clip = 0;
     c.train.checkpoint_every = 0;
     c
 }
@@ -88,7 +88,7 @@ fn counts_steps_updates_and_replay_ratio() {
     assert_eq!(s.counters.updates, 5 + (41.0f64 * 0.5).floor() as u64);
     assert_eq!(s.counters.episodes, 60 / 7);
     // Replay holds every step plus one first frame per episode started.
-    assert_eq!(t.replay.len() as u64, 60 + 1 + 60 / 7);
+    assert_eq!(t.replay().len() as u64, 60 + 1 + 60 / 7);
     let ratio = t.replay_ratio();
     assert!((ratio - s.counters.updates as f64 * 16.0 / 60.0).abs() < 1e-9);
 }
@@ -142,12 +142,12 @@ fn resume_continues_exactly() {
         .collect();
     assert_eq!(steps.len(), 2, "{steps:?}");
     let mut t = Trainer::resume(&ck, env(), masker(), Device::Cpu, Some(40)).unwrap();
-    assert_eq!(t.counters.env_steps, 30);
+    assert_eq!(t.counters().env_steps, 30);
     t.run(&mut split, Some(&ck), &|| false, &mut |_| {})
         .unwrap();
     drop(t);
     let mut t = Trainer::resume(&ck, env(), masker(), Device::Cpu, Some(50)).unwrap();
-    assert_eq!(t.counters.env_steps, 40);
+    assert_eq!(t.counters().env_steps, 40);
     t.run(&mut split, None, &|| false, &mut |_| {}).unwrap();
     // The manifest stays small: the MOG2 model is in the tensor file.
     let latest = std::fs::read_to_string(ck.join("latest")).unwrap();
@@ -197,15 +197,17 @@ fn nonfinite_updates_are_skipped_then_stop_the_run_keeping_the_last_good_checkpo
         Some(100),
     )
     .unwrap();
-    let updates = t.counters.updates;
+    let updates = t.counters().updates;
     // Poison the video predictor (training only; acting never reads it).
-    let vars = t.agent.vs.variables();
+    let vars = t.agent().var_store().variables();
     let name = vars
         .keys()
         .find(|k| k.starts_with("wm.video."))
         .unwrap()
         .clone();
-    tch::no_grad(|| vars[&name].shallow_clone().fill_(f64::NAN));
+    tch::no_grad(|| {
+        let _ = vars[&name].shallow_clone().fill_(f64::NAN);
+    });
     let mut rec = MemoryRecorder::default();
     let err = t
         .run(&mut rec, Some(&ck), &|| false, &mut |_| {})
@@ -217,9 +219,10 @@ fn nonfinite_updates_are_skipped_then_stop_the_run_keeping_the_last_good_checkpo
         "{msg}"
     );
     assert!(!err.is_resumable());
-    assert_eq!(t.counters.skipped_updates, 10);
+    assert_eq!(t.counters().skipped_updates, 10);
     assert_eq!(
-        t.counters.updates, updates,
+        t.counters().updates,
+        updates,
         "no skipped update counts as applied"
     );
     let events = rec
@@ -229,7 +232,7 @@ fn nonfinite_updates_are_skipped_then_stop_the_run_keeping_the_last_good_checkpo
         .count();
     assert_eq!(events, 10);
     // The run stopped at step 40, before that step's checkpoint: step 30 is still the latest.
-    assert_eq!(t.counters.env_steps, 40);
+    assert_eq!(t.counters().env_steps, 40);
     assert_eq!(mawm::checkpoint::latest_step(&ck), Some(30));
 }
 
@@ -294,7 +297,10 @@ fn resume_refuses_a_different_model_or_environment_and_allows_schedule_changes()
         }),
     )
     .unwrap();
-    assert_eq!((t.cfg.train.steps, t.cfg.train.eval_every), (40, 5));
+    assert_eq!(
+        (t.config().train.steps, t.config().train.eval_every),
+        (40, 5)
+    );
 }
 
 /// A Rust environment that misbehaves in one way.
@@ -352,7 +358,7 @@ impl Env for FaultyEnv {
             frame,
             reward,
             terminated: false,
-            truncated: self.t % 8 == 0,
+            truncated: self.t.is_multiple_of(8),
         })
     }
 }

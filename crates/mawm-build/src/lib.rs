@@ -12,6 +12,8 @@
 //!     mawm_build::link_libtorch();
 //! }
 //! ```
+// The example is a build script, which needs its `fn main`.
+#![allow(clippy::needless_doctest_main)]
 
 use std::env;
 use std::path::PathBuf;

@@ -3,12 +3,14 @@
 //! Flags are first turned into a resolved plan (merged config, device, paths), then run.
 
 mod bench;
+mod csv_export;
 mod doctor;
 mod layers;
 mod mcap_log;
 mod progress;
 mod registry;
 mod study;
+mod tensorboard;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -17,14 +19,19 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use mawm_core::evaluation::{
+    eval_seed, evaluate_agent, evaluate_policy, evaluate_random, EvalStats,
+};
+use mawm_core::recorder::{Recorder, Tee};
 use mawm_core::rng::Rng;
 use mawm_core::space::ActionSpace;
-use mawm_core::trainer::{eval_seed, evaluate_agent, evaluate_random, load_agent, EvalStats};
+use mawm_core::trainer::load_agent;
 use mawm_core::{Agent, DeviceSpec, Preset, Trainer};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use crate::mcap_log::{read_log, McapRecorder};
+use crate::tensorboard::TensorBoardRecorder;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -114,10 +121,13 @@ struct TrainArgs {
     out: Option<PathBuf>,
     /// Continue the run in this directory from its last checkpoint. Only the schedule can
     /// change (--steps, or --set of train.steps, eval_every, eval_episodes,
-    /// final_eval_episodes, log_every, image_every, checkpoint_every, keep_checkpoints,
+    /// final_eval_episodes, log_every, image_clip, image_every_secs, image_every, checkpoint_every, keep_checkpoints,
     /// max_nonfinite_updates).
     #[arg(long, conflicts_with_all = ["out", "preset", "config", "seed"])]
     resume: Option<PathBuf>,
+    /// Also write TensorBoard event files, live, to RUN/tensorboard/ (`tensorboard --logdir RUN`).
+    #[arg(long)]
+    tensorboard: bool,
 }
 
 #[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -222,9 +232,14 @@ struct EvalArgs {
 struct InspectArgs {
     /// The .mcap file.
     file: PathBuf,
-    /// Export every metric message as CSV (channel,step,field,value) to this file ('-' for stdout).
+    /// Export every metric as CSV to this file ('-' for stdout): one row per step, one column
+    /// per channel/field (e.g. train/world_model/loss), empty where a channel has no value.
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// Convert the log to TensorBoard event files in this directory (scalars, episode and
+    /// evaluation returns, the image channels as images): `tensorboard --logdir DIR`.
+    #[arg(long)]
+    tensorboard: Option<PathBuf>,
     /// Print exactly one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -368,8 +383,8 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
         eprintln!(
             "resuming {} at step {} of {}",
             dir.display(),
-            t.counters.env_steps,
-            t.cfg.train.steps
+            t.counters().env_steps,
+            t.config().train.steps
         );
         (t, dir.clone(), run.env, format!("log-resume-{k}.mcap"))
     } else {
@@ -416,7 +431,7 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
     }
-    let cfg = trainer.cfg.clone();
+    let cfg = trainer.config().clone();
     let mut rec = McapRecorder::create(
         &dir.join(&log_name),
         &[
@@ -425,11 +440,11 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
             ("motion_masker", trainer.masker_description()),
             (
                 "run",
-                json!({"env": env_id, "device": format!("{device:?}"), "params": trainer.agent.param_counts()}),
+                json!({"env": env_id, "device": format!("{device:?}"), "params": trainer.agent().param_counts()}),
             ),
         ],
     )?;
-    let params = trainer.agent.param_counts().total;
+    let params = trainer.agent().param_counts().total;
     eprintln!(
         "training on {env_id} for {} agent steps, {} parameters, device {device:?}; run directory {}",
         cfg.train.steps,
@@ -438,23 +453,35 @@ fn train(a: TrainArgs) -> Result<ExitCode> {
     );
     let mut reporter = progress::Reporter::new(
         cfg.train.steps,
-        trainer.counters.env_steps,
-        trainer.counters.updates,
+        trainer.counters().env_steps,
+        trainer.counters().updates,
     );
+    let mut tensorboard = a
+        .tensorboard
+        .then(|| TensorBoardRecorder::create(&dir.join("tensorboard")))
+        .transpose()?;
     let ck = dir.join("checkpoint");
-    let result = trainer.run(
-        &mut rec,
-        Some(&ck),
-        &|| stop.load(Ordering::SeqCst),
-        &mut |p| reporter.update(p),
-    );
+    let result = {
+        let mut sinks: Vec<&mut dyn Recorder> = vec![&mut rec];
+        if let Some(tb) = tensorboard.as_mut() {
+            sinks.push(tb);
+        }
+        trainer.run(
+            &mut Tee(sinks),
+            Some(&ck),
+            &|| stop.load(Ordering::SeqCst),
+            &mut |p| reporter.update(p),
+        )
+    };
     reporter.finish();
-    let log_result = rec.finish();
+    let log_result = rec
+        .finish()
+        .and(tensorboard.as_mut().map_or(Ok(()), |tb| tb.finish()));
     let summary = match result {
         Ok(s) => s,
         Err(e) => {
             log_result.ok();
-            let step = trainer.counters.env_steps;
+            let step = trainer.counters().env_steps;
             let context = if e.is_resumable() {
                 format!(
                     "training stopped at step {step}; a checkpoint was written to {} — once the cause is fixed, continue with `mawm train --resume {}`",
@@ -583,69 +610,23 @@ fn eval(a: EvalArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Episodes of an exported policy (actor mode); reset seeds from `rng`.
-fn evaluate_policy(
-    p: &mut mawm_core::policy::Policy,
-    env: &mut dyn mawm_core::Env,
-    episodes: usize,
-    rng: &mut Rng,
-) -> Result<EvalStats> {
-    if env.action_space() != *p.action_space() {
-        bail!(
-            "the policy acts in {:?}, the environment's action space is {:?}",
-            p.action_space(),
-            env.action_space()
-        );
-    }
-    let mut returns = Vec::with_capacity(episodes);
-    for _ in 0..episodes {
-        let mut frame = env.reset(Some(rng.next_u64()))?;
-        p.reset();
-        let mut total = 0.0;
-        loop {
-            let s = env.step(&p.act(&frame)?)?;
-            mawm_core::env::check_step(&s)?;
-            total += s.reward as f64;
-            let last = s.is_last();
-            frame = s.frame;
-            if last {
-                break;
-            }
-        }
-        returns.push(total);
-    }
-    Ok(EvalStats::from_returns(returns))
-}
-
 fn inspect(a: InspectArgs) -> Result<ExitCode> {
     let s = read_log(&a.file, a.csv.is_some())?;
     if let Some(csv) = &a.csv {
-        let mut out = String::from("channel,step,field,value\n");
-        for (topic, ch) in &s.channels {
-            for row in &ch.rows {
-                let step = row
-                    .get("step")
-                    .and_then(|v| v.as_u64())
-                    .map(|v| v.to_string())
-                    .unwrap_or_default();
-                if let Some(o) = row.as_object() {
-                    for (k, v) in o {
-                        if k != "step" && (v.is_number() || v.is_null()) {
-                            out.push_str(&format!(
-                                "{topic},{step},{k},{}\n",
-                                v.as_f64().map(|x| x.to_string()).unwrap_or_default()
-                            ));
-                        }
-                    }
-                }
-            }
-        }
         if csv.as_os_str() == "-" {
-            print!("{out}");
+            csv_export::write(&s, std::io::stdout().lock())?;
             return Ok(ExitCode::SUCCESS);
         }
-        std::fs::write(csv, out).with_context(|| format!("writing {}", csv.display()))?;
+        let file =
+            std::fs::File::create(csv).with_context(|| format!("creating {}", csv.display()))?;
+        csv_export::write(&s, std::io::BufWriter::new(file))
+            .with_context(|| format!("writing {}", csv.display()))?;
     }
+    let converted = a
+        .tensorboard
+        .as_deref()
+        .map(|dir| tensorboard::convert(&a.file, dir))
+        .transpose()?;
     if a.json {
         println!("{}", serde_json::to_string(&s)?);
         return Ok(ExitCode::SUCCESS);
@@ -679,6 +660,15 @@ fn inspect(a: InspectArgs) -> Result<ExitCode> {
     }
     if let Some(csv) = &a.csv {
         println!("metrics written to {}", csv.display());
+    }
+    if let Some(c) = &converted {
+        println!(
+            "TensorBoard events written to {} ({} metric messages, {} images): tensorboard --logdir {}",
+            c.path.display(),
+            c.scalar_messages,
+            c.images,
+            c.path.parent().map_or(String::new(), |p| p.display().to_string())
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

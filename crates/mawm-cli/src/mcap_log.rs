@@ -1,5 +1,6 @@
 //! The MCAP recorder: one file per run with JSON channels (JSON schemas) for metrics, episode
-//! summaries and evaluations, `foxglove.RawImage` channels for images, and the resolved config
+//! summaries and evaluations, `foxglove.CompressedImage` (PNG) channels for images — a third
+//! to a tenth of the raw pixels' base64 on these 64×64 frames — and the resolved config
 //! and environment protocol as metadata. Chunked, indexed, with a summary section, so standard
 //! readers (and Foxglove) open it; a killed process leaves it readable up to its last chunk.
 
@@ -14,12 +15,14 @@ use base64::Engine;
 use mawm_core::recorder::{Image, Recorder};
 use serde_json::{json, Map, Value};
 
-/// JSON schema of foxglove.RawImage (JSON encoding: `data` is base64).
-const RAW_IMAGE_SCHEMA: &str = r#"{"title":"foxglove.RawImage","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}},"frame_id":{"type":"string"},"width":{"type":"integer","minimum":0},"height":{"type":"integer","minimum":0},"encoding":{"type":"string"},"step":{"type":"integer","minimum":0},"data":{"type":"string","contentEncoding":"base64"}}}"#;
+/// JSON schema of foxglove.CompressedImage (JSON encoding: `data` is base64).
+const COMPRESSED_IMAGE_SCHEMA: &str = r#"{"title":"foxglove.CompressedImage","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}},"frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"format":{"type":"string"}}}"#;
 
 pub struct McapRecorder {
     writer: Option<mcap::Writer<BufWriter<File>>>,
     channels: HashMap<String, u16>,
+    /// Schemas announced by the trainer's typed records (`mawm_core::metrics`), by topic.
+    announced: HashMap<String, Value>,
     sequence: u32,
     path: PathBuf,
     /// The first write error; reported by `flush` / `finish` (Recorder methods cannot fail).
@@ -65,6 +68,7 @@ impl McapRecorder {
         Ok(Self {
             writer: Some(writer),
             channels: HashMap::new(),
+            announced: HashMap::new(),
             sequence: 0,
             path: path.to_path_buf(),
             error: None,
@@ -137,6 +141,26 @@ impl McapRecorder {
     }
 }
 
+/// A typed record's schema as its channel's: the record's fields plus the `step` every message
+/// carries, and, on metric channels, `null` allowed for every number (a non-finite value is
+/// written as null).
+pub fn channel_schema(record: &Value, metrics: bool) -> Value {
+    let mut s = record.clone();
+    if let Some(props) = s.get_mut("properties").and_then(Value::as_object_mut) {
+        if metrics {
+            for p in props.values_mut() {
+                if let Some(o) = p.as_object_mut() {
+                    if let Some(t @ Value::String(_)) = o.get("type").cloned() {
+                        o.insert("type".into(), json!([t, "null"]));
+                    }
+                }
+            }
+        }
+        props.insert("step".into(), json!({"type": "integer", "minimum": 0}));
+    }
+    s
+}
+
 fn finite(v: f64) -> Value {
     if v.is_finite() {
         json!(v)
@@ -149,14 +173,19 @@ impl Recorder for McapRecorder {
     fn scalars(&mut self, channel: &str, step: u64, values: &[(&str, f64)]) {
         let topic = format!("/{channel}");
         if !self.channels.contains_key(&topic) {
-            let mut props = Map::new();
-            props.insert("step".into(), json!({"type": "integer"}));
-            for (n, _) in values {
-                props.insert(n.to_string(), json!({"type": ["number", "null"]}));
-            }
-            let schema =
-                json!({"title": channel, "type": "object", "properties": props}).to_string();
-            if self.channel(&topic, channel, &schema).is_none() {
+            let schema = match self.announced.get(&topic) {
+                Some(s) => channel_schema(s, true),
+                None => {
+                    // A channel without a typed record: the schema of its first message.
+                    let mut props = Map::new();
+                    props.insert("step".into(), json!({"type": "integer"}));
+                    for (n, _) in values {
+                        props.insert(n.to_string(), json!({"type": ["number", "null"]}));
+                    }
+                    json!({"title": channel, "type": "object", "properties": props})
+                }
+            };
+            if self.channel(&topic, channel, &schema.to_string()).is_none() {
                 return;
             }
         }
@@ -171,25 +200,39 @@ impl Recorder for McapRecorder {
 
     fn image(&mut self, channel: &str, step: u64, image: &Image) {
         let topic = format!("/{channel}");
-        let Some(id) = self.channel(&topic, "foxglove.RawImage", RAW_IMAGE_SCHEMA) else {
+        let Some(id) = self.channel(&topic, "foxglove.CompressedImage", COMPRESSED_IMAGE_SCHEMA)
+        else {
             return;
+        };
+        let png = match crate::tensorboard::png(image) {
+            Ok(p) => p,
+            Err(e) => {
+                self.error
+                    .get_or_insert(format!("encoding an image: {e:#}"));
+                return;
+            }
         };
         let t = now_ns();
         let msg = json!({
             "timestamp": {"sec": t / 1_000_000_000, "nsec": t % 1_000_000_000},
             "frame_id": format!("env_step_{step}"),
-            "width": image.width,
-            "height": image.height,
-            "encoding": if image.channels == 1 { "mono8" } else { "rgb8" },
-            "step": image.width * image.channels,
-            "data": base64::engine::general_purpose::STANDARD.encode(&image.data),
+            "format": "png",
+            "data": base64::engine::general_purpose::STANDARD.encode(&png),
         });
         self.write(id, &msg);
     }
 
+    fn schema(&mut self, channel: &str, schema: &Value) {
+        self.announced.insert(format!("/{channel}"), schema.clone());
+    }
+
     fn event(&mut self, channel: &str, step: u64, value: &Value) {
         let topic = format!("/{channel}");
-        let schema = json!({"title": channel, "type": "object"}).to_string();
+        let schema = match self.announced.get(&topic) {
+            Some(s) => channel_schema(s, false),
+            None => json!({"title": channel, "type": "object"}),
+        }
+        .to_string();
         let Some(id) = self.channel(&topic, channel, &schema) else {
             return;
         };
@@ -276,7 +319,7 @@ pub fn read_log(path: &Path, keep_rows: bool) -> Result<LogSummary> {
         entry.messages += 1;
         let value: Value = serde_json::from_slice(&msg.data)
             .with_context(|| format!("message on {} is not JSON", msg.channel.topic))?;
-        if entry.schema != "foxglove.RawImage" {
+        if !entry.schema.ends_with("Image") {
             if let Some(o) = value.as_object() {
                 for (k, v) in o {
                     if v.is_number() || v.is_null() {

@@ -62,7 +62,7 @@ impl Reporter {
         match &self.bar {
             Some(b) => {
                 b.set_position(p.env_steps);
-                if p.env_steps % 10 == 0 {
+                if p.env_steps.is_multiple_of(10) {
                     b.set_message(Self::message(p));
                 }
             }

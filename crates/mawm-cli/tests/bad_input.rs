@@ -8,32 +8,9 @@
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-const QUICK: &[&str] = &[
-    "--preset",
-    "tiny",
-    "--set",
-    "train.batch_size=2",
-    "--set",
-    "train.batch_length=8",
-    "--set",
-    "train.prefill=20",
-    "--set",
-    "train.pretrain=2",
-    "--set",
-    "train.eval_every=0",
-    "--set",
-    "train.eval_episodes=1",
-    "--set",
-    "train.log_every=10",
-    "--set",
-    "train.image_every=5",
-    "--set",
-    "train.checkpoint_every=20",
-    "--device",
-    "cpu",
-];
+mod common;
+use common::{mawm, QUICK};
 
 /// Environments of a user's own that misbehave, loaded as `py:badenvs:<Class>`.
 const BAD_ENVS: &str = r#"
@@ -84,12 +61,6 @@ def cartpole(seed):
     import gymnasium as gym
     return gym.make("CartPole-v1", render_mode="rgb_array")
 "#;
-
-fn mawm() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_mawm"));
-    c.env("MAWM_THREADS", "1");
-    c
-}
 
 /// Every file under `root` and its content.
 fn snapshot(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {

@@ -4,50 +4,8 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-const QUICK: &[&str] = &[
-    "--preset",
-    "tiny",
-    "--set",
-    "train.batch_size=2",
-    "--set",
-    "train.batch_length=8",
-    "--set",
-    "train.prefill=20",
-    "--set",
-    "train.pretrain=2",
-    "--set",
-    "train.eval_every=0",
-    "--set",
-    "train.eval_episodes=1",
-    "--set",
-    "train.log_every=10",
-    "--set",
-    "train.image_every=5",
-    "--set",
-    "train.checkpoint_every=20",
-    "--device",
-    "cpu",
-];
-
-/// The `mawm` binary with one libtorch thread: `cargo test` runs these tests side by side, and
-/// several processes with one spinning OpenMP thread per core each starve one another (on two
-/// cores the SIGKILL test once waited past three minutes for a first checkpoint).
-fn mawm() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_mawm"));
-    c.env("MAWM_THREADS", "1");
-    c
-}
-
-fn run_ok(args: &[&str]) -> String {
-    let out = mawm().args(args).output().expect("run mawm");
-    assert!(
-        out.status.success(),
-        "mawm {args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
+mod common;
+use common::{mawm, run_ok, QUICK};
 
 /// Decodes every message of a log with its schema; returns (topic, schema name, JSON) rows.
 fn decode(path: &Path) -> Vec<(String, String, serde_json::Value)> {
@@ -73,6 +31,48 @@ fn decode(path: &Path) -> Vec<(String, String, serde_json::Value)> {
     rows
 }
 
+/// Every channel of a typed record has that record's schema: its title and fields, plus `step`.
+fn check_schemas(path: &Path) {
+    use mawm_core::metrics::{
+        BehaviorRecord, EpisodeRecord, Record, StatsRecord, WorldModelRecord,
+    };
+    use mawm_core::trainer::EvalStats;
+    let bytes = std::fs::read(path).unwrap();
+    let mut seen = std::collections::BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let s = m.channel.schema.as_ref().unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&s.data).unwrap();
+        seen.insert(m.channel.topic.clone(), v);
+    }
+    let fields = |v: &serde_json::Value| {
+        let mut k: Vec<String> = v["properties"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .cloned()
+            .collect();
+        k.sort();
+        k
+    };
+    for (channel, record) in [
+        (WorldModelRecord::CHANNEL, WorldModelRecord::schema()),
+        (BehaviorRecord::CHANNEL, BehaviorRecord::schema()),
+        (StatsRecord::CHANNEL, StatsRecord::schema()),
+        (EpisodeRecord::CHANNEL, EpisodeRecord::schema()),
+        (EvalStats::CHANNEL, EvalStats::schema()),
+    ] {
+        let got = seen
+            .get(&format!("/{channel}"))
+            .unwrap_or_else(|| panic!("no channel /{channel}: {:?}", seen.keys()));
+        let mut want = fields(&record);
+        want.push("step".into());
+        want.sort();
+        assert_eq!(fields(got), want, "{channel}");
+        assert_eq!(got["title"], record["title"], "{channel}");
+    }
+}
+
 #[test]
 fn tiny_train_writes_a_readable_run_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
@@ -93,6 +93,7 @@ fn tiny_train_writes_a_readable_run_and_resumes() {
         assert!(dir.join(f).exists(), "{f} missing");
     }
     let rows = decode(&dir.join("log.mcap"));
+    check_schemas(&dir.join("log.mcap"));
     let wm: Vec<_> = rows
         .iter()
         .filter(|(t, _, _)| t == "/train/world_model")
@@ -104,7 +105,7 @@ fn tiny_train_writes_a_readable_run_and_resumes() {
             "video",
             "motion",
             "reward",
-            "continue",
+            "cont",
             "dyn",
             "rep",
             "sigma_video",
@@ -117,7 +118,13 @@ fn tiny_train_writes_a_readable_run_and_resumes() {
     }
     assert!(rows
         .iter()
-        .any(|(t, s, _)| t == "/images/predicted_frame" && s == "foxglove.RawImage"));
+        .any(|(t, s, _)| t == "/images/predicted_frame" && s == "foxglove.CompressedImage"));
+    // Observation and GMM mask from the first agent step on (the prefill included).
+    let first_obs = rows
+        .iter()
+        .find(|(t, _, _)| t == "/images/observation")
+        .map(|(_, _, v)| v["frame_id"].clone());
+    assert_eq!(first_obs, Some(serde_json::json!("env_step_1")));
     assert!(rows.iter().any(|(t, _, _)| t == "/episodes"));
     // inspect reads it back.
     let j: serde_json::Value = serde_json::from_str(&run_ok(&[

@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+
 fn mawm() -> Command {
     Command::new(env!("CARGO_BIN_EXE_mawm"))
 }
@@ -215,21 +217,7 @@ fn a_study_stops_resumes_and_reports() {
 /// Whether the project venv has Ray (`make setup-ray`); `make test` sets MAWM_REQUIRE_RAY so
 /// that there a missing Ray fails instead of skipping the Ray half of the study test.
 fn ray_available() -> bool {
-    let venv = std::env::var_os("MAWM_VENV")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv"));
-    let ok = Command::new(venv.join("bin/python"))
-        .args(["-c", "import ray"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !ok {
-        assert!(
-            std::env::var_os("MAWM_REQUIRE_RAY").is_none(),
-            "MAWM_REQUIRE_RAY is set but the venv has no Ray: run `make setup-ray`"
-        );
-        eprintln!("skipping the Ray executor check: no Ray in the venv (`make setup-ray`)");
-    }
-    ok
+    common::python_has("ray", "MAWM_REQUIRE_RAY", "make setup-ray")
 }
 
 #[test]

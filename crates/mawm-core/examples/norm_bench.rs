@@ -3,7 +3,7 @@
 //! `cargo run --release -p mawm-core --example norm_bench [threads]`
 use std::time::Instant;
 
-use mawm_core::layers::{channels_last, Norm};
+use mawm_core::internals::{channels_last, Norm};
 use tch::{nn, Device, Kind, Tensor};
 
 fn time(f: &mut dyn FnMut()) -> f64 {
@@ -25,7 +25,7 @@ fn main() {
     }
     println!(
         "fused kernel available: {}",
-        mawm_core::fused::cpu_supported()
+        mawm_core::internals::fused_norm_supported()
     );
     println!(
         "{:>6} {:>5} {:>4} {:>12} {:>12} {:>7}",

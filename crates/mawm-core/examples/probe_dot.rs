@@ -48,13 +48,17 @@ fn main() {
                 let a: usize = pick.random_range(0..5);
                 let onehot = Tensor::zeros([1, 5], (Kind::Float, Device::Cpu));
                 let _ = onehot.get(0).get(a as i64).fill_(1.0);
-                c.action = onehot.shallow_clone();
-                let pred = agent.wm.reward.predict(&c.state.feat()).double_value(&[0]);
+                c.set_action(onehot.shallow_clone());
+                let pred = agent
+                    .world_model()
+                    .reward_head()
+                    .predict(&c.state().feat())
+                    .double_value(&[0]);
                 rows.push((0, pred, reward as f64));
-                states.push(c.state.detach());
-                all_feats.push(c.state.feat());
+                states.push(c.state().detach());
+                all_feats.push(c.state().feat());
                 all_probs.push(
-                    c.state
+                    c.state()
                         .logits
                         .softmax(-1, Kind::Float)
                         .flatten(0, -1)
@@ -62,8 +66,8 @@ fn main() {
                 );
                 all_embed.push(
                     agent
-                        .wm
-                        .encoder
+                        .world_model()
+                        .encoder()
                         .forward(&mawm_core::WorldModel::preprocess(&frame_tensor(&frame))),
                 );
                 actions.push(onehot);
@@ -76,8 +80,14 @@ fn main() {
             for t0 in [4usize, 20, 36] {
                 let mut st = states[t0].detach();
                 for k in 1..=15 {
-                    st = agent.wm.imagine_step(&st, &actions[t0 + k - 1], &mut rng);
-                    let pred = agent.wm.reward.predict(&st.feat()).double_value(&[0]);
+                    st = agent
+                        .world_model()
+                        .imagine_step(&st, &actions[t0 + k - 1], &mut rng);
+                    let pred = agent
+                        .world_model()
+                        .reward_head()
+                        .predict(&st.feat())
+                        .double_value(&[0]);
                     rows.push((k, pred, rewards[t0 + k] as f64));
                 }
             }

@@ -127,7 +127,7 @@ fn main() {
         }
         if u % 250 == 0 {
             tch::no_grad(|| {
-                let e = wm.encoder.forward(&WorldModel::preprocess(&probe));
+                let e = wm.encoder().forward(&WorldModel::preprocess(&probe));
                 let sens = e
                     .std_dim(0, true, false)
                     .mean(Kind::Float)
@@ -135,15 +135,15 @@ fn main() {
                     / e.abs().mean(Kind::Float).double_value(&[]);
                 // Posterior from the initial state (is_first) with this frame: position must come from e.
                 let n = probe.size()[0];
-                let init = wm.rssm.initial(n);
-                let (_, post) = wm.rssm.obs_step(
+                let init = wm.rssm().initial(n);
+                let (_, post) = wm.rssm().obs_step(
                     &init,
                     &Tensor::zeros([n, 5], (Kind::Float, Device::Cpu)),
                     &e,
                     &Tensor::ones([n], (Kind::Float, Device::Cpu)),
                     &mut rng,
                 );
-                let pred = wm.reward.predict(&post.feat());
+                let pred = wm.reward_head().predict(&post.feat());
                 let r = Tensor::from_slice(&probe_rewards);
                 let inz = r.gt(0.5);
                 let mean_in = pred.masked_select(&inz).mean(Kind::Float).double_value(&[]);

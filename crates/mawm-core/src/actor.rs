@@ -6,10 +6,12 @@ use tch::{nn, Tensor};
 
 use crate::dist::{BoundedNormal, BoundedNormalConfig, OneHotCategorical};
 use crate::layers::Mlp;
-use crate::rng::{Noise, Rng};
+use crate::rng::Noise;
+#[cfg(test)]
+use crate::rng::Rng;
 use crate::space::ActionSpace;
 
-/// Actor network settings ([T] `configs.yaml: actor`).
+/// Actor network settings (\[T\] `configs.yaml: actor`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActorConfig {
@@ -44,6 +46,7 @@ pub enum Policy {
 }
 
 impl Policy {
+    #[cfg(test)]
     /// A sampled action (one-hot with straight-through for discrete; soft-clipped and
     /// reparameterised for continuous), (…, A).
     pub fn sample(&self, rng: &mut Rng) -> Tensor {
@@ -53,15 +56,7 @@ impl Policy {
         }
     }
 
-    /// Uniforms one [`Policy::sample`] consumes.
-    pub fn noise_len(&self) -> i64 {
-        match self {
-            Policy::Discrete(d) => d.noise_len(),
-            Policy::Continuous(d) => d.noise_len(),
-        }
-    }
-
-    /// [`Policy::sample`] from the next [`Policy::noise_len`] uniforms of a tape (the same
+    /// A sample drawn from the next uniforms of a tape (the same
     /// numbers as sampling from the tape's `Rng` directly, on the CPU).
     pub fn sample_from(&self, noise: &mut Noise) -> Tensor {
         match self {

@@ -52,17 +52,34 @@ pub struct ParamCounts {
 /// The recurrent state an acting agent carries between environment steps.
 #[derive(Debug)]
 pub struct ActCarry {
-    pub state: RssmState,
+    pub(crate) state: RssmState,
     /// The action taken at the previous step, (E, A).
-    pub action: Tensor,
+    pub(crate) action: Tensor,
+}
+
+impl ActCarry {
+    /// The posterior state after the last observed frame.
+    pub fn state(&self) -> &RssmState {
+        &self.state
+    }
+
+    /// The action taken at the previous step, (E, A).
+    pub fn action(&self) -> &Tensor {
+        &self.action
+    }
+
+    /// Replaces the previous action, e.g. when another controller acted this step.
+    pub fn set_action(&mut self, action: Tensor) {
+        self.action = action;
+    }
 }
 
 /// World model + actor-critic.
 pub struct Agent {
-    pub vs: nn::VarStore,
-    pub wm: WorldModel,
-    pub ac: ActorCritic,
-    pub wm_opt: AdamW,
+    pub(crate) vs: nn::VarStore,
+    pub(crate) wm: WorldModel,
+    pub(crate) ac: ActorCritic,
+    pub(crate) wm_opt: AdamW,
     wm_vars: Vec<(String, Tensor)>,
     space: ActionSpace,
 }
@@ -110,6 +127,16 @@ impl Agent {
         })
     }
 
+    /// The world model.
+    pub fn world_model(&self) -> &WorldModel {
+        &self.wm
+    }
+
+    /// Every variable of the agent (`wm/…`, `actor/…`, `critic/…`, `slow_critic/…`).
+    pub fn var_store(&self) -> &nn::VarStore {
+        &self.vs
+    }
+
     pub fn device(&self) -> Device {
         self.vs.device()
     }
@@ -142,7 +169,7 @@ impl Agent {
     /// states (spec §2.6). Every reported value stays on the device until the end, where all
     /// of them are read back at once: on a GPU this is the update's only synchronisation.
     /// A non-finite loss or gradient skips that step on the device and is reported as
-    /// [`MawmError::NonFinite`] here.
+    /// [`crate::MawmError::NonFinite`] here.
     pub fn update(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateReport> {
         let batch = batch.to_device(self.device());
         let wm = self
@@ -209,7 +236,7 @@ impl Agent {
         }
     }
 
-    /// One acting step for E environments (spec §5.8); see [`crate::acting::act`].
+    /// One acting step for E environments (spec §5.8).
     /// # Shapes
     /// frames (E, 3, 64, 64) u8, is_first: E flags → actions (E, A) and the new carry.
     pub fn act(
@@ -384,7 +411,7 @@ mod tests {
         let a = Agent::new(&cfg, &space, Device::Cpu, 3).unwrap();
         tch::no_grad(|| {
             let w = a.vs.variables()["wm.rssm.initial"].shallow_clone();
-            let _ = w.shallow_clone().copy_(&Tensor::randn(
+            w.shallow_clone().copy_(&Tensor::randn(
                 [cfg.wm.rssm.deter],
                 (Kind::Float, Device::Cpu),
             ));

@@ -27,7 +27,7 @@ pub enum ActorGradient {
     Dynamics,
 }
 
-/// Actor-critic settings (spec §5, §7); `Default` is [T]'s.
+/// Actor-critic settings (spec §5, §7); `Default` is \[T\]'s.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BehaviorConfig {
@@ -46,7 +46,7 @@ pub struct BehaviorConfig {
     pub actor_optim: OptimConfig,
     pub critic_optim: OptimConfig,
     pub actor_gradient: ActorGradient,
-    /// Divide the REINFORCE advantage by the return scale S (the DreamerV3 paper; [T]: no).
+    /// Divide the REINFORCE advantage by the return scale S (the DreamerV3 paper; \[T\]: no).
     pub reinforce_normalize_advantage: bool,
 }
 
@@ -107,11 +107,11 @@ impl<T> AcReport<T> {
 /// One actor-critic update whose values are still on the device.
 #[derive(Debug)]
 pub struct AcStep {
-    pub report: AcReport<Tensor>,
+    pub(crate) report: AcReport<Tensor>,
     /// Both losses and gradients finite (1.0), as an f64 scalar.
-    pub finite: Tensor,
+    pub(crate) finite: Tensor,
     /// The return normaliser's new percentiles, to [`ReturnNormalizer::commit`] once read back.
-    pub norm: crate::returns::NormStep,
+    pub(crate) norm: crate::returns::NormStep,
 }
 
 fn vars_under(vs: &nn::VarStore, prefix: &str) -> Vec<(String, Tensor)> {
@@ -127,15 +127,15 @@ fn vars_under(vs: &nn::VarStore, prefix: &str) -> Vec<(String, Tensor)> {
 
 /// Actor, critic and slow critic with their optimisers and the return normaliser.
 pub struct ActorCritic {
-    pub cfg: BehaviorConfig,
-    pub actor: Actor,
-    pub critic: ValueNet,
+    pub(crate) cfg: BehaviorConfig,
+    pub(crate) actor: Actor,
+    pub(crate) critic: ValueNet,
     slow: ValueNet,
     critic_vars: Vec<(String, Tensor)>,
     slow_vars: Vec<(String, Tensor)>,
-    pub actor_opt: AdamW,
-    pub critic_opt: AdamW,
-    pub return_norm: ReturnNormalizer,
+    pub(crate) actor_opt: AdamW,
+    pub(crate) critic_opt: AdamW,
+    pub(crate) return_norm: ReturnNormalizer,
     reinforce: bool,
 }
 
@@ -360,7 +360,7 @@ impl ActorCritic {
         let pg = if self.reinforce {
             let mut adv = (&returns - &v).detach();
             if c.reinforce_normalize_advantage {
-                adv = adv / scale;
+                adv /= scale;
             }
             -(&w * policy.log_prob(&actions.detach()).narrow(0, 0, h - 1) * adv)
         } else {

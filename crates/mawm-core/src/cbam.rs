@@ -3,7 +3,8 @@
 
 use tch::{nn, Kind, Tensor};
 
-use crate::layers::{trunc_normal, Conv, WeightInit};
+use crate::config::GateInit;
+use crate::layers::{trunc_normal, Conv, ConvSpec, WeightInit};
 use crate::rng::init_rng;
 
 /// Channel then spatial attention over a (N, C, H, W) map.
@@ -19,7 +20,13 @@ pub struct Cbam {
 
 impl Cbam {
     /// Variables `p/channel/w1`, `p/channel/w2`, `p/spatial/weight`.
-    pub fn new(p: &nn::Path, channels: i64, reduction: i64, kernel: i64) -> Self {
+    pub fn new(
+        p: &nn::Path,
+        channels: i64,
+        reduction: i64,
+        kernel: i64,
+        spatial_init: GateInit,
+    ) -> Self {
         let hidden = channels / reduction;
         let pc = p / "channel";
         let w1 = trunc_normal(
@@ -39,13 +46,19 @@ impl Cbam {
         let (w1, w2) = (pc.var_copy("w1", &w1), pc.var_copy("w2", &w2));
         let spatial = Conv::new(
             &(p / "spatial"),
-            2,
-            1,
-            kernel,
-            1,
-            (kernel - 1) / 2,
-            false,
-            WeightInit::TruncNormal,
+            ConvSpec {
+                inp: 2,
+                out: 1,
+                kernel,
+                stride: 1,
+                padding: (kernel - 1) / 2,
+                bias: false,
+                init: match spatial_init {
+                    GateInit::TruncNormal => WeightInit::TruncNormal,
+                    // Uniform with scale 0 is all zeros (spec §3.7).
+                    GateInit::Zeros => WeightInit::Uniform(0.0),
+                },
+            },
         );
         Self { w1, w2, spatial }
     }
@@ -109,7 +122,7 @@ mod tests {
     #[test]
     fn cbam_by_hand() {
         let vs = nn::VarStore::new(Device::Cpu);
-        let c = Cbam::new(&vs.root(), 2, 1, 1);
+        let c = Cbam::new(&vs.root(), 2, 1, 1, GateInit::TruncNormal);
         set(&c.w1, &[1.0, 0.0, 0.0, 1.0]);
         set(&c.w2, &[1.0, 0.0, 0.0, 1.0]);
         set(&c.spatial.weight, &[1.0, -1.0]);
@@ -131,8 +144,8 @@ mod tests {
     #[test]
     fn parameter_counts_match_the_paper_shapes() {
         let vs = nn::VarStore::new(Device::Cpu);
-        let _ = Cbam::new(&(vs.root() / "in"), 3, 1, 3);
-        let _ = Cbam::new(&(vs.root() / "out"), 256, 2, 1);
+        let _ = Cbam::new(&(vs.root() / "in"), 3, 1, 3, GateInit::TruncNormal);
+        let _ = Cbam::new(&(vs.root() / "out"), 256, 2, 1, GateInit::TruncNormal);
         // Spec §11.1: CBAM-in 18 + 18, CBAM-out 65,536 + 2.
         assert_eq!(crate::layers::count_params(&vs, "in"), 36);
         assert_eq!(crate::layers::count_params(&vs, "out"), 65_538);

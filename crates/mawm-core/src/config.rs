@@ -9,8 +9,16 @@ use std::str::FromStr;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{MawmError, Result};
-use crate::optim::OptimConfig;
-use crate::twohot::TwoHotConfig;
+
+// The configuration tree's types that live next to the code they configure, nameable from here.
+pub use crate::actor::ActorConfig;
+pub use crate::behavior::{ActorGradient, BehaviorConfig};
+pub use crate::critic::CriticConfig;
+pub use crate::optim::OptimConfig;
+pub use crate::replay::ReplayConfig;
+pub use crate::returns::ReturnNormConfig;
+pub use crate::trainer::TrainConfig;
+pub use crate::twohot::TwoHotConfig;
 
 /// The CBAM image encoder (Table 3, eqs. 9–10).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -29,12 +37,28 @@ pub struct EncoderConfig {
     /// Spatial-attention kernel k of the output CBAM (1).
     pub cbam_out_kernel: i64,
     /// Learning-rate multiplier of the CBAM parameters (1: the paper trains every parameter at
-    /// the world model's rate). At `tiny`'s lr 1e-3 the output CBAM's 2-weight spatial gate can
-    /// be driven to σ ≈ 0 (Adam moves it ~lr per update whatever the gradient's size), which
-    /// zeroes the embedding for good: measured on `dot` seed 4. 0.1 kept that encoder alive
-    /// (it then encoded the dot by 5,000 steps, too late for the policy); not a default, as it
-    /// is measured on two seeds only.
+    /// the world model's rate). Tried against `dot` seed 4's closed output gate (see
+    /// `cbam_spatial_init`): 0.1 let that encoder encode the dot by 5,000 steps, too late for
+    /// the policy; not a default.
     pub cbam_lr_scale: f64,
+    /// Initial weights of both CBAM spatial-gate convolutions. `trunc_normal` is spec §3.7 (every
+    /// hidden weight). The output gate σ(w₁·mean_c + w₂·max_c) has only two weights (σ_w ≈ 0.82
+    /// at k = 1) and reads post-SiLU maps whose channel max reaches 3–9, so some seeds start with
+    /// the gate all but shut and it never opens (σ′ ≈ 0): `dot` seed 4 draws w = (−1.65, −0.93),
+    /// its embedding's spread across states is 0.003 before the first update and 0.0000 from
+    /// step 1,250 on (the weights had moved by < 0.005). `zeros` starts every seed with the gate
+    /// at ½ everywhere, a seed-independent start.
+    pub cbam_spatial_init: GateInit,
+}
+
+/// How a CBAM spatial gate's convolution starts (`encoder.cbam_spatial_init`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GateInit {
+    /// Truncated normal, fan-avg (spec §3.7).
+    TruncNormal,
+    /// All zeros: σ(0) = ½ at every pixel.
+    Zeros,
 }
 
 impl Default for EncoderConfig {
@@ -47,6 +71,7 @@ impl Default for EncoderConfig {
             cbam_out_reduction: 2,
             cbam_out_kernel: 1,
             cbam_lr_scale: 1.0,
+            cbam_spatial_init: GateInit::TruncNormal,
         }
     }
 }
@@ -136,7 +161,7 @@ impl Default for HeadConfig {
     }
 }
 
-/// The six weights β_x of eq. 2 (Table 8); field names match [`crate::losses::Losses`].
+/// The six weights β_x of eq. 2 (Table 8); field names match [`crate::losses::Terms`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LossScales {
@@ -493,7 +518,7 @@ mod tests {
             (p.beta1, p.eps, p.weight_decay, p.clip)
         );
         assert_eq!(tiny.wm.loss.scales.o, 0.05);
-        let mut loss = tiny.wm.loss.clone();
+        let mut loss = tiny.wm.loss;
         loss.scales.o = paper.wm.loss.scales.o;
         assert_eq!(loss, paper.wm.loss, "only the video weight differs");
         assert_eq!(tiny.behavior.actor_optim.lr, 3e-4);
@@ -505,8 +530,8 @@ mod tests {
         // `small` keeps Table 8's optimiser and loss.
         let small = Config::preset(Preset::Small);
         assert_eq!(
-            (small.wm.optim, small.wm.loss.clone()),
-            (paper.wm.optim, paper.wm.loss.clone())
+            (small.wm.optim, small.wm.loss),
+            (paper.wm.optim, paper.wm.loss)
         );
         assert_eq!(small.behavior.actor_optim, paper.behavior.actor_optim);
     }
@@ -556,7 +581,7 @@ impl Default for Config {
 }
 
 impl Config {
-    /// A preset: `paper` is Table 8 and [T]'s schedule (B 16 × T 64, 2500 prefill steps, one
+    /// A preset: `paper` is Table 8 and \[T\]'s schedule (B 16 × T 64, 2500 prefill steps, one
     /// update per step); the CPU presets also shrink the actor and critic and the batch.
     pub fn preset(p: Preset) -> Self {
         let mut c = Config {
@@ -667,7 +692,7 @@ impl Config {
         Ok(c)
     }
 
-    /// Checks every key (see [`crate::validate`]); the error names the first bad one.
+    /// Checks every key (`validate.rs`); the error names the first bad one.
     pub fn validate(&self) -> Result<()> {
         crate::validate::config(self)
     }
@@ -681,6 +706,8 @@ pub const RESUMABLE_KEYS: &[&str] = &[
     "train.eval_episodes",
     "train.final_eval_episodes",
     "train.log_every",
+    "train.image_clip",
+    "train.image_every_secs",
     "train.image_every",
     "train.checkpoint_every",
     "train.keep_checkpoints",

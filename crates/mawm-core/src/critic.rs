@@ -7,7 +7,7 @@ use tch::{nn, Tensor};
 use crate::config::HeadConfig;
 use crate::heads::RewardHead;
 
-/// Critic settings ([T] `configs.yaml: critic`).
+/// Critic settings (\[T\] `configs.yaml: critic`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CriticConfig {
@@ -52,6 +52,7 @@ pub fn value_net(
 }
 
 /// ψ_slow ← f·ψ + (1 − f)·ψ_slow over matching (name-sorted) variable lists.
+#[cfg(test)]
 pub fn ema_update(slow: &[(String, Tensor)], fast: &[(String, Tensor)], fraction: f64) {
     tch::no_grad(|| {
         for ((_, s), (_, f)) in slow.iter().zip(fast) {
@@ -73,7 +74,7 @@ pub fn ema_update_if(
     tch::no_grad(|| {
         for ((_, s), (_, f)) in slow.iter().zip(fast) {
             let new = s * (1.0 - fraction) + f * fraction;
-            let _ = s.shallow_clone().copy_(&new.where_self(apply, s));
+            s.shallow_clone().copy_(&new.where_self(apply, s));
         }
     });
 }

@@ -5,7 +5,7 @@
 use tch::{nn, Tensor};
 
 use crate::config::DecoderConfig;
-use crate::layers::{Conv, Linear, Norm, WeightInit};
+use crate::layers::{Conv, ConvSpec, Linear, Norm, WeightInit};
 
 #[derive(Debug)]
 struct DeconvStage {
@@ -46,20 +46,18 @@ impl ConvDecoder {
         for i in 0..3 {
             let ps = p / format!("deconv{}", i + 1);
             // k = 4, s = 2, padding 1, output padding 0 doubles H and W; no bias (LN follows).
-            let conv = Conv::transposed(&ps, c, c / 2, 4, 2, 1, false, WeightInit::TruncNormal);
+            let conv = Conv::transposed(&ps, ConvSpec::stride2(c, c / 2));
             let norm = Norm::new(&(&ps / "norm"), c / 2);
             stages.push(DeconvStage { conv, norm });
             c /= 2;
         }
         let last = Conv::transposed(
             &(p / "deconv4"),
-            c,
-            out_channels,
-            4,
-            2,
-            1,
-            true,
-            WeightInit::Uniform(1.0),
+            ConvSpec {
+                bias: true,
+                init: WeightInit::Uniform(1.0),
+                ..ConvSpec::stride2(c, out_channels)
+            },
         );
         Self {
             fc,

@@ -6,6 +6,7 @@ use std::cell::OnceCell;
 
 use tch::{Kind, Tensor};
 
+#[cfg(test)]
 use crate::rng::Rng;
 
 /// Independent categoricals over the last dimension, with `unimix` of a uniform mixed in:
@@ -53,6 +54,7 @@ impl OneHotCategorical {
         })
     }
 
+    #[cfg(test)]
     /// One-hot sample with straight-through gradient: onehot + p − sg(p), (…, K).
     /// Inverse-CDF draw: the class is the number of cumulative probabilities below u ~ U(0, 1).
     pub fn sample(&self, rng: &mut Rng) -> Tensor {
@@ -60,6 +62,7 @@ impl OneHotCategorical {
         self.sample_with(&rng.noise(&size[..size.len() - 1], self.probs.device()))
     }
 
+    #[cfg(test)]
     /// Number of uniforms one [`OneHotCategorical::sample`] consumes (one per categorical).
     pub fn noise_len(&self) -> i64 {
         let size = self.probs.size();
@@ -154,8 +157,8 @@ impl Default for BoundedNormalConfig {
 }
 
 /// The continuous action distribution (spec §5.5): μ = tanh(mean head), σ = (max − min)·σ(std head
-/// + 2) + min, independent per dimension; samples are reparameterised and then soft-clipped to
-/// [−1, 1] with a ← a · sg(1 / max(1, |a|)).
+/// \+ 2) + min, independent per dimension; samples are reparameterised and then soft-clipped to
+/// \[−1, 1\] with a ← a · sg(1 / max(1, |a|)).
 #[derive(Debug)]
 pub struct BoundedNormal {
     mean: Tensor,
@@ -174,20 +177,17 @@ impl BoundedNormal {
         &self.mean
     }
 
+    #[cfg(test)]
     pub fn std(&self) -> &Tensor {
         &self.std
     }
 
+    #[cfg(test)]
     /// Reparameterised sample, soft-clipped into [−1, 1], (…, A).
     pub fn sample(&self, rng: &mut Rng) -> Tensor {
         let (size, dev) = (self.mean.size(), self.mean.device());
         let (u1, u2) = (rng.noise(&size, dev), rng.noise(&size, dev));
         self.sample_with(&crate::rng::box_muller(&u1, &u2))
-    }
-
-    /// Number of uniforms one [`BoundedNormal::sample`] consumes (two per dimension).
-    pub fn noise_len(&self) -> i64 {
-        2 * self.mean.numel() as i64
     }
 
     /// [`BoundedNormal::sample`] with given standard normals `eps`, (…, A).

@@ -5,7 +5,7 @@ use tch::{nn, Tensor};
 
 use crate::cbam::Cbam;
 use crate::config::EncoderConfig;
-use crate::layers::{Conv, Norm, WeightInit};
+use crate::layers::{Conv, ConvSpec, Norm};
 
 #[derive(Debug)]
 struct ConvStage {
@@ -31,6 +31,7 @@ impl Encoder {
                 channels,
                 cfg.cbam_in_reduction,
                 cfg.cbam_in_kernel,
+                cfg.cbam_spatial_init,
             )
         });
         let mut stages = Vec::new();
@@ -39,7 +40,7 @@ impl Encoder {
             let c_out = cfg.depth << i;
             let ps = p / format!("conv{}", i + 1);
             // TF "same" padding for k = 4, s = 2 on even sizes is 1 pixel on every side; no bias (LN follows).
-            let conv = Conv::new(&ps, c_in, c_out, 4, 2, 1, false, WeightInit::TruncNormal);
+            let conv = Conv::new(&ps, ConvSpec::stride2(c_in, c_out));
             let norm = Norm::new(&(&ps / "norm"), c_out);
             stages.push(ConvStage { conv, norm });
             c_in = c_out;
@@ -50,6 +51,7 @@ impl Encoder {
                 c_in,
                 cfg.cbam_out_reduction,
                 cfg.cbam_out_kernel,
+                cfg.cbam_spatial_init,
             )
         });
         Self {

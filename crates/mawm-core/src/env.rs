@@ -119,8 +119,8 @@ pub trait Env: Send {
 /// Repeats each action `repeat` times, summing rewards and stopping early at the end of an
 /// episode (the Atari and DMC protocols, spec §2.2–2.3).
 pub struct ActionRepeat<E> {
-    pub inner: E,
-    pub repeat: usize,
+    inner: E,
+    repeat: usize,
 }
 
 impl<E: Env> Env for ActionRepeat<E> {
@@ -166,8 +166,8 @@ impl<E: Env> Env for ActionRepeat<E> {
 
 /// Truncates episodes after `limit` steps (is_last without is_terminal).
 pub struct TimeLimit<E> {
-    pub inner: E,
-    pub limit: usize,
+    inner: E,
+    limit: usize,
     elapsed: usize,
 }
 
@@ -261,7 +261,7 @@ pub trait VecEnv: Send {
 
 /// [`VecEnv`] over environments stepped one after the other in this thread.
 pub struct SerialVecEnv<E: Env> {
-    pub envs: Vec<E>,
+    envs: Vec<E>,
 }
 
 impl<E: Env> SerialVecEnv<E> {

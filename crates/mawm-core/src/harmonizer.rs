@@ -200,7 +200,7 @@ mod tests {
             (0.01, 0.105125),
             (100.0, 100.990195),
         ] {
-            let s = Tensor::from((sigma as f64).ln() as f32).set_requires_grad(true);
+            let s = Tensor::from(f64::ln(sigma) as f32).set_requires_grad(true);
             harmonize(&Tensor::from(loss as f32), &s, 1.0).backward();
             assert!(s.grad().double_value(&[]).abs() < 1e-5, "L = {loss}");
         }

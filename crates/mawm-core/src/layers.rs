@@ -219,6 +219,34 @@ impl Mlp {
     }
 }
 
+/// The shape and initialisation of a [`Conv`]: channels, square kernel, stride, padding.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConvSpec {
+    pub inp: i64,
+    pub out: i64,
+    pub kernel: i64,
+    pub stride: i64,
+    pub padding: i64,
+    pub bias: bool,
+    pub init: WeightInit,
+}
+
+impl ConvSpec {
+    /// The encoder's and decoder's resampling stage: k = 4, stride 2, padding 1 (halves H and W,
+    /// doubles them when transposed; TF "same" for even sizes), no bias (a LayerNorm follows), truncated-normal weights.
+    pub fn stride2(inp: i64, out: i64) -> Self {
+        Self {
+            inp,
+            out,
+            kernel: 4,
+            stride: 2,
+            padding: 1,
+            bias: false,
+            init: WeightInit::TruncNormal,
+        }
+    }
+}
+
 /// 2-D convolution (optionally transposed) with a square kernel.
 #[derive(Debug)]
 pub struct Conv {
@@ -231,40 +259,25 @@ pub struct Conv {
 
 impl Conv {
     /// Weight (out, in, k, k).
-    pub fn new(
-        p: &nn::Path,
-        inp: i64,
-        out: i64,
-        k: i64,
-        stride: i64,
-        padding: i64,
-        bias: bool,
-        init: WeightInit,
-    ) -> Self {
-        Self::build(p, [inp, out, k, stride, padding], bias, init, false)
+    pub fn new(p: &nn::Path, spec: ConvSpec) -> Self {
+        Self::build(p, spec, false)
     }
 
     /// Transposed convolution; weight (in, out, k, k) as in PyTorch.
-    pub fn transposed(
-        p: &nn::Path,
-        inp: i64,
-        out: i64,
-        k: i64,
-        stride: i64,
-        padding: i64,
-        bias: bool,
-        init: WeightInit,
-    ) -> Self {
-        Self::build(p, [inp, out, k, stride, padding], bias, init, true)
+    pub fn transposed(p: &nn::Path, spec: ConvSpec) -> Self {
+        Self::build(p, spec, true)
     }
 
-    fn build(
-        p: &nn::Path,
-        [inp, out, k, stride, padding]: [i64; 5],
-        bias: bool,
-        init: WeightInit,
-        transposed: bool,
-    ) -> Self {
+    fn build(p: &nn::Path, spec: ConvSpec, transposed: bool) -> Self {
+        let ConvSpec {
+            inp,
+            out,
+            kernel: k,
+            stride,
+            padding,
+            bias,
+            init,
+        } = spec;
         let dims = if transposed {
             [inp, out, k, k]
         } else {
@@ -370,12 +383,10 @@ mod tests {
                 let vs = nn::VarStore::new(Device::Cpu);
                 let n = Norm::new(&vs.root(), c);
                 tch::no_grad(|| {
-                    let _ = n
-                        .weight
+                    n.weight
                         .shallow_clone()
                         .copy_(&Tensor::randn([c], (Kind::Float, Device::Cpu)));
-                    let _ = n
-                        .bias
+                    n.bias
                         .shallow_clone()
                         .copy_(&Tensor::randn([c], (Kind::Float, Device::Cpu)));
                 });

@@ -7,18 +7,19 @@
 //! the versions cannot mismatch).
 //!
 //! ## The pieces, in the order data flows
-//! - [`env`]: the [`Env`] trait (64×64×3 u8 frames, [`Action`]s, [`ActionSpace`]) and
+//! (The network modules are internal; their configuration is public in [`config`].)
+//! - [`env`](mod@env): the [`Env`] trait (64×64×3 u8 frames, [`Action`]s, [`ActionSpace`]) and
 //!   [`motion`]: per-pixel motion masks (a Rust MOG2 port, [`motion::Mog2`]);
 //! - [`replay`]: the step ring buffer and sequence sampling;
-//! - [`encoder`] with [`cbam`] → [`rssm`] (the latent dynamics) → [`decoder`] (next-frame
-//!   video, motion masks) and [`heads`] (reward, continue): the [`world_model`], with its
-//!   [`losses`], [`harmonizer`]s and [`optim`]iser;
-//! - [`behavior`]: [`actor`] and [`critic`] learned in imagination ([`returns`], [`twohot`]);
-//! - [`agent`]: world model + behaviour, one update and one acting step ([`acting`]);
+//! - the [`world_model`] (`encoder` with CBAM → `rssm`, the latent dynamics → `decoder`s for
+//!   the next frame and the motion mask, and the reward and continue heads), with its
+//!   [`losses`] (harmonized, eq. 2) and [`optim`]iser;
+//! - behaviour learning in imagination (actor, critic, λ-returns, [`twohot`] values);
+//! - [`agent`]: world model + behaviour, one update and one acting step;
 //! - [`trainer`]: Algorithm 1 — collect, store, update, evaluate, log through a
 //!   [`recorder::Recorder`], [`checkpoint`] and resume exactly; [`builder`] is its embedding API;
 //! - [`policy`]: a trained agent's acting part, for deployment without the training stack;
-//! - [`config`] (every Table 8 value), [`validate`], [`protocol`] (Atari 100k, DMC), [`stats`]
+//! - [`config`] (every Table 8 value, validated), [`protocol`] (Atari 100k, DMC), [`stats`]
 //!   (bootstrap intervals for studies), [`error`].
 //!
 //! ```
@@ -41,45 +42,49 @@
 //! # Ok::<(), mawm_core::MawmError>(())
 //! ```
 
-pub mod acting;
-pub mod actor;
+pub(crate) mod acting;
+pub(crate) mod actor;
 pub mod agent;
-pub mod behavior;
+pub(crate) mod behavior;
 pub mod builder;
-pub mod cbam;
+pub(crate) mod cbam;
 pub mod checkpoint;
 pub mod config;
-pub mod critic;
-pub mod decoder;
+pub(crate) mod critic;
+pub(crate) mod decoder;
 pub mod device;
-pub mod dist;
-pub mod encoder;
+pub(crate) mod dist;
+pub(crate) mod encoder;
 pub mod env;
 pub mod error;
-pub mod finite;
-pub mod fused;
-pub mod harmonizer;
-pub mod heads;
-pub mod layers;
+pub mod evaluation;
+pub(crate) mod finite;
+pub(crate) mod fused;
+pub(crate) mod harmonizer;
+pub(crate) mod heads;
+pub mod images;
+pub(crate) mod layers;
 pub mod losses;
+pub mod metrics;
 pub mod motion;
 pub mod optim;
 pub mod policy;
 pub mod protocol;
-pub mod readback;
+pub(crate) mod readback;
 pub mod recorder;
 pub mod replay;
-pub mod returns;
+pub(crate) mod returns;
 pub mod rng;
-pub mod rssm;
+pub(crate) mod rssm;
 pub mod runtime;
+pub mod schedule;
 pub mod scores;
 pub mod space;
 pub mod stats;
 pub mod synthetic;
 pub mod trainer;
 pub mod twohot;
-pub mod validate;
+pub(crate) mod validate;
 pub mod world_model;
 
 pub use tch;
@@ -94,6 +99,15 @@ pub use protocol::{Protocol, Suite};
 pub use space::ActionSpace;
 pub use trainer::{TrainConfig, Trainer};
 pub use world_model::{Batch, WorldModel};
+
+/// Unstable building blocks that this repository's own benchmarks and diagnostics
+/// (`examples/`, `benches/`) reach into. Not part of the API: no semver promise.
+#[doc(hidden)]
+pub mod internals {
+    pub use crate::encoder::Encoder;
+    pub use crate::fused::cpu_supported as fused_norm_supported;
+    pub use crate::layers::{channels_last, Norm};
+}
 
 /// What an embedder needs: `use mawm_core::prelude::*`.
 pub mod prelude {

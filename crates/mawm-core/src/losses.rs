@@ -27,7 +27,7 @@ pub fn focal_loss(logits: &Tensor, target: &Tensor, alpha: f64, gamma: f64) -> T
 }
 
 /// Eq. 5, AMAS: with n = Σ_ij m_ij and θ = r_dizzy·h·w, 1[n ≤ θ] (`AtMost`, default) or
-/// 1[n > θ] (`Above`, as printed). `mask` (…, H, W) in {0, 1} → (…) in {0, 1}.
+/// 1\[n > θ\] (`Above`, as printed). `mask` (…, H, W) in {0, 1} → (…) in {0, 1}.
 pub fn amas(mask: &Tensor, r_dizzy: f64, rule: AmasRule) -> Tensor {
     let size = mask.size();
     let (h, w) = (size[size.len() - 2], size[size.len() - 1]);

@@ -162,8 +162,8 @@ impl Mog2 {
                     fits = true;
                     weight += alpha;
                     let kk = alpha / weight;
-                    for ch in 0..3 {
-                        g[mode].mean[ch] -= kk * d[ch];
+                    for (m, dc) in g[mode].mean.iter_mut().zip(d) {
+                        *m -= kk * dc;
                     }
                     g[mode].var = (var + kk * (d2 - var)).clamp(c.var_min, c.var_max);
                     // Move the component up while it outweighs its predecessor.
@@ -267,7 +267,7 @@ impl MotionMasker for Mog2 {
 /// Foreground where any channel changed by more than `threshold` since the previous frame.
 #[derive(Debug, Clone)]
 pub struct FrameDiff {
-    pub threshold: u8,
+    threshold: u8,
     prev: Vec<u8>,
 }
 

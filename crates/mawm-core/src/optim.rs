@@ -85,22 +85,22 @@ impl OptimConfig {
 }
 
 /// What one optimiser step saw, as scalar tensors on the parameters' device (read them with
-/// [`crate::readback::read_scalars`], or `double_value` where a synchronisation is fine).
+/// one batched read-back, or `double_value` where a synchronisation is fine).
 #[derive(Debug)]
 pub struct StepStats {
     /// Global L2 norm of all gradients before clipping (f64).
-    pub grad_norm: Tensor,
+    pub(crate) grad_norm: Tensor,
     /// Whether the step was applied: the loss and the gradient norm were finite (bool). A
     /// non-finite step leaves parameters and moments exactly as they were.
-    pub finite: Tensor,
+    pub(crate) finite: Tensor,
 }
 
 /// A loss's gradient for one optimiser, flat (see [`AdamW::flat_grad`]).
 pub struct FlatGrad {
     /// All parameters' gradients concatenated in the optimiser's order.
-    pub flat: Tensor,
+    pub(crate) flat: Tensor,
     /// Whether the loss depends on each parameter.
-    pub used: Vec<bool>,
+    pub(crate) used: Vec<bool>,
 }
 
 struct Slot {
@@ -116,7 +116,7 @@ struct Slot {
 /// `.grad`, nothing else receives a gradient), are concatenated once, and the global norm,
 /// clipping and the moment updates run on the flat vector.
 pub struct AdamW {
-    pub cfg: OptimConfig,
+    pub(crate) cfg: OptimConfig,
     slots: Vec<Slot>,
     sizes: Vec<i64>,
     /// First and second moments of all parameters, concatenated in slot order.
@@ -287,8 +287,8 @@ impl AdamW {
             // Moments of parameters the loss does not touch stay as they were (PyTorch skips
             // parameters without a gradient); so do all moments of a non-finite step.
             let keep = self.keep_mask(&used, &ok);
-            let _ = self.m.copy_(&m.where_self(&keep, &self.m));
-            let _ = self.v.copy_(&v.where_self(&keep, &self.v));
+            self.m.copy_(&m.where_self(&keep, &self.m));
+            self.v.copy_(&v.where_self(&keep, &self.v));
             // lr·(m/bc1)/(√(v/bc2) + ε), the same quantity PyTorch's AdamW computes.
             let denom = (&self.v / bc2).sqrt() + eps;
             let mut update = (&self.m / denom) * (lr / bc1);
@@ -463,9 +463,7 @@ mod tests {
         let st: HashMap<String, Tensor> = opt.state_tensors().into_iter().collect();
         close(st["m/a"].double_value(&[0]), 0.1 * 0.6, 1e-6);
         close(st["m/b"].double_value(&[0]), 0.1 * 0.8, 1e-6);
-        assert!(
-            a.grad().defined() == false || a.grad().abs().sum(Kind::Float).double_value(&[]) == 0.0
-        );
+        assert!(!a.grad().defined() || a.grad().abs().sum(Kind::Float).double_value(&[]) == 0.0);
     }
 
     /// The per-parameter AdamW loop this crate used before the flat optimiser (clipping by the

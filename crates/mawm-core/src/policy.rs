@@ -13,12 +13,12 @@
 
 use std::path::Path;
 
-use tch::{nn, Device};
+use tch::{nn, Device, Tensor};
 
 use crate::acting::{act, ActingNets};
 use crate::actor::Actor;
-use crate::agent::ActCarry;
-use crate::checkpoint::{self, write_checkpoint, Loaded, Manifest};
+use crate::agent::{ActCarry, Agent};
+use crate::checkpoint::{self, write_checkpoint, Manifest};
 use crate::config::Config;
 use crate::encoder::Encoder;
 use crate::env::{check_frame, Action};
@@ -65,6 +65,39 @@ impl Policy {
             })?;
         cfg.validate()?;
         let space = action_space_of(&manifest, &at.dir)?;
+        let policy = Self::build(cfg, space, device);
+        load_into(&policy.vs, |key, like| tensors.checked_like(key, like))?;
+        Ok(policy)
+    }
+
+    /// The acting part of an agent in memory (e.g. right after training), copied: the policy
+    /// acts as [`Policy::load`] of that agent's checkpoint would. `cfg` is the agent's
+    /// configuration; a variable whose shape differs from it is an error.
+    pub fn from_agent(cfg: &Config, agent: &Agent) -> Result<Self> {
+        cfg.validate()?;
+        let policy = Self::build(cfg.clone(), agent.action_space().clone(), agent.device());
+        let vars = agent.var_store().variables();
+        load_into(&policy.vs, |key, like| {
+            let name = key.trim_start_matches("params/").replace('/', ".");
+            let src = vars
+                .get(&name)
+                .ok_or_else(|| MawmError::Shape(format!("the agent has no variable `{name}`")))?;
+            if src.size() != like.size() || src.kind() != like.kind() {
+                return Err(MawmError::Shape(format!(
+                    "`{name}`: the agent has {:?} {:?}, the configuration gives {:?} {:?}",
+                    src.kind(),
+                    src.size(),
+                    like.kind(),
+                    like.size()
+                )));
+            }
+            Ok(src)
+        })?;
+        Ok(policy)
+    }
+
+    /// The acting networks for `cfg` and `space`, initialised (to be overwritten).
+    fn build(cfg: Config, space: ActionSpace, device: Device) -> Self {
         let vs = nn::VarStore::new(device);
         let root = vs.root();
         let wm = &root / "wm";
@@ -89,8 +122,7 @@ impl Policy {
             );
             (encoder, rssm, actor)
         });
-        load_into(&vs, &tensors)?;
-        Ok(Self {
+        Self {
             vs,
             encoder,
             rssm,
@@ -101,7 +133,7 @@ impl Policy {
             first: true,
             explore: false,
             rng: Rng::new(0),
-        })
+        }
     }
 
     /// Samples actions from the actor (seeded), instead of its mode.
@@ -157,12 +189,19 @@ impl Policy {
     }
 }
 
-/// Copies every variable of `vs` from `tensors` (`params/<path>`), checked for kind and shape.
-fn load_into(vs: &nn::VarStore, tensors: &Loaded) -> Result<()> {
+/// Copies every variable of `vs` from `source(key, like)` (keys `params/<path>`), which checks
+/// kind and shape against `like`.
+fn load_into<'a>(
+    vs: &nn::VarStore,
+    mut source: impl FnMut(&str, &Tensor) -> Result<&'a Tensor>,
+) -> Result<()> {
+    let mut vars: Vec<_> = vs.variables().into_iter().collect();
+    // In name order, so that the first mismatch reported is always the same one.
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
     tch::no_grad(|| {
-        for (n, v) in vs.variables() {
+        for (n, v) in vars {
             let key = format!("params/{}", n.replace('.', "/"));
-            let src = tensors.checked_like(&key, &v)?;
+            let src = source(&key, &v)?;
             v.shallow_clone().f_copy_(src)?;
         }
         Ok(())

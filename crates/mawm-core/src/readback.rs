@@ -30,6 +30,7 @@ pub fn read_scalars(values: &[&Tensor]) -> Result<Vec<f64>> {
 }
 
 /// How many times this thread has called [`read_scalars`] (tests count synchronisations).
+#[cfg(test)]
 pub fn reads() -> u64 {
     READS.with(|r| r.get())
 }

@@ -21,6 +21,9 @@ pub trait Recorder {
     fn image(&mut self, channel: &str, step: u64, image: &Image);
     /// A structured event (episode summaries, evaluation results).
     fn event(&mut self, channel: &str, step: u64, value: &serde_json::Value);
+    /// The JSON schema of a channel's messages (see [`crate::metrics`]), announced before its
+    /// first message; a recorder without schemas ignores it.
+    fn schema(&mut self, _channel: &str, _schema: &serde_json::Value) {}
     /// Flushes buffered data (called at checkpoints and at the end).
     fn flush(&mut self) -> Result<()> {
         Ok(())
@@ -37,10 +40,13 @@ impl Recorder for NullRecorder {
     fn event(&mut self, _: &str, _: u64, _: &serde_json::Value) {}
 }
 
+/// One scalar message's named values.
+pub type Scalars = Vec<(String, f64)>;
+
 /// Keeps everything in memory (for tests and notebooks).
 #[derive(Debug, Default)]
 pub struct MemoryRecorder {
-    pub scalars: Vec<(String, u64, Vec<(String, f64)>)>,
+    pub scalars: Vec<(String, u64, Scalars)>,
     pub images: Vec<(String, u64, Image)>,
     pub events: Vec<(String, u64, serde_json::Value)>,
 }
@@ -69,5 +75,42 @@ impl Recorder for MemoryRecorder {
     }
     fn event(&mut self, channel: &str, step: u64, value: &serde_json::Value) {
         self.events.push((channel.to_string(), step, value.clone()));
+    }
+}
+
+/// Sends everything to each of several recorders (e.g. an MCAP log and TensorBoard events).
+pub struct Tee<'a>(pub Vec<&'a mut dyn Recorder>);
+
+impl Recorder for Tee<'_> {
+    fn scalars(&mut self, channel: &str, step: u64, values: &[(&str, f64)]) {
+        for r in &mut self.0 {
+            r.scalars(channel, step, values);
+        }
+    }
+    fn image(&mut self, channel: &str, step: u64, image: &Image) {
+        for r in &mut self.0 {
+            r.image(channel, step, image);
+        }
+    }
+    fn event(&mut self, channel: &str, step: u64, value: &serde_json::Value) {
+        for r in &mut self.0 {
+            r.event(channel, step, value);
+        }
+    }
+    fn schema(&mut self, channel: &str, schema: &serde_json::Value) {
+        for r in &mut self.0 {
+            r.schema(channel, schema);
+        }
+    }
+    /// Flushes every recorder; the first error is returned after all were flushed.
+    fn flush(&mut self) -> Result<()> {
+        let mut first = Ok(());
+        for r in &mut self.0 {
+            let e = r.flush();
+            if first.is_ok() {
+                first = e;
+            }
+        }
+        first
     }
 }

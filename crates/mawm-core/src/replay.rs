@@ -103,6 +103,63 @@ pub fn unpack_mask(packed: &[u8], out: &mut [u8]) {
     }
 }
 
+/// Host buffers of a (B, T) batch being gathered.
+struct Rows {
+    batch: usize,
+    length: usize,
+    action_dim: usize,
+    frames: Vec<u8>,
+    masks: Vec<u8>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    first: Vec<f32>,
+    terminal: Vec<f32>,
+}
+
+impl Rows {
+    fn new(batch: usize, length: usize, action_dim: usize) -> Self {
+        let n = batch * length;
+        Self {
+            batch,
+            length,
+            action_dim,
+            frames: vec![0u8; n * FRAME_BYTES],
+            masks: vec![0u8; n * MASK_PIXELS],
+            actions: vec![0f32; n * action_dim],
+            rewards: vec![0f32; n],
+            first: vec![0f32; n],
+            terminal: vec![0f32; n],
+        }
+    }
+
+    fn into_batch(self, device: Device) -> Batch {
+        let (bt, lt) = (self.batch as i64, self.length as i64);
+        let side = FRAME_SIDE as i64;
+        Batch {
+            frames: Tensor::from_slice(&self.frames)
+                .view([bt, lt, side, side, 3])
+                .permute([0, 1, 4, 2, 3])
+                .contiguous()
+                .to_device(device),
+            masks: Tensor::from_slice(&self.masks)
+                .view([bt, lt, side, side])
+                .to_device(device),
+            actions: Tensor::from_slice(&self.actions)
+                .view([bt, lt, self.action_dim as i64])
+                .to_device(device),
+            rewards: Tensor::from_slice(&self.rewards)
+                .view([bt, lt])
+                .to_device(device),
+            is_first: Tensor::from_slice(&self.first)
+                .view([bt, lt])
+                .to_device(device),
+            is_terminal: Tensor::from_slice(&self.terminal)
+                .view([bt, lt])
+                .to_device(device),
+        }
+    }
+}
+
 impl Replay {
     pub fn new(cfg: ReplayConfig, action_dim: usize) -> Result<Self> {
         if cfg.capacity < 2 {
@@ -176,9 +233,9 @@ impl Replay {
         pack_mask(t.mask, &mut c.masks[i * MASK_BYTES..(i + 1) * MASK_BYTES]);
         c.actions[i * a..(i + 1) * a].copy_from_slice(t.action);
         c.rewards[i] = t.reward;
-        c.flags[i] = (t.is_first as u8) * FIRST
-            | (t.is_terminal as u8) * TERMINAL
-            | (t.is_last as u8) * LAST;
+        c.flags[i] = ((t.is_first as u8) * FIRST)
+            | ((t.is_terminal as u8) * TERMINAL)
+            | ((t.is_last as u8) * LAST);
         self.advance();
         Ok(())
     }
@@ -219,34 +276,12 @@ impl Replay {
                 "cannot sample from an empty replay buffer".into(),
             ));
         }
-        let (n, a) = (batch * length, self.action_dim);
-        let mut frames = vec![0u8; n * FRAME_BYTES];
-        let mut masks = vec![0u8; n * MASK_PIXELS];
-        let mut actions = vec![0f32; n * a];
-        let mut rewards = vec![0f32; n];
-        let mut first = vec![0f32; n];
-        let mut terminal = vec![0f32; n];
+        let mut rows = Rows::new(batch, length, self.action_dim);
         for b in 0..batch {
             let mut pos = self.random_pos(rng);
             let mut junction = true;
             for t in 0..length {
-                let k = b * length + t;
-                let (c, i) = self.at(pos);
-                frames[k * FRAME_BYTES..(k + 1) * FRAME_BYTES]
-                    .copy_from_slice(&c.frames[i * FRAME_BYTES..(i + 1) * FRAME_BYTES]);
-                unpack_mask(
-                    &c.masks[i * MASK_BYTES..(i + 1) * MASK_BYTES],
-                    &mut masks[k * MASK_PIXELS..(k + 1) * MASK_PIXELS],
-                );
-                let flags = c.flags[i];
-                if junction || flags & FIRST != 0 {
-                    // A sequence start: the RSSM resets and the stored a_{t−1} is not used.
-                    first[k] = 1.0;
-                } else {
-                    actions[k * a..(k + 1) * a].copy_from_slice(&c.actions[i * a..(i + 1) * a]);
-                }
-                rewards[k] = c.rewards[i];
-                terminal[k] = (flags & TERMINAL != 0) as u8 as f32;
+                let flags = self.copy_row(pos, b * length + t, junction, &mut rows);
                 let next = (pos + 1) % self.cfg.capacity;
                 let ends = flags & LAST != 0 || next == self.head || {
                     let (nc, ni) = self.at(next);
@@ -261,28 +296,49 @@ impl Replay {
                 }
             }
         }
-        let (bt, lt) = (batch as i64, length as i64);
-        let side = FRAME_SIDE as i64;
-        Ok(Batch {
-            frames: Tensor::from_slice(&frames)
-                .view([bt, lt, side, side, 3])
-                .permute([0, 1, 4, 2, 3])
-                .contiguous()
-                .to_device(device),
-            masks: Tensor::from_slice(&masks)
-                .view([bt, lt, side, side])
-                .to_device(device),
-            actions: Tensor::from_slice(&actions)
-                .view([bt, lt, a as i64])
-                .to_device(device),
-            rewards: Tensor::from_slice(&rewards)
-                .view([bt, lt])
-                .to_device(device),
-            is_first: Tensor::from_slice(&first).view([bt, lt]).to_device(device),
-            is_terminal: Tensor::from_slice(&terminal)
-                .view([bt, lt])
-                .to_device(device),
-        })
+        Ok(rows.into_batch(device))
+    }
+
+    /// The newest `length` stored steps (fewer if fewer are stored) as one sequence (B = 1),
+    /// oldest first; is_first at index 0 and wherever an episode starts. For logging what the
+    /// world model makes of the latest frames.
+    pub fn recent(&self, length: usize, device: Device) -> Result<Batch> {
+        let length = length.min(self.len);
+        if length == 0 {
+            return Err(MawmError::Config(
+                "cannot read from an empty replay buffer".into(),
+            ));
+        }
+        let cap = self.cfg.capacity;
+        let mut rows = Rows::new(1, length, self.action_dim);
+        for t in 0..length {
+            let pos = (self.head + cap - length + t) % cap;
+            self.copy_row(pos, t, t == 0, &mut rows);
+        }
+        Ok(rows.into_batch(device))
+    }
+
+    /// Copies stored step `pos` into row `k`; `start`: the row begins a sequence (is_first, and
+    /// the stored a_{t−1} is not used). Returns the step's flags.
+    fn copy_row(&self, pos: usize, k: usize, start: bool, rows: &mut Rows) -> u8 {
+        let a = self.action_dim;
+        let (c, i) = self.at(pos);
+        rows.frames[k * FRAME_BYTES..(k + 1) * FRAME_BYTES]
+            .copy_from_slice(&c.frames[i * FRAME_BYTES..(i + 1) * FRAME_BYTES]);
+        unpack_mask(
+            &c.masks[i * MASK_BYTES..(i + 1) * MASK_BYTES],
+            &mut rows.masks[k * MASK_PIXELS..(k + 1) * MASK_PIXELS],
+        );
+        let flags = c.flags[i];
+        if start || flags & FIRST != 0 {
+            // A sequence start: the RSSM resets and the stored a_{t−1} is not used.
+            rows.first[k] = 1.0;
+        } else {
+            rows.actions[k * a..(k + 1) * a].copy_from_slice(&c.actions[i * a..(i + 1) * a]);
+        }
+        rows.rewards[k] = c.rewards[i];
+        rows.terminal[k] = (flags & TERMINAL != 0) as u8 as f32;
+        flags
     }
 
     /// The oldest step still stored, as an index into every step ever added.
@@ -292,7 +348,7 @@ impl Replay {
 
     /// The stored steps `from..to` (indices into every step ever added) as the named tensors
     /// of a checkpoint segment, packed as stored: `frames` [n, 12288] u8, `masks` [n, 512] u8
-    /// (bit-packed), `actions` [n, A] f32, `rewards` [n] f32, `flags` [n] u8.
+    /// (bit-packed), `actions` (n, A) f32, `rewards` (n) f32, `flags` (n) u8.
     pub fn rows(&self, from: u64, to: u64) -> Result<Vec<(String, Tensor)>> {
         if from < self.first_stored() || to > self.added || from > to {
             return Err(MawmError::Shape(format!(
@@ -431,6 +487,29 @@ mod tests {
                 .unwrap();
             }
         }
+    }
+
+    /// The newest stored steps in order, across the ring's wrap, with is_first at the
+    /// sequence's start and where an episode starts.
+    #[test]
+    fn recent_is_the_newest_steps_in_order() {
+        let mut r = Replay::new(ReplayConfig { capacity: 10 }, 1).unwrap();
+        fill(&mut r, 3, 4); // 12 steps into 10 slots: the ring has wrapped.
+        let b = r.recent(6, Device::Cpu).unwrap();
+        assert_eq!(b.frames.size(), [1, 6, 3, 64, 64]);
+        // Frame bytes 0, 1 (episode, step) are channels 0 and 1 of pixel (0, 0).
+        let ep: Vec<u8> =
+            Vec::try_from(b.frames.get(0).select(1, 0).select(1, 0).select(1, 0)).unwrap();
+        let st: Vec<u8> =
+            Vec::try_from(b.frames.get(0).select(1, 1).select(1, 0).select(1, 0)).unwrap();
+        assert_eq!(ep, [1, 1, 2, 2, 2, 2]);
+        assert_eq!(st, [2, 3, 0, 1, 2, 3]);
+        let first: Vec<f32> = Vec::try_from(b.is_first.get(0)).unwrap();
+        assert_eq!(first, [1.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
+        // Asking for more than is stored gives what there is.
+        assert_eq!(r.recent(50, Device::Cpu).unwrap().frames.size()[1], 10);
+        let empty = Replay::new(ReplayConfig { capacity: 10 }, 1).unwrap();
+        assert!(empty.recent(3, Device::Cpu).is_err());
     }
 
     #[test]

@@ -82,6 +82,7 @@ impl ReturnNormalizer {
         }
     }
 
+    #[cfg(test)]
     /// Folds a batch of returns (any shape) into the EMA and returns (offset, scale) = (lo, S).
     pub fn update(&mut self, returns: &Tensor) -> (f64, f64) {
         let step = self.update_on_device(returns);
@@ -113,6 +114,7 @@ impl ReturnNormalizer {
         self.hi = hi;
     }
 
+    #[cfg(test)]
     /// S = max(limit, hi − lo).
     pub fn scale(&self) -> f64 {
         (self.hi - self.lo).max(self.cfg.limit)

@@ -45,7 +45,7 @@ impl RssmState {
     }
 }
 
-/// Everything [`Rssm::observe`] computes over a (B, T) sequence.
+/// Everything the posterior pass ([`crate::WorldModel::observe`]) computes over a (B, T) sequence.
 #[derive(Debug)]
 pub struct Observed {
     /// h_t, (B, T, N_deter).
@@ -423,8 +423,7 @@ mod tests {
         let r = Rssm::new(&vs.root(), &cfg, 3, 10);
         // Give the learned initial state a non-zero value so that resets matter.
         tch::no_grad(|| {
-            let _ = r
-                .initial
+            r.initial
                 .shallow_clone()
                 .copy_(&Tensor::randn([16], (Kind::Float, Device::Cpu)));
         });

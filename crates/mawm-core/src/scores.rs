@@ -1,7 +1,7 @@
 //! Reference scores: the 26 Atari 100k games with the random and human scores of the paper's
 //! Table 1, and the human-normalised score (spec §2.2).
 
-/// (game, random score, human score), as in [P] Table 1.
+/// (game, random score, human score), as in \[P\] Table 1.
 pub const ATARI_100K: [(&str, f64, f64); 26] = [
     ("Alien", 227.8, 7127.7),
     ("Amidar", 5.8, 1719.5),

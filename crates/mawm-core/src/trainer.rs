@@ -13,15 +13,20 @@ use crate::checkpoint::{self, bulk, segments, Manifest, ReplayIndex};
 use crate::config::Config;
 use crate::env::{Action, Env, FRAME_BYTES, FRAME_SIDE};
 use crate::error::{MawmError, Result};
+pub use crate::evaluation::{eval_seed, evaluate_agent, evaluate_random, EvalStats};
+use crate::images::{self, ImageSchedule};
+use crate::metrics::{
+    self, BehaviorRecord, EpisodeRecord, NonFiniteRecord, StatsRecord, WorldModelRecord,
+};
 use crate::motion::{MotionMasker, MASK_PIXELS};
-use crate::recorder::{Image, Recorder};
+use crate::recorder::Recorder;
 use crate::replay::{Replay, ReplayConfig, Transition};
 use crate::rng::{Rng, RngState};
 use crate::rssm::RssmState;
+use crate::schedule::UpdateSchedule;
 use crate::space::ActionSpace;
-use crate::world_model::Batch;
 
-/// The training schedule. `Default` is [T]'s Atari 100k schedule with MAWM's one update per
+/// The training schedule. `Default` is \[T\]'s Atari 100k schedule with MAWM's one update per
 /// agent step (Table 8).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -43,8 +48,13 @@ pub struct TrainConfig {
     /// Episodes of the evaluation at the end of training (0: `eval_episodes`); the suite
     /// protocols set it (Atari 100k: 100, DMC: 10; see [`crate::protocol`]).
     pub final_eval_episodes: usize,
-    /// Metrics every this many agent steps; images every this many updates (0: never).
+    /// Metrics every this many agent steps.
     pub log_every: u64,
+    /// Images (see [`crate::images`]): clips of this many consecutive agent steps (0: no
+    /// images), one from the first step, one at the first update, then one at least every
+    /// `image_every_secs` seconds and every `image_every` updates (0: no such trigger).
+    pub image_clip: u64,
+    pub image_every_secs: f64,
     pub image_every: u64,
     /// Checkpoint every this many agent steps (0: only at the end).
     pub checkpoint_every: u64,
@@ -72,6 +82,8 @@ impl Default for TrainConfig {
             eval_episodes: 10,
             final_eval_episodes: 0,
             log_every: 1000,
+            image_clip: 8,
+            image_every_secs: 60.0,
             image_every: 1000,
             checkpoint_every: 10_000,
             save_replay: true,
@@ -109,6 +121,12 @@ impl TrainConfig {
         if self.keep_checkpoints < 1 {
             return bad("keep_checkpoints", "must be at least 1");
         }
+        if !(self.image_every_secs >= 0.0 && self.image_every_secs.is_finite()) {
+            return bad(
+                "image_every_secs",
+                "must be a finite number ≥ 0 (0: no time trigger)",
+            );
+        }
         if self.max_nonfinite_updates < 1 {
             return bad("max_nonfinite_updates", "must be at least 1");
         }
@@ -128,40 +146,6 @@ pub struct Counters {
     /// Updates skipped because a loss or gradient was not finite.
     #[serde(default)]
     pub skipped_updates: u64,
-}
-
-/// Returns of a set of evaluation episodes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EvalStats {
-    pub episodes: usize,
-    pub mean: f64,
-    pub median: f64,
-    pub std: f64,
-    pub returns: Vec<f64>,
-}
-
-impl EvalStats {
-    pub fn from_returns(returns: Vec<f64>) -> Self {
-        let n = returns.len().max(1) as f64;
-        let mean = returns.iter().sum::<f64>() / n;
-        let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
-        let mut s = returns.clone();
-        s.sort_by(f64::total_cmp);
-        let median = if s.is_empty() {
-            0.0
-        } else if s.len() % 2 == 1 {
-            s[s.len() / 2]
-        } else {
-            (s[s.len() / 2 - 1] + s[s.len() / 2]) / 2.0
-        };
-        Self {
-            episodes: returns.len(),
-            mean,
-            median,
-            std,
-            returns,
-        }
-    }
 }
 
 /// A snapshot for progress displays.
@@ -212,13 +196,13 @@ struct TrainerExtra {
 
 /// Owns the agent, the environment, the masker and the replay, and runs Algorithm 1.
 pub struct Trainer {
-    pub cfg: Config,
-    pub agent: Agent,
+    pub(crate) cfg: Config,
+    pub(crate) agent: Agent,
     env: Box<dyn Env>,
     eval_env: Option<Box<dyn Env>>,
     masker: Box<dyn MotionMasker>,
-    pub replay: Replay,
-    pub counters: Counters,
+    pub(crate) replay: Replay,
+    pub(crate) counters: Counters,
     policy_rng: Rng,
     train_rng: Rng,
     env_rng: Rng,
@@ -229,7 +213,7 @@ pub struct Trainer {
     ep_return: f64,
     ep_len: u64,
     recent_returns: Vec<f64>,
-    debt: f64,
+    schedule: UpdateSchedule,
     space: ActionSpace,
     last_update: Option<UpdateReport>,
     nonfinite_streak: u32,
@@ -239,79 +223,7 @@ pub struct Trainer {
     /// The checkpoint root and agent step of the last checkpoint this trainer wrote or
     /// resumed from.
     saved_at: Option<(PathBuf, u64)>,
-}
-
-/// The seed of the evaluation environment (and of the random baseline) for a run with training
-/// seed `seed`: a fixed offset, so evaluation episodes never replay the training episodes.
-pub fn eval_seed(seed: u64) -> u64 {
-    seed.wrapping_add(1_000_003)
-}
-
-/// Runs `episodes` episodes of `agent` on `env`, acting with the actor's mode and filtering with
-/// sampled posteriors (spec §2.7). Each episode's reset seed comes from `rng`.
-pub fn evaluate_agent(
-    agent: &Agent,
-    env: &mut dyn Env,
-    episodes: usize,
-    rng: &mut Rng,
-) -> Result<EvalStats> {
-    let space = agent.action_space().clone();
-    let mut returns = Vec::with_capacity(episodes);
-    for _ in 0..episodes {
-        let seed = rng.next_u64();
-        let mut frame = env.reset(Some(seed))?;
-        let mut carry: Option<ActCarry> = None;
-        let mut first = true;
-        let mut total = 0.0;
-        loop {
-            crate::env::check_frame(&frame)?;
-            let (a, c) = agent.act(&frame_tensor(&frame), &[first], carry.as_ref(), false, rng);
-            carry = Some(c);
-            let action = Action::from_vec(
-                &Vec::<f32>::try_from(a.squeeze_dim(0).to_device(Device::Cpu))?,
-                &space,
-            );
-            let s = env.step(&action)?;
-            crate::env::check_step(&s)?;
-            total += s.reward as f64;
-            first = false;
-            let last = s.is_last();
-            frame = s.frame;
-            if last {
-                break;
-            }
-        }
-        returns.push(total);
-    }
-    Ok(EvalStats::from_returns(returns))
-}
-
-/// Runs `episodes` episodes of a uniform random policy (the comparison baseline).
-pub fn evaluate_random(env: &mut dyn Env, episodes: usize, rng: &mut Rng) -> Result<EvalStats> {
-    let space = env.action_space();
-    let mut returns = Vec::with_capacity(episodes);
-    for _ in 0..episodes {
-        env.reset(Some(rng.next_u64()))?;
-        let mut total = 0.0;
-        loop {
-            let a = match &space {
-                ActionSpace::Discrete { n } => Action::Discrete(rng.below(*n as u64) as usize),
-                ActionSpace::Continuous { low, .. } => Action::Continuous(
-                    (0..low.len())
-                        .map(|_| (2.0 * rng.unit() - 1.0) as f32)
-                        .collect(),
-                ),
-            };
-            let s = env.step(&a)?;
-            crate::env::check_step(&s)?;
-            total += s.reward as f64;
-            if s.is_last() {
-                break;
-            }
-        }
-        returns.push(total);
-    }
-    Ok(EvalStats::from_returns(returns))
+    images: ImageSchedule,
 }
 
 /// Loads the agent of a checkpoint (a run's checkpoint root or one checkpoint directory; no
@@ -384,12 +296,17 @@ impl Trainer {
             ep_return: 0.0,
             ep_len: 0,
             recent_returns: Vec::new(),
-            debt: 0.0,
+            schedule: UpdateSchedule::new(&cfg.train),
             space,
             last_update: None,
             nonfinite_streak: 0,
             saved_replay: None,
             saved_at: None,
+            images: ImageSchedule::new(
+                cfg.train.image_clip,
+                cfg.train.image_every_secs,
+                cfg.train.image_every,
+            ),
             cfg,
         };
         t.start_episode()?;
@@ -400,6 +317,32 @@ impl Trainer {
     pub fn with_eval_env(mut self, env: Box<dyn Env>) -> Self {
         self.eval_env = Some(env);
         self
+    }
+
+    /// The run's configuration.
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    /// The agent (world model + actor-critic) being trained.
+    pub fn agent(&self) -> &Agent {
+        &self.agent
+    }
+
+    /// Steps, updates and episodes so far.
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// The replay buffer.
+    pub fn replay(&self) -> &Replay {
+        &self.replay
+    }
+
+    /// Changes the run's budget (`train.steps`, a schedule key): the next [`Trainer::run`] goes
+    /// on until this many agent steps.
+    pub fn set_total_steps(&mut self, steps: u64) {
+        self.cfg.train.steps = steps;
     }
 
     pub fn action_space(&self) -> &ActionSpace {
@@ -464,7 +407,7 @@ impl Trainer {
     /// One agent step: act (randomly during prefill), step, mask, store; starts a new episode at
     /// the end of one. Returns the finished episode's return, if any.
     pub fn env_step(&mut self, rec: &mut dyn Recorder) -> Result<Option<f64>> {
-        let action = if self.counters.env_steps < self.cfg.train.prefill {
+        let action = if self.schedule.prefilling(self.counters.env_steps) {
             self.random_action()
         } else {
             let (a, carry) = self.agent.act(
@@ -495,6 +438,17 @@ impl Trainer {
             is_last: step.is_last(),
         })?;
         self.counters.env_steps += 1;
+        if self.images.on_step(self.counters.updates) {
+            let trained = self.counters.updates > 0;
+            images::record_latest(
+                rec,
+                self.counters.env_steps,
+                &self.replay,
+                trained.then_some(&self.agent.wm),
+                self.agent.device(),
+                &mut self.eval_rng.fork("images"),
+            );
+        }
         self.ep_return += step.reward as f64;
         self.ep_len += 1;
         let last = step.is_last();
@@ -507,10 +461,15 @@ impl Trainer {
             if self.recent_returns.len() > 10 {
                 self.recent_returns.remove(0);
             }
-            rec.event(
-                "episodes",
+            metrics::log_event(
+                rec,
                 self.counters.env_steps,
-                &serde_json::json!({ "return": ret, "length": self.ep_len, "episode": self.counters.episodes, "terminated": step.terminated }),
+                &EpisodeRecord {
+                    return_: ret,
+                    length: self.ep_len,
+                    episode: self.counters.episodes,
+                    terminated: step.terminated,
+                },
             );
             self.start_episode()?;
             return Ok(Some(ret));
@@ -535,14 +494,14 @@ impl Trainer {
             Err(MawmError::NonFinite(why)) => {
                 self.counters.skipped_updates += 1;
                 self.nonfinite_streak += 1;
-                rec.event(
-                    "nonfinite",
+                metrics::log_event(
+                    rec,
                     self.counters.env_steps,
-                    &serde_json::json!({
-                        "skipped_updates": self.counters.skipped_updates,
-                        "in_a_row": self.nonfinite_streak,
-                        "reason": why,
-                    }),
+                    &NonFiniteRecord {
+                        skipped_updates: self.counters.skipped_updates,
+                        in_a_row: self.nonfinite_streak,
+                        reason: why.clone(),
+                    },
                 );
                 if self.nonfinite_streak >= t.max_nonfinite_updates {
                     return Err(MawmError::NonFinite(format!(
@@ -559,97 +518,17 @@ impl Trainer {
         self.nonfinite_streak = 0;
         self.counters.updates += 1;
         self.last_update = Some(report);
-        if t.image_every > 0 && self.counters.updates % t.image_every == 0 {
-            self.record_images(rec, &batch);
-        }
         Ok(Some(report))
     }
 
-    /// Runs the updates that are due after an agent step (pretraining after prefill, then
-    /// `updates_per_step` per step).
+    /// Runs the updates that are due after an agent step ([`UpdateSchedule`]).
     fn train_due(&mut self, rec: &mut dyn Recorder) -> Result<()> {
-        let t = self.cfg.train;
-        if self.counters.env_steps < t.prefill {
-            return Ok(());
-        }
-        if !self.counters.pretrained {
-            for _ in 0..t.pretrain {
-                self.update(rec)?;
-            }
-            self.counters.pretrained = true;
-        }
-        self.debt += t.updates_per_step;
-        while self.debt >= 1.0 {
+        let due = self.schedule.due(self.counters.env_steps);
+        self.counters.pretrained = self.schedule.pretrained;
+        for _ in 0..due {
             self.update(rec)?;
-            self.debt -= 1.0;
         }
         Ok(())
-    }
-
-    /// Observation, predicted next frame, GMM mask and predicted motion mask of the last step of
-    /// the batch's first sequence (the paper's Figure 3 rows).
-    fn record_images(&mut self, rec: &mut dyn Recorder, batch: &Batch) {
-        let step = self.counters.env_steps;
-        let one = Batch {
-            frames: batch.frames.narrow(0, 0, 1),
-            masks: batch.masks.narrow(0, 0, 1),
-            actions: batch.actions.narrow(0, 0, 1),
-            rewards: batch.rewards.narrow(0, 0, 1),
-            is_first: batch.is_first.narrow(0, 0, 1),
-            is_terminal: batch.is_terminal.narrow(0, 0, 1),
-        };
-        let mut rng = self.eval_rng.fork("images");
-        let (video, motion) = tch::no_grad(|| {
-            let obs = self
-                .agent
-                .wm
-                .observe(&one.frames, &one.actions, &one.is_first, &mut rng);
-            let p = self.agent.wm.predict(&obs);
-            (p.video, p.motion_logits)
-        });
-        let t = one.frames.size()[1] - 1;
-        let side = FRAME_SIDE as u32;
-        let rgb = |x: &Tensor| Image {
-            width: side,
-            height: side,
-            channels: 3,
-            data: Vec::<u8>::try_from(x.permute([1, 2, 0]).contiguous().flatten(0, -1))
-                .unwrap_or_default(),
-        };
-        let mono = |x: &Tensor| Image {
-            width: side,
-            height: side,
-            channels: 1,
-            data: Vec::<u8>::try_from(x.contiguous().flatten(0, -1)).unwrap_or_default(),
-        };
-        let to_u8 = |x: Tensor| {
-            (x.clamp(0.0, 1.0) * 255.0)
-                .round()
-                .to_kind(Kind::Uint8)
-                .to_device(Device::Cpu)
-        };
-        rec.image(
-            "images/observation",
-            step,
-            &rgb(&one.frames.get(0).get(t).to_device(Device::Cpu)),
-        );
-        rec.image(
-            "images/predicted_frame",
-            step,
-            &rgb(&to_u8(video.get(0).get(t))),
-        );
-        rec.image(
-            "images/gmm_mask",
-            step,
-            &mono(&to_u8(one.masks.get(0).get(t).to_kind(Kind::Float))),
-        );
-        if let Some(m) = motion {
-            rec.image(
-                "images/predicted_mask",
-                step,
-                &mono(&to_u8(m.get(0).get(t).sigmoid())),
-            );
-        }
     }
 
     fn record_metrics(
@@ -661,67 +540,23 @@ impl Trainer {
     ) {
         let step = self.counters.env_steps;
         if let Some(u) = &self.last_update {
-            let (t, s) = (u.wm.terms, u.wm.sigma);
-            rec.scalars(
-                "train/world_model",
-                step,
-                &[
-                    ("loss", u.wm.total),
-                    ("video", t.o),
-                    ("motion", t.m),
-                    ("reward", t.r),
-                    ("continue", t.c),
-                    ("dyn", t.dyn_),
-                    ("rep", t.rep),
-                    ("sigma_video", s.o),
-                    ("sigma_motion", s.m),
-                    ("sigma_reward", s.r),
-                    ("sigma_continue", s.c),
-                    ("sigma_dyn", s.dyn_),
-                    ("sigma_rep", s.rep),
-                    ("kl", u.wm.kl),
-                    ("prior_entropy", u.wm.prior_entropy),
-                    ("post_entropy", u.wm.post_entropy),
-                    ("amas_on", u.wm.amas_on),
-                    ("grad_norm", u.wm_grad_norm),
-                ],
-            );
-            let a = u.ac;
-            rec.scalars(
-                "train/behavior",
-                step,
-                &[
-                    ("actor_loss", a.actor_loss),
-                    ("critic_loss", a.critic_loss),
-                    ("entropy", a.entropy),
-                    ("imag_return", a.imag_return),
-                    ("imag_reward", a.imag_reward),
-                    ("value", a.value),
-                    ("return_scale", a.return_scale),
-                    ("actor_grad_norm", a.actor_grad_norm),
-                    ("critic_grad_norm", a.critic_grad_norm),
-                ],
-            );
+            metrics::log_metrics(rec, step, &WorldModelRecord::from(u));
+            metrics::log_metrics(rec, step, &BehaviorRecord::from(u));
         }
         let secs = started.elapsed().as_secs_f64().max(1e-9);
-        let mut stats = vec![
-            ("env_steps", step as f64),
-            ("updates", self.counters.updates as f64),
-            ("episodes", self.counters.episodes as f64),
-            ("skipped_updates", self.counters.skipped_updates as f64),
-            ("env_steps_per_sec", (step - steps_at_start) as f64 / secs),
-            (
-                "updates_per_sec",
-                (self.counters.updates - updates_at_start) as f64 / secs,
-            ),
-            ("replay_steps", self.replay.len() as f64),
-            ("replay_bytes", self.replay.bytes() as f64),
-            ("replay_ratio", self.replay_ratio()),
-        ];
-        if let Some(r) = self.recent_mean() {
-            stats.push(("train_return", r));
-        }
-        rec.scalars("train/stats", step, &stats);
+        let stats = StatsRecord {
+            env_steps: step,
+            updates: self.counters.updates,
+            episodes: self.counters.episodes,
+            skipped_updates: self.counters.skipped_updates,
+            env_steps_per_sec: (step - steps_at_start) as f64 / secs,
+            updates_per_sec: (self.counters.updates - updates_at_start) as f64 / secs,
+            replay_steps: self.replay.len() as u64,
+            replay_bytes: self.replay.bytes() as u64,
+            replay_ratio: self.replay_ratio(),
+            train_return: self.recent_mean(),
+        };
+        metrics::log_metrics(rec, step, &stats);
     }
 
     fn recent_mean(&self) -> Option<f64> {
@@ -762,6 +597,8 @@ impl Trainer {
         let (steps0, updates0) = (self.counters.env_steps, self.counters.updates);
         let mut last_return = self.recent_returns.last().copied();
         let mut interrupted = false;
+        let mut logged_at = None;
+        metrics::announce(rec);
         while self.counters.env_steps < t.steps {
             if stop() {
                 interrupted = true;
@@ -783,17 +620,18 @@ impl Trainer {
                 return Err(e);
             }
             let step = self.counters.env_steps;
-            if t.log_every > 0 && step % t.log_every == 0 {
+            if t.log_every > 0 && step.is_multiple_of(t.log_every) {
                 self.record_metrics(rec, started, steps0, updates0);
+                logged_at = Some(step);
             }
-            if t.eval_every > 0 && step % t.eval_every == 0 && step < t.steps {
+            if t.eval_every > 0 && step.is_multiple_of(t.eval_every) && step < t.steps {
                 if let Some(ev) = self.evaluate_own(t.eval_episodes)? {
-                    rec.event("eval", step, &serde_json::to_value(&ev)?);
+                    metrics::log_event(rec, step, &ev);
                 }
             }
             if let (Some(dir), true) = (
                 checkpoint_dir,
-                t.checkpoint_every > 0 && step % t.checkpoint_every == 0,
+                t.checkpoint_every > 0 && step.is_multiple_of(t.checkpoint_every),
             ) {
                 self.save(dir)?;
                 rec.flush()?;
@@ -815,9 +653,12 @@ impl Trainer {
             self.evaluate_own(t.final_evaluation_episodes())?
         };
         if let Some(ev) = &final_eval {
-            rec.event("eval", self.counters.env_steps, &serde_json::to_value(ev)?);
+            metrics::log_event(rec, self.counters.env_steps, ev);
         }
-        self.record_metrics(rec, started, steps0, updates0);
+        // The closing record, unless this step's is already written (one record per step).
+        if logged_at != Some(self.counters.env_steps) {
+            self.record_metrics(rec, started, steps0, updates0);
+        }
         if let Some(dir) = checkpoint_dir {
             self.save_if_new(dir)?;
         }
@@ -875,7 +716,7 @@ impl Trainer {
             train_rng: self.train_rng.state(),
             env_rng: self.env_rng.state(),
             eval_rng: self.eval_rng.state(),
-            debt: self.debt,
+            debt: self.schedule.debt,
             first: self.first,
             ep_return: self.ep_return,
             ep_len: self.ep_len,
@@ -992,7 +833,8 @@ impl Trainer {
         t.train_rng = Rng::from_state(&extra.train_rng);
         t.env_rng = Rng::from_state(&extra.env_rng);
         t.eval_rng = Rng::from_state(&extra.eval_rng);
-        t.debt = extra.debt;
+        t.schedule.debt = extra.debt;
+        t.schedule.pretrained = t.counters.pretrained;
         t.recent_returns = extra.recent_returns;
         t.nonfinite_streak = extra.nonfinite_streak;
         t.saved_at = Some((at.root.clone(), t.counters.env_steps));

@@ -34,7 +34,7 @@ impl Default for TwoHotConfig {
 }
 
 /// A discrete distribution over fixed symlog-space bins, read as a scalar through
-/// symexp(E[bin]).
+/// symexp(E\[bin\]).
 #[derive(Debug)]
 pub struct TwoHot {
     /// Bin centres b_i = low + (high − low)·i/(n − 1), shape (n,).
@@ -108,7 +108,7 @@ mod tests {
         // ln 2, −ln 6, ln 101 (spec §11.4).
         let x = Tensor::from_slice(&[1.0f32, -5.0, 100.0, 0.0]);
         let y: Vec<f32> = Vec::try_from(symlog(&x)).unwrap();
-        close(y[0] as f64, 0.693147, 1e-6);
+        close(y[0] as f64, std::f64::consts::LN_2, 1e-6);
         close(y[1] as f64, -1.791759, 1e-6);
         close(y[2] as f64, 4.615121, 1e-5);
         close(y[3] as f64, 0.0, 0.0 + 1e-12);

@@ -15,7 +15,9 @@ use crate::layers::count_params;
 use crate::losses::{amas, kl_balance, masked_mean, motion_loss, video_loss, LossReport, Terms};
 use crate::optim::AdamW;
 use crate::rng::Rng;
-use crate::rssm::{Observed, Rssm, RssmState};
+use crate::rssm::Rssm;
+/// The latent states the world model hands out (posterior pass, imagination, acting).
+pub use crate::rssm::{Observed, RssmState};
 use crate::space::ActionSpace;
 
 /// A batch of B sequences of T steps, as the replay stores them (spec §2.1).
@@ -125,13 +127,13 @@ pub struct WorldModel {
     cfg: WorldModelConfig,
     action_space: ActionSpace,
     prefix: String,
-    pub encoder: Encoder,
-    pub rssm: Rssm,
-    pub video: ConvDecoder,
-    pub motion: Option<ConvDecoder>,
-    pub reward: RewardHead,
-    pub cont: ContinueHead,
-    pub harmonizers: Harmonizers,
+    pub(crate) encoder: Encoder,
+    pub(crate) rssm: Rssm,
+    pub(crate) video: ConvDecoder,
+    pub(crate) motion: Option<ConvDecoder>,
+    pub(crate) reward: RewardHead,
+    pub(crate) cont: ContinueHead,
+    pub(crate) harmonizers: Harmonizers,
 }
 
 impl WorldModel {
@@ -188,6 +190,21 @@ impl WorldModel {
 
     pub fn config(&self) -> &WorldModelConfig {
         &self.cfg
+    }
+
+    /// The image encoder (CBAM-in, the conv stack, CBAM-out).
+    pub fn encoder(&self) -> &Encoder {
+        &self.encoder
+    }
+
+    /// The RSSM (sequence model, prior, posterior).
+    pub fn rssm(&self) -> &Rssm {
+        &self.rssm
+    }
+
+    /// The reward head.
+    pub fn reward_head(&self) -> &RewardHead {
+        &self.reward
     }
 
     pub fn action_space(&self) -> &ActionSpace {

@@ -18,7 +18,7 @@ fn tiny(steps: u64) -> Config {
     c.train.pretrain = 5;
     c.train.eval_every = 0;
     c.train.log_every = 1;
-    c.train.image_every = 0;
+    c.train.image_clip = 0;
     c.train.checkpoint_every = 0;
     c
 }

@@ -143,7 +143,7 @@ def masks(frames):
         "bridge masks differ from cv2's"
     );
     assert!(
-        ours.iter().any(|m| m.iter().any(|&v| v == 1)),
+        ours.iter().any(|m| m.contains(&1)),
         "Breakout's ball/paddle should move"
     );
 }
@@ -196,7 +196,7 @@ fn short_training_runs_on_atari_and_dmc() {
         cfg.train.updates_per_step = 0.25;
         cfg.train.eval_every = 0;
         cfg.train.log_every = 50;
-        cfg.train.image_every = 0;
+        cfg.train.image_clip = 0;
         let env = PyEnv::make(id, 0).unwrap();
         let masker = CvMog2::new(CvMog2Config::default()).unwrap();
         let mut t = Trainer::new(cfg, Box::new(env), Box::new(masker), tch::Device::Cpu).unwrap();

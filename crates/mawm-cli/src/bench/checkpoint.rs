@@ -95,7 +95,7 @@ fn fill(r: &mut Replay, n: u64) -> Result<()> {
             mask: &mask,
             action: &[(k % 7) as f32],
             reward: (k % 5) as f32,
-            is_first: k % 1000 == 0,
+            is_first: k.is_multiple_of(1000),
             is_terminal: false,
             is_last: false,
         })?;

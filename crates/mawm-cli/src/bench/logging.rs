@@ -68,7 +68,7 @@ fn timed_run(
 /// Runs the comparison and prints one line per run plus the overhead (or one JSON object).
 pub fn logging(cfg: Config, env_id: &str, device: tch::Device, json_out: bool) -> Result<()> {
     let mut quiet = cfg.clone();
-    quiet.train.image_every = 0;
+    quiet.train.image_clip = 0;
     let (t0, _, updates) = timed_run(&quiet, env_id, device, &mut NullRecorder)?;
     let dir = tempfile_dir()?;
     let path = dir.join("bench.mcap");
@@ -84,14 +84,19 @@ pub fn logging(cfg: Config, env_id: &str, device: tch::Device, json_out: bool) -
         println!(
             "{}",
             json!({"env": env_id, "steps": cfg.train.steps, "updates": updates,
+                   "image_clip": cfg.train.image_clip, "image_every_secs": cfg.train.image_every_secs,
                    "image_every": cfg.train.image_every, "log_every": cfg.train.log_every,
                    "secs_without_log": t0, "secs_with_log": t1, "secs_in_recorder": inside,
                    "overhead_percent": overhead, "log_bytes": bytes})
         );
     } else {
         println!(
-            "{env_id}, {} agent steps, {updates} updates (metrics every {} steps, images every {} updates)",
-            cfg.train.steps, cfg.train.log_every, cfg.train.image_every
+            "{env_id}, {} agent steps, {updates} updates (metrics every {} steps; image clips of {} steps at the start, the first update, then at least every {} s and every {} updates)",
+            cfg.train.steps,
+            cfg.train.log_every,
+            cfg.train.image_clip,
+            cfg.train.image_every_secs,
+            cfg.train.image_every
         );
         println!("  without logging (null recorder, no images): {t0:8.2} s");
         println!(

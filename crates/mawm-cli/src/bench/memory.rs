@@ -51,17 +51,17 @@ pub fn run(mut cfg: Config, env_id: &str, device: tch::Device, updates: u64) -> 
     let segment = updates / 20;
     let mut target = cfg.train.steps;
     while target <= end {
-        t.cfg.train.steps = target;
+        t.set_total_steps(target);
         t.run(&mut rec, None, &|| false, &mut |_| {})?;
         samples.push(Sample {
-            updates: t.counters.updates,
-            env_steps: t.counters.env_steps,
+            updates: t.counters().updates,
+            env_steps: t.counters().env_steps,
             rss_mib: rss_mib(),
-            replay_mib: t.replay.bytes() as f64 / 1048576.0,
+            replay_mib: t.replay().bytes() as f64 / 1048576.0,
         });
         eprintln!(
             "{:>6} updates: RSS {:.0} MiB, replay {:.0} MiB",
-            t.counters.updates,
+            t.counters().updates,
             samples.last().map_or(0.0, |s| s.rss_mib),
             samples.last().map_or(0.0, |s| s.replay_mib)
         );

@@ -11,6 +11,7 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use mawm_core::policy::Policy;
 use mawm_core::rng::Rng;
 use mawm_core::{ActionSpace, Agent, Batch, Config};
 use serde::Serialize;
@@ -79,6 +80,9 @@ pub struct Report {
     pub update: Timing,
     /// One acting step for one frame (B = 1): encode, filter, sample the actor.
     pub act: Timing,
+    /// The same through the deployable [`mawm_core::policy::Policy`] (frame bytes in, an
+    /// `Action` out: what an embedder's control loop pays per frame).
+    pub act_policy: Timing,
     pub gflop_world_model: f64,
     pub gflop_actor_critic: f64,
     pub gflop_update: f64,
@@ -177,7 +181,15 @@ pub fn run(plan: &Plan) -> Result<Report> {
         carry = agent.act(&frame, &[false], Some(&carry), true, &mut rng).1;
     }
 
+    let mut policy = Policy::from_agent(&cfg, &agent)
+        .context("copying the agent's acting part")?
+        .sampled(cfg.train.seed);
+    let frame_bytes: Vec<u8> = Vec::try_from(frame.permute([0, 2, 3, 1]).flatten(0, -1))?;
+    for _ in 0..5 {
+        policy.act(&frame_bytes)?;
+    }
     let (mut wm_t, mut ac_t, mut up_t, mut act_t) = (vec![], vec![], vec![], vec![]);
+    let mut policy_t = vec![];
     for _ in 0..plan.rounds.max(1) {
         let mut starts = None;
         wm_t.push(time(device, || {
@@ -203,6 +215,13 @@ pub fn run(plan: &Plan) -> Result<Report> {
             Ok(())
         })?;
         act_t.push(secs / steps as f64);
+        let secs = time(device, || {
+            for _ in 0..steps {
+                policy.act(&frame_bytes)?;
+            }
+            Ok(())
+        })?;
+        policy_t.push(secs / steps as f64);
     }
 
     let flops = agent.update_flops(b, t);
@@ -227,6 +246,7 @@ pub fn run(plan: &Plan) -> Result<Report> {
         actor_critic: Timing::of(ac_t),
         update,
         act: Timing::of(act_t),
+        act_policy: Timing::of(policy_t),
         gflop_world_model: flops.world_model / 1e9,
         gflop_actor_critic: flops.actor_critic / 1e9,
         gflop_update: flops.total() / 1e9,
@@ -273,6 +293,11 @@ pub fn print(r: &Report) {
         "  act (B = 1)    {:>8.3} ms {:>7.3} ms",
         r.act.median_s * 1e3,
         r.act.min_s * 1e3
+    );
+    println!(
+        "  act (Policy)   {:>8.3} ms {:>7.3} ms",
+        r.act_policy.median_s * 1e3,
+        r.act_policy.min_s * 1e3
     );
     println!(
         "fp32 matmul rate here: {:.1} GFLOP/s → world-model step at {:.0} % of it",

@@ -40,7 +40,7 @@ pub struct ReplayIndex {
     pub segments: Vec<Segment>,
 }
 
-/// What [`write`] did.
+/// What [`write()`] did.
 #[derive(Debug, Clone)]
 pub struct Written {
     pub index: ReplayIndex,

@@ -245,7 +245,7 @@ mod tests {
                 mask: &vec![(k % 2) as u8; MASK_PIXELS],
                 action: &[k as f32],
                 reward: k as f32,
-                is_first: k % 50 == 0,
+                is_first: k.is_multiple_of(50),
                 is_terminal: false,
                 is_last: false,
             })

@@ -51,9 +51,12 @@ pub fn compute(preset: Preset) -> serde_json::Value {
     );
 
     // The loss and its gradient for every world-model parameter, before any update.
-    let (total, report, _) = agent.wm.loss(&data, &mut Rng::new(2)).expect("loss");
+    let (total, report, _) = agent
+        .world_model()
+        .loss(&data, &mut Rng::new(2))
+        .expect("loss");
     let mut vars: Vec<(String, Tensor)> = agent
-        .vs
+        .var_store()
         .variables()
         .into_iter()
         .filter(|(n, _)| n.starts_with("wm."))
@@ -78,7 +81,7 @@ pub fn compute(preset: Preset) -> serde_json::Value {
     let u1 = agent.update(&data, &mut Rng::new(3)).expect("update 1");
     let u2 = agent.update(&data, &mut Rng::new(4)).expect("update 2");
     let mut params_after = serde_json::Map::new();
-    let mut all: Vec<(String, Tensor)> = agent.vs.variables().into_iter().collect();
+    let mut all: Vec<(String, Tensor)> = agent.var_store().variables().into_iter().collect();
     all.sort_by(|x, y| x.0.cmp(&y.0));
     for (n, t) in all {
         params_after.insert(n, t.square().sum(Kind::Double).double_value(&[]).into());
