@@ -84,9 +84,18 @@ fn tiny_world_model_overfits_one_batch() {
         history[range].iter().map(f).sum::<f64>() / n
     };
     let (first, last) = (0..10, steps - 10..steps);
-    let o = (avg(first.clone(), &|t| t.o), avg(last.clone(), &|t| t.o));
-    let m = (avg(first.clone(), &|t| t.m), avg(last.clone(), &|t| t.m));
-    let r = (avg(first.clone(), &|t| t.r), avg(last.clone(), &|t| t.r));
+    let o = (
+        avg(first.clone(), &|t| t.video),
+        avg(last.clone(), &|t| t.video),
+    );
+    let m = (
+        avg(first.clone(), &|t| t.motion),
+        avg(last.clone(), &|t| t.motion),
+    );
+    let r = (
+        avg(first.clone(), &|t| t.reward),
+        avg(last.clone(), &|t| t.reward),
+    );
     eprintln!("{steps} updates in {secs:.1} s; video {:.2} → {:.2}, motion {:.3} → {:.3}, reward {:.3} → {:.3}", o.0, o.1, m.0, m.1, r.0, r.1);
     // The reward cross-entropy cannot go below the entropy of the two-hot targets themselves.
     let th = mawm::twohot::TwoHot::new(cfg.heads.two_hot, Device::Cpu);

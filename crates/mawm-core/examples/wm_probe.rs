@@ -153,7 +153,7 @@ fn main() {
                     .double_value(&[]);
                 println!(
                     "update {u} ({:.0} s): video {:.2} motion {:.2} reward {:.3} kl {:.2} | embed sensitivity {:.4} | reward pred in-zone {:.3} out {:.3}",
-                    start.elapsed().as_secs_f64(), step.report.terms.o, step.report.terms.m, step.report.terms.r, step.report.kl, sens, mean_in, mean_out
+                    start.elapsed().as_secs_f64(), step.report.terms.video, step.report.terms.motion, step.report.terms.reward, step.report.kl, sens, mean_in, mean_out
                 );
             });
         }

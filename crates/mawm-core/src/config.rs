@@ -9,6 +9,7 @@ use std::str::FromStr;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{MawmError, Result};
+use crate::losses::Terms;
 
 // The configuration tree's types that live next to the code they configure, nameable from here.
 pub use crate::actor::ActorConfig;
@@ -161,32 +162,14 @@ impl Default for HeadConfig {
     }
 }
 
-/// The six weights β_x of eq. 2 (Table 8); field names match [`crate::losses::Terms`].
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct LossScales {
-    /// Video prediction β_o (1.0).
-    pub o: f64,
-    /// Motion prediction β_m (0.5).
-    pub m: f64,
-    /// Reward β_r (1.0).
-    pub r: f64,
-    /// Continuation flag β_c (1.0).
-    pub c: f64,
-    /// Dynamics β_dyn (0.5).
-    #[serde(rename = "dyn")]
-    pub dyn_: f64,
-    /// Representation β_rep (0.1).
-    pub rep: f64,
-}
-
-impl Default for LossScales {
-    fn default() -> Self {
-        Self {
-            o: 1.0,
-            m: 0.5,
-            r: 1.0,
-            c: 1.0,
+impl Terms<f64> {
+    /// Table 8's β: video 1.0, motion 0.5, reward 1.0, cont 1.0, dyn 0.5, rep 0.1.
+    pub fn paper_scales() -> Self {
+        Terms {
+            video: 1.0,
+            motion: 0.5,
+            reward: 1.0,
+            cont: 1.0,
             dyn_: 0.5,
             rep: 0.1,
         }
@@ -228,7 +211,7 @@ pub enum VideoTarget {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LossConfig {
-    pub scales: LossScales,
+    pub scales: Terms<f64>,
     /// Free bits of KL balancing, on the KL summed over the latents (1 nat).
     pub free_bits: f64,
     /// Focal loss α (0.15).
@@ -254,7 +237,7 @@ pub struct LossConfig {
 impl Default for LossConfig {
     fn default() -> Self {
         Self {
-            scales: LossScales::default(),
+            scales: Terms::paper_scales(),
             free_bits: 1.0,
             focal_alpha: 0.15,
             focal_gamma: 4.0,
@@ -479,7 +462,7 @@ mod tests {
         assert_eq!(c.loss.r_dizzy, 0.05);
         let s = c.loss.scales;
         assert_eq!(
-            (s.o, s.m, s.r, s.c, s.dyn_, s.rep),
+            (s.video, s.motion, s.reward, s.cont, s.dyn_, s.rep),
             (1.0, 0.5, 1.0, 1.0, 0.5, 0.1)
         );
         assert_eq!(
@@ -517,9 +500,9 @@ mod tests {
             (t.beta1, t.eps, t.weight_decay, t.clip),
             (p.beta1, p.eps, p.weight_decay, p.clip)
         );
-        assert_eq!(tiny.wm.loss.scales.o, 0.05);
+        assert_eq!(tiny.wm.loss.scales.video, 0.05);
         let mut loss = tiny.wm.loss;
-        loss.scales.o = paper.wm.loss.scales.o;
+        loss.scales.video = paper.wm.loss.scales.video;
         assert_eq!(loss, paper.wm.loss, "only the video weight differs");
         assert_eq!(tiny.behavior.actor_optim.lr, 3e-4);
         assert_eq!(tiny.behavior.critic_optim.lr, 3e-4);
@@ -615,7 +598,7 @@ impl Config {
                 // actor and critic then need 10× the paper's lr to use it in this budget.
                 c.wm.optim.lr = 1e-3;
                 c.wm.optim.beta2 = 0.9;
-                c.wm.loss.scales.o = 0.05;
+                c.wm.loss.scales.video = 0.05;
                 c.behavior.actor_optim.lr = 3e-4;
                 c.behavior.critic_optim.lr = 3e-4;
                 // 5,000 steps ≈ 4,550 updates: ≈ 11 min on this project's 2-core Intel machine
@@ -651,7 +634,8 @@ impl Config {
         let (key, value) = assignment.split_once('=').ok_or_else(|| {
             MawmError::Config(format!("override `{assignment}`: expected key=value"))
         })?;
-        let key = key.trim();
+        let key = legacy_key(key.trim());
+        let key = key.as_str();
         let parsed: toml::Value = toml::from_str(&format!("v = {}", value.trim()))
             .or_else(|_| toml::from_str(&format!("v = {:?}", value.trim())))
             .map_err(|e| MawmError::Config(format!("override `{key}`: bad value: {e}")))?;
@@ -772,10 +756,25 @@ pub fn non_schedule_change(saved: &Config, now: &Config) -> Option<(String, Stri
 }
 
 /// Recursive merge of `overlay` into `base`; keys absent from `base` are errors naming the path.
+/// `wm.loss.scales.o` etc. (the paper's subscripts) as the names the configuration uses.
+fn legacy_key(key: &str) -> String {
+    if let Some(term) = key.strip_prefix("wm.loss.scales.") {
+        if let Some((_, name)) = crate::losses::TERM_ALIASES.iter().find(|(a, _)| *a == term) {
+            return format!("wm.loss.scales.{name}");
+        }
+    }
+    key.to_string()
+}
+
 fn merge_json(base: &mut serde_json::Value, overlay: serde_json::Value, path: &str) -> Result<()> {
     match (base, overlay) {
         (serde_json::Value::Object(b), serde_json::Value::Object(o)) => {
             for (k, v) in o {
+                let k = match legacy_key(&format!("{path}.{k}")).rsplit_once('.') {
+                    // A config file's `[wm.loss.scales] o = …`.
+                    Some((_, name)) if path == "wm.loss.scales" => name.to_string(),
+                    _ => k,
+                };
                 let p = if path.is_empty() {
                     k.clone()
                 } else {
@@ -799,6 +798,35 @@ fn merge_json(base: &mut serde_json::Value, overlay: serde_json::Value, path: &s
 #[cfg(test)]
 mod layering_tests {
     use super::*;
+
+    #[test]
+    fn the_papers_term_subscripts_still_name_the_loss_scales() {
+        let base = Config::preset(Preset::Paper);
+        let a = base.set("wm.loss.scales.o=0.25").unwrap();
+        assert_eq!(a.wm.loss.scales.video, 0.25);
+        let b = base
+            .merge_toml("[wm.loss.scales]\nm = 0.75\ncont = 0.5\n")
+            .unwrap();
+        assert_eq!(
+            (b.wm.loss.scales.motion, b.wm.loss.scales.cont),
+            (0.75, 0.5)
+        );
+        // Old checkpoints' JSON.
+        let mut v = serde_json::to_value(&base).unwrap();
+        let scales = v["wm"]["loss"]["scales"].as_object_mut().unwrap();
+        let video = scales.remove("video").unwrap();
+        scales.insert("o".into(), video);
+        assert_eq!(Config::from_json(v).unwrap(), base);
+        // The names are the logs' names.
+        let names: Vec<String> = serde_json::to_value(base.wm.loss.scales)
+            .unwrap()
+            .as_object()
+            .unwrap()
+            .keys()
+            .cloned()
+            .collect();
+        assert_eq!(names, ["cont", "dyn", "motion", "rep", "reward", "video"]);
+    }
 
     #[test]
     fn file_then_overrides_and_errors_name_the_key() {

@@ -4,13 +4,13 @@ use serde::Serialize;
 
 use crate::error::MawmError;
 
-/// The readable name of a report field (`terms.o` is the video loss of eq. 8, …).
+/// The readable name of a report field (`terms.video` is the video loss of eq. 8, …).
 fn readable(path: &str) -> String {
     let name = match path {
-        "terms.o" => "video loss L_o",
-        "terms.m" => "motion loss L_m",
-        "terms.r" => "reward loss L_r",
-        "terms.c" => "continue loss L_c",
+        "terms.video" => "video loss L_o",
+        "terms.motion" => "motion loss L_m",
+        "terms.reward" => "reward loss L_r",
+        "terms.cont" => "continue loss L_c",
         "terms.dyn" => "dynamics loss L_dyn",
         "terms.rep" => "representation loss L_rep",
         "total" => "total world-model loss",
@@ -83,14 +83,14 @@ mod tests {
             post_entropy: 1.0,
             amas_on: 0.0,
         };
-        r.terms.r = f64::INFINITY;
-        assert_eq!(nonfinite_fields(&r), vec!["terms.r", "total"]);
+        r.terms.reward = f64::INFINITY;
+        assert_eq!(nonfinite_fields(&r), vec!["terms.reward", "total"]);
         let msg = non_finite("world-model", &r, Some(f64::NAN)).to_string();
-        assert!(msg.contains("reward loss L_r (terms.r)"), "{msg}");
+        assert!(msg.contains("reward loss L_r (terms.reward)"), "{msg}");
         assert!(msg.contains("total world-model loss"), "{msg}");
         assert!(msg.contains("gradient norm"), "{msg}");
         r.total = 1.0;
-        r.terms.r = 0.0;
+        r.terms.reward = 0.0;
         assert!(nonfinite_fields(&r).is_empty());
         assert!(non_finite("world-model", &r, Some(1.0))
             .to_string()

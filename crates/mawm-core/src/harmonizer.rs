@@ -3,7 +3,7 @@
 
 use tch::{nn, Tensor};
 
-use crate::config::{HarmonizerSet, LossConfig, LossScales};
+use crate::config::{HarmonizerSet, LossConfig};
 use crate::losses::Terms;
 
 /// The harmonizer logits s_x; `None` where a term keeps its fixed scale.
@@ -27,10 +27,10 @@ impl Harmonizers {
     pub fn new(p: &nn::Path, cfg: &LossConfig, motion: bool) -> Self {
         let var = |name: &str| Some(p.zeros(name, &[]));
         let none = Terms {
-            o: None,
-            m: None,
-            r: None,
-            c: None,
+            video: None,
+            motion: None,
+            reward: None,
+            cont: None,
             dyn_: None,
             rep: None,
         };
@@ -38,10 +38,10 @@ impl Harmonizers {
             (false, _) => (none, None),
             (true, HarmonizerSet::Mawm6) => (
                 Terms {
-                    o: var("o"),
-                    m: if motion { var("m") } else { None },
-                    r: var("r"),
-                    c: var("c"),
+                    video: var("o"),
+                    motion: if motion { var("m") } else { None },
+                    reward: var("r"),
+                    cont: var("c"),
                     dyn_: var("dyn"),
                     rep: var("rep"),
                 },
@@ -49,8 +49,8 @@ impl Harmonizers {
             ),
             (true, HarmonizerSet::Harmonydream3) => (
                 Terms {
-                    o: var("o"),
-                    r: var("r"),
+                    video: var("o"),
+                    reward: var("r"),
                     ..none
                 },
                 var("kl"),
@@ -72,19 +72,19 @@ impl Harmonizers {
     /// is dropped too. Kept, the regulariser alone would lower s_m at every such batch (its
     /// gradient is always positive) and drive σ_m → 0 over a scrolling game, so that the next
     /// batch with motion got a weight e^{−s_m} of thousands.
-    pub fn total(&self, l: &Terms<Tensor>, beta: &LossScales, motion_present: &Tensor) -> Tensor {
+    pub fn total(&self, l: &Terms<Tensor>, beta: &Terms<f64>, motion_present: &Tensor) -> Tensor {
         let term = |loss: &Tensor, s: &Option<Tensor>, b: f64| match s {
             Some(s) => harmonize(loss, s, b),
             None => loss * b,
         };
-        let motion = match &self.s.m {
-            Some(s) => harmonize(&l.m, s, beta.m) * motion_present,
-            None => &l.m * beta.m,
+        let motion = match &self.s.motion {
+            Some(s) => harmonize(&l.motion, s, beta.motion) * motion_present,
+            None => &l.motion * beta.motion,
         };
-        let mut total = term(&l.o, &self.s.o, beta.o)
+        let mut total = term(&l.video, &self.s.video, beta.video)
             + motion
-            + term(&l.r, &self.s.r, beta.r)
-            + term(&l.c, &self.s.c, beta.c);
+            + term(&l.reward, &self.s.reward, beta.reward)
+            + term(&l.cont, &self.s.cont, beta.cont);
         match (
             &self.kl,
             self.enabled && self.set == HarmonizerSet::Harmonydream3,
@@ -138,12 +138,12 @@ mod tests {
     fn a_batch_without_motion_leaves_the_motion_harmonizer_alone() {
         let vs = nn::VarStore::new(Device::Cpu);
         let h = Harmonizers::new(&vs.root(), &LossConfig::default(), true);
-        let beta = LossScales::default();
+        let beta = Terms::paper_scales();
         let terms = |m: f64| Terms {
-            o: scalar(1.0),
-            m: scalar(m),
-            r: scalar(1.0),
-            c: scalar(1.0),
+            video: scalar(1.0),
+            motion: scalar(m),
+            reward: scalar(1.0),
+            cont: scalar(1.0),
             dyn_: scalar(1.0),
             rep: scalar(1.0),
         };
@@ -168,14 +168,14 @@ mod tests {
             let mut opt = crate::optim::AdamW::new(&vs, crate::optim::OptimConfig::default());
             for _ in 0..1000 {
                 let l = Terms {
-                    o: scalar(1.0),
-                    m: scalar(0.0),
-                    r: scalar(1.0),
-                    c: scalar(1.0),
+                    video: scalar(1.0),
+                    motion: scalar(0.0),
+                    reward: scalar(1.0),
+                    cont: scalar(1.0),
                     dyn_: scalar(1.0),
                     rep: scalar(1.0),
                 };
-                let loss = h.total(&l, &LossScales::default(), &Tensor::from(present));
+                let loss = h.total(&l, &Terms::paper_scales(), &Tensor::from(present));
                 opt.backward_step(&loss);
             }
             vs.variables()["m"].double_value(&[]).exp()
@@ -220,14 +220,14 @@ mod tests {
     #[test]
     fn sets_and_switch() {
         let terms = Terms {
-            o: scalar(1.0),
-            m: scalar(2.0),
-            r: scalar(3.0),
-            c: scalar(4.0),
+            video: scalar(1.0),
+            motion: scalar(2.0),
+            reward: scalar(3.0),
+            cont: scalar(4.0),
             dyn_: scalar(5.0),
             rep: scalar(6.0),
         };
-        let beta = LossScales::default();
+        let beta = Terms::paper_scales();
         let ln2 = 2f64.ln();
         let plain = 1.0 + 0.5 * 2.0 + 3.0 + 4.0 + 0.5 * 5.0 + 0.1 * 6.0;
 
@@ -252,10 +252,10 @@ mod tests {
         assert_eq!(
             six.sigmas(Device::Cpu).map(|t| t.double_value(&[])),
             Terms {
-                o: 1.0,
-                m: 1.0,
-                r: 1.0,
-                c: 1.0,
+                video: 1.0,
+                motion: 1.0,
+                reward: 1.0,
+                cont: 1.0,
                 dyn_: 1.0,
                 rep: 1.0
             }

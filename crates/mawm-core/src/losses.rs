@@ -100,18 +100,25 @@ pub fn masked_mean(x: &Tensor, w: &Tensor) -> Tensor {
     (x * w).sum(Kind::Float) / w.sum(Kind::Float).clamp_min(1.0)
 }
 
-/// One value per term of eq. 2. `T` is a scalar tensor while training and `f64` in reports.
-/// Field names match [`crate::config::LossScales`].
+/// One value per term of eq. 2 — the losses, their harmonizers' σ and their scales β (the
+/// config's `wm.loss.scales`) all share it, so every term has each. `T` is a scalar tensor
+/// while training and `f64` in reports and the configuration. The paper's subscripts o, m, r, c
+/// are accepted as names when reading (old config files and checkpoints).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Terms<T> {
     /// Video prediction L_o (eq. 8).
-    pub o: T,
+    #[serde(alias = "o")]
+    pub video: T,
     /// Motion prediction L_m (eq. 6); 0 without the motion predictor.
-    pub m: T,
+    #[serde(alias = "m")]
+    pub motion: T,
     /// Reward NLL L_r.
-    pub r: T,
+    #[serde(alias = "r")]
+    pub reward: T,
     /// Continuation NLL L_c.
-    pub c: T,
+    #[serde(alias = "c")]
+    pub cont: T,
     /// Dynamics L_dyn (eq. 3).
     #[serde(rename = "dyn")]
     pub dyn_: T,
@@ -119,14 +126,22 @@ pub struct Terms<T> {
     pub rep: T,
 }
 
+/// The paper's subscripts of the terms and the names used everywhere else.
+pub const TERM_ALIASES: [(&str, &str); 4] = [
+    ("o", "video"),
+    ("m", "motion"),
+    ("r", "reward"),
+    ("c", "cont"),
+];
+
 impl<T> Terms<T> {
     /// Applies `f` to every term, keeping the names.
     pub fn map<'a, U>(&'a self, mut f: impl FnMut(&'a T) -> U) -> Terms<U> {
         Terms {
-            o: f(&self.o),
-            m: f(&self.m),
-            r: f(&self.r),
-            c: f(&self.c),
+            video: f(&self.video),
+            motion: f(&self.motion),
+            reward: f(&self.reward),
+            cont: f(&self.cont),
             dyn_: f(&self.dyn_),
             rep: f(&self.rep),
         }

@@ -173,10 +173,10 @@ pub fn config(c: &Config) -> Result<()> {
     two_hot("wm.heads.two_hot", &c.wm.heads.two_hot)?;
     let s = &c.wm.loss.scales;
     for (k, v) in [
-        ("o", s.o),
-        ("m", s.m),
-        ("r", s.r),
-        ("c", s.c),
+        ("video", s.video),
+        ("motion", s.motion),
+        ("reward", s.reward),
+        ("cont", s.cont),
         ("dyn", s.dyn_),
         ("rep", s.rep),
     ] {

@@ -443,10 +443,10 @@ impl WorldModel {
         let kl = kl_balance(&post, &prior, lc.free_bits);
         let w_kl = if lc.kl_on_first_step { &all } else { &valid };
         let terms = Terms {
-            o,
-            m,
-            r,
-            c,
+            video: o,
+            motion: m,
+            reward: r,
+            cont: c,
             dyn_: masked_mean(&kl.dyn_, w_kl),
             rep: masked_mean(&kl.rep, w_kl),
         };
@@ -717,15 +717,19 @@ mod tests {
             if !cfg.loss.harmonizers {
                 let s = cfg.loss.scales;
                 let t = rep.terms;
-                let want =
-                    s.o * t.o + s.m * t.m + s.r * t.r + s.c * t.c + s.dyn_ * t.dyn_ + s.rep * t.rep;
+                let want = s.video * t.video
+                    + s.motion * t.motion
+                    + s.reward * t.reward
+                    + s.cont * t.cont
+                    + s.dyn_ * t.dyn_
+                    + s.rep * t.rep;
                 assert!(
                     (rep.total - want).abs() < 1e-3 * want.abs().max(1.0),
                     "{rep:?}"
                 );
             }
             if !cfg.motion_predictor {
-                assert_eq!(rep.terms.m, 0.0);
+                assert_eq!(rep.terms.motion, 0.0);
             }
         }
         // No AMAS: the gate is 1 everywhere.
@@ -803,7 +807,7 @@ mod tests {
         let s1 = vs.variables()["wm.harmonizers.o"].double_value(&[]);
         assert!(s1 != s0, "the video harmonizer must train");
         let t = step.report.terms;
-        for v in [t.o, t.m, t.r, t.c, t.dyn_, t.rep] {
+        for v in [t.video, t.motion, t.reward, t.cont, t.dyn_, t.rep] {
             assert!(v.is_finite() && v >= 0.0, "{t:?}");
         }
         // Free bits: dyn and rep are at least 1.

@@ -12,7 +12,15 @@ fn compare(want: &serde_json::Value, got: &serde_json::Value, path: &str, bad: &
     match want {
         serde_json::Value::Object(m) => {
             for (k, v) in m {
-                compare(v, &got[k], &format!("{path}.{k}"), bad);
+                // The fixtures predate the terms' names: the paper's subscripts o, m, r, c.
+                let name = match k.as_str() {
+                    "o" => "video",
+                    "m" => "motion",
+                    "r" => "reward",
+                    "c" => "cont",
+                    other => other,
+                };
+                compare(v, &got[name], &format!("{path}.{name}"), bad);
             }
         }
         serde_json::Value::Number(n) => {
