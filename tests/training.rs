@@ -146,6 +146,22 @@ fn resume_continues_exactly() {
     t.run(&mut split, Some(&ck), &|| false, &mut |_| {})
         .unwrap();
     drop(t);
+    // A checkpoint written before the trainer state held the counters (they were only the
+    // manifest's `counters`) resumes the same way.
+    let latest = std::fs::read_to_string(ck.join("latest")).unwrap();
+    let path = ck.join(latest.trim()).join("manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let c = m["extra"]
+        .as_object_mut()
+        .unwrap()
+        .remove("counters")
+        .unwrap();
+    for k in ["updates", "episodes", "skipped_updates"] {
+        m["counters"][k] = c[k].clone();
+    }
+    m["counters"]["pretrained"] = serde_json::json!(c["pretrained"].as_bool().unwrap() as u64);
+    std::fs::write(&path, m.to_string()).unwrap();
     let mut t = Trainer::resume(&ck, env(), masker(), Device::Cpu, Some(50)).unwrap();
     assert_eq!(t.counters().env_steps, 40);
     t.run(&mut split, None, &|| false, &mut |_| {}).unwrap();

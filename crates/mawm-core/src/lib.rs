@@ -82,6 +82,7 @@ pub mod scores;
 pub mod space;
 pub mod stats;
 pub mod synthetic;
+pub(crate) mod train_config;
 pub mod trainer;
 pub mod twohot;
 pub(crate) mod validate;

@@ -1,0 +1,556 @@
+//! `mawm train`: a new run or a resumed one — resolved into a plan, then executed.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use mawm_core::config::{non_schedule_change, RESUMABLE_KEYS};
+use mawm_core::evaluation::{eval_seed, evaluate_random};
+use mawm_core::recorder::{Recorder, Tee};
+use mawm_core::rng::Rng;
+use mawm_core::trainer::Summary;
+use mawm_core::{Config, Preset, Trainer};
+use serde_json::json;
+use tch::Device;
+
+use crate::mcap_log::McapRecorder;
+use crate::tensorboard::TensorBoardRecorder;
+
+use super::{
+    default_run_dir, now_unix, print_eval, read_run_info, resolve_config, resolve_device,
+    write_json, ConfigArgs, RunInfo,
+};
+use crate::{layers, progress, registry};
+
+#[derive(Args, Debug)]
+pub(crate) struct TrainArgs {
+    /// Environment id (see `mawm envs`; default dot). With --resume, the run's own.
+    #[arg(long)]
+    env: Option<String>,
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Agent-step budget (overrides train.steps).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Seed (overrides train.seed).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Device: auto (CUDA if available), cpu, cuda, cuda:N.
+    #[arg(long, default_value = "auto")]
+    device: String,
+    /// Run directory (default runs/<env>-<time>); must not exist yet.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in this directory from its last checkpoint. Only the schedule can
+    /// change (--steps, or --set of train.steps, eval_every, eval_episodes,
+    /// final_eval_episodes, log_every, image_clip, image_every_secs, image_every, checkpoint_every, keep_checkpoints,
+    /// max_nonfinite_updates).
+    #[arg(long, conflicts_with_all = ["out", "preset", "config", "seed"])]
+    resume: Option<PathBuf>,
+    /// Also write TensorBoard event files, live, to RUN/tensorboard/ (`tensorboard --logdir RUN`).
+    #[arg(long)]
+    tensorboard: bool,
+}
+
+/// Everything a `mawm train` will do, decided (and checked) before anything is written.
+#[derive(Debug)]
+pub(crate) struct TrainPlan {
+    pub(crate) dir: PathBuf,
+    pub(crate) env_id: String,
+    pub(crate) device: Device,
+    pub(crate) start: Start,
+    /// The MCAP log's file name in `dir`: `log.mcap`, or `log-resume-K.mcap` for the K-th resume.
+    pub(crate) log_name: String,
+    pub(crate) tensorboard: bool,
+}
+
+/// How the run begins.
+#[derive(Debug)]
+pub(crate) enum Start {
+    /// A new run: its resolved configuration, what `run.json` will record, and the protocol
+    /// line printed at the start.
+    Fresh {
+        cfg: Box<Config>,
+        info: RunInfo,
+        protocol_line: String,
+    },
+    /// The run's last checkpoint with its configuration edited by `sets`, then `steps`.
+    Resume {
+        seed: u64,
+        sets: Vec<String>,
+        steps: Option<u64>,
+    },
+}
+
+/// `mawm train`: [`resolve`], then [`execute`].
+pub(crate) fn train(a: TrainArgs) -> Result<ExitCode> {
+    execute(resolve(&a)?)
+}
+
+/// Flags and files into a [`TrainPlan`]; reads, never writes.
+pub(crate) fn resolve(a: &TrainArgs) -> Result<TrainPlan> {
+    let device = resolve_device(&a.device)?;
+    match &a.resume {
+        Some(dir) => resolve_resume(a, dir, device),
+        None => resolve_fresh(a, device),
+    }
+}
+
+fn resolve_fresh(a: &TrainArgs, device: Device) -> Result<TrainPlan> {
+    let env_id = a.env.clone().unwrap_or_else(|| "dot".to_string());
+    let mut layered = resolve_config(&a.config, Preset::Tiny, Some(&env_id))?;
+    if let Some(s) = a.steps {
+        layered.cfg.train.steps = s;
+    }
+    if let Some(s) = a.seed {
+        layered.cfg.train.seed = s;
+    }
+    layered.cfg.validate()?;
+    registry::check_id(&env_id)?;
+    let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&env_id));
+    let non_empty = |d: &Path| {
+        std::fs::read_dir(d)
+            .map(|mut entries| entries.next().is_some())
+            .unwrap_or(true)
+    };
+    if dir.exists() && non_empty(&dir) {
+        bail!(
+            "run directory {} already exists; continue it with `mawm train --resume {}` or choose another --out",
+            dir.display(),
+            dir.display()
+        );
+    }
+    let info = RunInfo {
+        env: env_id.clone(),
+        preset: layered.preset.to_string(),
+        seed: layered.cfg.train.seed,
+        protocol: layered.protocol,
+        mawm_version: env!("CARGO_PKG_VERSION").into(),
+        created_unix: now_unix(),
+    };
+    Ok(TrainPlan {
+        start: Start::Fresh {
+            protocol_line: layers::protocol_line(&layered, &env_id),
+            cfg: Box::new(layered.cfg),
+            info,
+        },
+        dir,
+        env_id,
+        device,
+        log_name: "log.mcap".into(),
+        tensorboard: a.tensorboard,
+    })
+}
+
+fn resolve_resume(a: &TrainArgs, dir: &Path, device: Device) -> Result<TrainPlan> {
+    let run = read_run_info(dir)?;
+    if let Some(e) = a.env.as_deref().filter(|e| *e != run.env) {
+        bail!(
+            "the run in {} trains `{}`, not `{e}`: a checkpoint continues only its own environment (drop --env, or start a new run with --out)",
+            dir.display(),
+            run.env
+        );
+    }
+    // The run's own configuration says early whether the edits are only to the schedule; the
+    // checkpoint's is checked again when it is read.
+    if let Ok(text) = std::fs::read_to_string(dir.join("config.json")) {
+        let saved: Config = serde_json::from_str(&text)
+            .with_context(|| format!("reading {}", dir.join("config.json").display()))?;
+        let edited = edit_config(&saved, &a.config.sets, a.steps)?;
+        if let Some((key, was, now)) = non_schedule_change(&saved, &edited) {
+            bail!(
+                "a resumed run can change only its schedule ({}); `{key}` would change from {was} to {now}",
+                RESUMABLE_KEYS.join(", ")
+            );
+        }
+    }
+    let mut k = 1;
+    while dir.join(format!("log-resume-{k}.mcap")).exists() {
+        k += 1;
+    }
+    Ok(TrainPlan {
+        dir: dir.to_path_buf(),
+        env_id: run.env,
+        device,
+        start: Start::Resume {
+            seed: run.seed,
+            sets: a.config.sets.clone(),
+            steps: a.steps,
+        },
+        log_name: format!("log-resume-{k}.mcap"),
+        tensorboard: a.tensorboard,
+    })
+}
+
+/// The saved configuration with `--set` overrides, then `--steps`.
+fn edit_config(saved: &Config, sets: &[String], steps: Option<u64>) -> mawm_core::Result<Config> {
+    let mut c = saved.clone();
+    for s in sets {
+        c = c.set(s)?;
+    }
+    if let Some(s) = steps {
+        c.train.steps = s;
+    }
+    Ok(c)
+}
+
+/// Runs the plan: builds the trainer (writing `run.json` and `config.json` for a new run),
+/// trains with Ctrl-C as a clean stop, closes the logs and reports.
+pub(crate) fn execute(plan: TrainPlan) -> Result<ExitCode> {
+    mawm_core::runtime::tune_process(plan.device);
+    let mut trainer = build(&plan)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
+    }
+    let result = run_logged(&plan, &mut trainer, &|| stop.load(Ordering::SeqCst))?;
+    let ck = plan.dir.join("checkpoint");
+    let summary = result.map_err(|e| {
+        let step = trainer.counters().env_steps;
+        let context = if e.is_resumable() {
+            format!(
+                "training stopped at step {step}; a checkpoint was written to {} — once the cause is fixed, continue with `mawm train --resume {}`",
+                ck.display(),
+                plan.dir.display()
+            )
+        } else {
+            let kept = mawm_core::checkpoint::latest_step(&ck)
+                .map(|s| format!("its last checkpoint (step {s}) in {} is kept", ck.display()))
+                .unwrap_or_else(|| "it has no checkpoint yet".into());
+            format!(
+                "training stopped at step {step}; {kept}. Resuming would repeat this error: fix its cause (config, learning rate, environment) first"
+            )
+        };
+        anyhow::Error::new(e).context(context)
+    })?;
+    if summary.interrupted {
+        eprintln!(
+            "interrupted at step {} of {}: checkpoint written to {}, log closed ({}). Continue with: mawm train --resume {}",
+            summary.counters.env_steps,
+            trainer.config().train.steps,
+            ck.display(),
+            plan.dir.join(&plan.log_name).display(),
+            plan.dir.display()
+        );
+        return Ok(ExitCode::from(130));
+    }
+    report(&plan, trainer.config(), &summary)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The trainer of the plan, with a second copy of the environment for evaluation.
+fn build(plan: &TrainPlan) -> Result<Trainer> {
+    let (env_id, dir) = (&plan.env_id, &plan.dir);
+    match &plan.start {
+        Start::Fresh {
+            cfg,
+            info,
+            protocol_line,
+        } => {
+            eprintln!("{protocol_line}");
+            let seed = cfg.train.seed;
+            let env = registry::make(env_id, seed)?;
+            let eval = registry::make(env_id, eval_seed(seed))?;
+            let t = Trainer::new((**cfg).clone(), env, registry::masker(env_id)?, plan.device)?
+                .with_eval_env(eval);
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            write_json(&dir.join("run.json"), info)?;
+            write_json(&dir.join("config.json"), cfg)?;
+            Ok(t)
+        }
+        Start::Resume { seed, sets, steps } => {
+            let env = registry::make(env_id, *seed)?;
+            let eval = registry::make(env_id, eval_seed(*seed))?;
+            let t = Trainer::resume_with(
+                &dir.join("checkpoint"),
+                env,
+                registry::masker(env_id)?,
+                plan.device,
+                |saved| edit_config(saved, sets, *steps),
+            )
+            .with_context(|| format!("resuming {}", dir.display()))?
+            .with_eval_env(eval);
+            eprintln!(
+                "resuming {} at step {} of {}",
+                dir.display(),
+                t.counters().env_steps,
+                t.config().train.steps
+            );
+            Ok(t)
+        }
+    }
+}
+
+/// Trains with the MCAP log (and TensorBoard's files if asked) and a progress line, then closes
+/// the logs. The outer error is the logs'; the inner one the training's.
+fn run_logged(
+    plan: &TrainPlan,
+    trainer: &mut Trainer,
+    stop: &dyn Fn() -> bool,
+) -> Result<mawm_core::Result<Summary>> {
+    let cfg = trainer.config().clone();
+    let device = plan.device;
+    let mut rec = McapRecorder::create(
+        &plan.dir.join(&plan.log_name),
+        &[
+            ("config", serde_json::to_value(&cfg)?),
+            ("env_protocol", trainer.env_protocol()),
+            ("motion_masker", trainer.masker_description()),
+            (
+                "run",
+                json!({"env": plan.env_id, "device": format!("{device:?}"), "params": trainer.agent().param_counts()}),
+            ),
+        ],
+    )?;
+    eprintln!(
+        "training on {} for {} agent steps, {} parameters, device {device:?}; run directory {}",
+        plan.env_id,
+        cfg.train.steps,
+        trainer.agent().param_counts().total,
+        plan.dir.display()
+    );
+    let mut reporter = progress::Reporter::new(
+        cfg.train.steps,
+        trainer.counters().env_steps,
+        trainer.counters().updates,
+    );
+    let mut tensorboard = plan
+        .tensorboard
+        .then(|| TensorBoardRecorder::create(&plan.dir.join("tensorboard")))
+        .transpose()?;
+    let result = {
+        let mut sinks: Vec<&mut dyn Recorder> = vec![&mut rec];
+        if let Some(tb) = tensorboard.as_mut() {
+            sinks.push(tb);
+        }
+        trainer.run(
+            &mut Tee(sinks),
+            Some(&plan.dir.join("checkpoint")),
+            stop,
+            &mut |p| reporter.update(p),
+        )
+    };
+    reporter.finish();
+    let closed = rec
+        .finish()
+        .and(tensorboard.as_mut().map_or(Ok(()), |tb| tb.finish()));
+    match (result, closed) {
+        // A training error is the one to report; the logs are closed as far as they can be.
+        (Err(e), _) => Ok(Err(e)),
+        (Ok(s), closed) => closed.map(|()| Ok(s)),
+    }
+}
+
+/// The comparison the default demo ends with — the trained agent against a random policy —
+/// printed and written to `summary.json`.
+fn report(plan: &TrainPlan, cfg: &Config, summary: &Summary) -> Result<()> {
+    let seed = eval_seed(cfg.train.seed);
+    let mut random_env = registry::make(&plan.env_id, seed)?;
+    let random = evaluate_random(
+        random_env.as_mut(),
+        cfg.train.final_evaluation_episodes().max(1),
+        &mut Rng::new(seed),
+    )?;
+    println!(
+        "finished {} agent steps, {} updates in {:.0} s (run directory {})",
+        summary.counters.env_steps,
+        summary.counters.updates,
+        summary.wall_secs,
+        plan.dir.display()
+    );
+    if let Some(r) = summary.train_return {
+        println!("recent training episodes: mean return {r:.2}");
+    }
+    if let Some(e) = &summary.final_eval {
+        print_eval("agent (actor mode)", e);
+    }
+    print_eval("random policy     ", &random);
+    if let Some(e) = &summary.final_eval {
+        println!("agent − random: {:+.2}", e.mean - random.mean);
+    }
+    write_json(
+        &plan.dir.join("summary.json"),
+        &json!({"summary": summary, "random": random}),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Flags {
+        #[command(flatten)]
+        a: TrainArgs,
+    }
+
+    fn plan(args: &[&str]) -> Result<TrainPlan> {
+        let flags = Flags::try_parse_from(std::iter::once("mawm").chain(args.iter().copied()))?;
+        resolve(&flags.a)
+    }
+
+    fn listing(dir: &Path) -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = walk(dir);
+        v.sort();
+        v
+    }
+
+    fn walk(dir: &Path) -> Vec<PathBuf> {
+        std::fs::read_dir(dir)
+            .map(|d| {
+                d.flatten()
+                    .flat_map(|e| {
+                        let p = e.path();
+                        let mut v = vec![p.clone()];
+                        if p.is_dir() {
+                            v.extend(walk(&p));
+                        }
+                        v
+                    })
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    fn fresh(p: &TrainPlan) -> (&Config, &RunInfo) {
+        match &p.start {
+            Start::Fresh { cfg, info, .. } => (cfg, info),
+            Start::Resume { .. } => panic!("a fresh plan was expected"),
+        }
+    }
+
+    #[test]
+    fn no_flags_is_the_default_demo() {
+        let p = plan(&[]).unwrap();
+        let (cfg, info) = fresh(&p);
+        let want = layers::layer(Preset::Tiny, Some("dot"), None, &[]).unwrap();
+        assert_eq!(*cfg, want.cfg);
+        assert_eq!((p.env_id.as_str(), info.preset.as_str()), ("dot", "tiny"));
+        assert_eq!(p.log_name, "log.mcap");
+        assert!(p.dir.starts_with("runs"), "{}", p.dir.display());
+        assert!(!p.tensorboard);
+    }
+
+    #[test]
+    fn flags_layer_over_the_preset_and_nothing_is_written() {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("run");
+        let p = plan(&[
+            "--steps",
+            "10",
+            "--seed",
+            "3",
+            "--set",
+            "train.eval_every=5",
+            "--preset",
+            "small",
+            "--out",
+            out.to_str().unwrap(),
+            "--device",
+            "cpu",
+            "--tensorboard",
+        ])
+        .unwrap();
+        let (cfg, info) = fresh(&p);
+        assert_eq!(
+            (cfg.train.steps, cfg.train.seed, cfg.train.eval_every),
+            (10, 3, 5)
+        );
+        assert_eq!((info.seed, info.preset.as_str()), (3, "small"));
+        assert_eq!(p.dir, out);
+        assert!(p.tensorboard);
+        assert!(listing(tmp.path()).is_empty(), "resolving wrote files");
+    }
+
+    #[test]
+    fn bad_flags_are_errors_before_anything_is_written() {
+        let tmp = tempfile::tempdir().unwrap();
+        let taken = tmp.path().join("taken");
+        std::fs::create_dir(&taken).unwrap();
+        std::fs::write(taken.join("log.mcap"), b"x").unwrap();
+        let before = listing(tmp.path());
+        let err = |args: &[&str]| format!("{:#}", plan(args).unwrap_err());
+        let e = err(&["--out", taken.to_str().unwrap()]);
+        assert!(
+            e.contains("already exists") && e.contains("--resume"),
+            "{e}"
+        );
+        let e = err(&["--env", "nope"]);
+        assert!(e.contains("unknown environment `nope`"), "{e}");
+        let e = err(&["--set", "train.batch_size=0"]);
+        assert!(e.contains("batch_size"), "{e}");
+        let e = err(&["--set", "wm.no_such_key=1"]);
+        assert!(e.contains("no_such_key"), "{e}");
+        let e = err(&["--device", "tpu"]);
+        assert!(e.contains("--device"), "{e}");
+        assert_eq!(listing(tmp.path()), before);
+        // An empty directory may be the run's.
+        let empty = tmp.path().join("empty");
+        std::fs::create_dir(&empty).unwrap();
+        assert_eq!(
+            plan(&["--out", empty.to_str().unwrap()]).unwrap().dir,
+            empty
+        );
+    }
+
+    /// A run directory as `execute` leaves it, without training.
+    fn run_dir(root: &Path) -> PathBuf {
+        let dir = root.join("run");
+        std::fs::create_dir(&dir).unwrap();
+        let p = plan(&["--out", dir.to_str().unwrap(), "--seed", "7"]).unwrap();
+        let (cfg, info) = fresh(&p);
+        write_json(&dir.join("run.json"), info).unwrap();
+        write_json(&dir.join("config.json"), cfg).unwrap();
+        std::fs::write(dir.join("log.mcap"), b"").unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_resume_keeps_the_runs_environment_and_names_a_new_log() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = run_dir(tmp.path());
+        let d = dir.to_str().unwrap();
+        let p = plan(&[
+            "--resume",
+            d,
+            "--steps",
+            "99",
+            "--set",
+            "train.eval_every=7",
+        ])
+        .unwrap();
+        assert_eq!(
+            (p.env_id.as_str(), p.log_name.as_str()),
+            ("dot", "log-resume-1.mcap")
+        );
+        match &p.start {
+            Start::Resume { seed, sets, steps } => {
+                assert_eq!((*seed, steps.as_ref()), (7, Some(&99)));
+                assert_eq!(sets, &["train.eval_every=7".to_string()]);
+            }
+            Start::Fresh { .. } => panic!("a resume was expected"),
+        }
+        std::fs::write(dir.join("log-resume-1.mcap"), b"").unwrap();
+        assert_eq!(
+            plan(&["--resume", d]).unwrap().log_name,
+            "log-resume-2.mcap"
+        );
+
+        let err = |args: &[&str]| format!("{:#}", plan(args).unwrap_err());
+        let e = err(&["--resume", d, "--env", "dot-scroll"]);
+        assert!(e.contains("trains `dot`, not `dot-scroll`"), "{e}");
+        let e = err(&["--resume", d, "--set", "wm.loss.focal_alpha=0.3"]);
+        assert!(
+            e.contains("only its schedule") && e.contains("focal_alpha"),
+            "{e}"
+        );
+        let e = err(&["--resume", d, "--seed", "1"]);
+        assert!(e.contains("--seed"), "{e}");
+        let e = err(&["--resume", tmp.path().to_str().unwrap()]);
+        assert!(e.contains("not a mawm run directory"), "{e}");
+    }
+}
