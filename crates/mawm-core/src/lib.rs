@@ -45,6 +45,7 @@
 pub(crate) mod acting;
 pub(crate) mod actor;
 pub mod agent;
+pub(crate) mod batch;
 pub(crate) mod behavior;
 pub mod builder;
 pub(crate) mod cbam;

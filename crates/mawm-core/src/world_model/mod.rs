@@ -6,81 +6,22 @@ use tch::{nn, Kind, Tensor};
 
 use crate::config::{VideoTarget, WorldModelConfig};
 use crate::decoder::ConvDecoder;
-use crate::dist::bernoulli_log_prob;
 use crate::encoder::Encoder;
 use crate::error::{MawmError, Result};
 use crate::harmonizer::Harmonizers;
 use crate::heads::{ContinueHead, RewardHead};
 use crate::layers::count_params;
-use crate::losses::{amas, kl_balance, masked_mean, motion_loss, video_loss, LossReport, Terms};
-use crate::optim::AdamW;
+use crate::losses::LossReport;
 use crate::rng::Rng;
 use crate::rssm::Rssm;
 /// The latent states the world model hands out (posterior pass, imagination, acting).
 pub use crate::rssm::{Observed, RssmState};
 use crate::space::ActionSpace;
 
-/// A batch of B sequences of T steps, as the replay stores them (spec §2.1).
-#[derive(Debug)]
-pub struct Batch {
-    /// o_t, (B, T, C, H, W) u8.
-    pub frames: Tensor,
-    /// m_t, (B, T, H, W) in {0, 1} (any numeric kind).
-    pub masks: Tensor,
-    /// a_{t−1} stored at t, (B, T, A) float (one-hot for discrete actions).
-    pub actions: Tensor,
-    /// r_t, (B, T) float.
-    pub rewards: Tensor,
-    /// (B, T) in {0, 1}; 1 at index 0 of every chunk and at episode junctions.
-    pub is_first: Tensor,
-    /// (B, T) in {0, 1}; the continue target is 1 − is_terminal.
-    pub is_terminal: Tensor,
-}
+mod loss;
 
-impl Batch {
-    /// Checks shapes against the model; the message names the offending field.
-    pub fn validate(&self, cfg: &WorldModelConfig, action_dim: i64) -> Result<(i64, i64)> {
-        let f = self.frames.size();
-        if f.len() != 5 || f[2..] != [cfg.image_channels, cfg.image_size, cfg.image_size] {
-            return Err(MawmError::Shape(format!(
-                "frames must be (B, T, {}, {}, {}), got {f:?}",
-                cfg.image_channels, cfg.image_size, cfg.image_size
-            )));
-        }
-        let (b, t) = (f[0], f[1]);
-        let expect = |name: &str, got: Vec<i64>, want: Vec<i64>| {
-            if got != want {
-                Err(MawmError::Shape(format!(
-                    "{name} must be {want:?}, got {got:?}"
-                )))
-            } else {
-                Ok(())
-            }
-        };
-        expect(
-            "masks",
-            self.masks.size(),
-            vec![b, t, cfg.image_size, cfg.image_size],
-        )?;
-        expect("actions", self.actions.size(), vec![b, t, action_dim])?;
-        expect("rewards", self.rewards.size(), vec![b, t])?;
-        expect("is_first", self.is_first.size(), vec![b, t])?;
-        expect("is_terminal", self.is_terminal.size(), vec![b, t])?;
-        Ok((b, t))
-    }
-
-    /// The same batch on `device`, with float actions, rewards and flags.
-    pub fn to_device(&self, device: tch::Device) -> Batch {
-        Batch {
-            frames: self.frames.to_device(device),
-            masks: self.masks.to_device(device).to_kind(Kind::Float),
-            actions: self.actions.to_device(device).to_kind(Kind::Float),
-            rewards: self.rewards.to_device(device).to_kind(Kind::Float),
-            is_first: self.is_first.to_device(device).to_kind(Kind::Float),
-            is_terminal: self.is_terminal.to_device(device).to_kind(Kind::Float),
-        }
-    }
-}
+pub use crate::batch::Batch;
+pub use loss::resolve_report;
 
 /// Per-step predictions of one posterior pass.
 #[derive(Debug)]
@@ -377,159 +318,6 @@ impl WorldModel {
             cont_logit: self.cont.logit(&feat),
         }
     }
-
-    /// The loss of eq. 2 on a batch, with every term by name (read back to the host); also
-    /// returns the posterior pass.
-    pub fn loss(&self, batch: &Batch, rng: &mut Rng) -> Result<(Tensor, LossReport, Observed)> {
-        let (total, report, obs) = self.loss_on_device(batch, rng)?;
-        let report = resolve_report(&report)?;
-        Ok((total, report, obs))
-    }
-
-    /// [`WorldModel::loss`] with the report's values left on the device (no synchronisation).
-    pub fn loss_on_device(
-        &self,
-        batch: &Batch,
-        rng: &mut Rng,
-    ) -> Result<(Tensor, LossReport<Tensor>, Observed)> {
-        batch.validate(&self.cfg, self.action_space.dim())?;
-        let lc = &self.cfg.loss;
-        let obs = self.observe(&batch.frames, &batch.actions, &batch.is_first, rng);
-        let pred = self.predict(&obs);
-        let is_first = batch.is_first.to_kind(Kind::Float);
-        let valid = -&is_first + 1.0;
-        let all = valid.ones_like();
-        let masks = batch.masks.to_kind(Kind::Float);
-
-        // AMAS gate (eq. 5); ≡ 1 in the "No AMAS" ablation.
-        let gate = if lc.amas {
-            amas(&masks, lc.r_dizzy, lc.amas_rule)
-        } else {
-            valid.ones_like()
-        };
-
-        // Video (eq. 8): first frames excluded unless asked for or when reconstructing.
-        let target = Self::preprocess(&batch.frames);
-        let l_o = video_loss(&pred.video, &target, &masks, &gate, lc.motion_weight);
-        let w_o =
-            if lc.first_frame_prediction || self.cfg.video_target == VideoTarget::Reconstruction {
-                &all
-            } else {
-                &valid
-            };
-        let o = masked_mean(&l_o, w_o);
-
-        // Motion (eqs. 4–6), never at first frames (m_0 carries no motion).
-        let m = match &pred.motion_logits {
-            Some(logits) => masked_mean(
-                &motion_loss(logits, &masks, &gate, lc.focal_alpha, lc.focal_gamma),
-                &valid,
-            ),
-            None => Tensor::zeros([], (Kind::Float, valid.device())),
-        };
-
-        // Reward and continue NLLs at every step.
-        let r = self
-            .reward
-            .two_hot
-            .nll(&pred.reward_logits, &batch.rewards.to_kind(Kind::Float))
-            .mean(Kind::Float);
-        let cont_target = -batch.is_terminal.to_kind(Kind::Float) + 1.0;
-        let c = -bernoulli_log_prob(&pred.cont_logit, &cont_target).mean(Kind::Float);
-
-        // KL balancing with free bits (eq. 3).
-        let post = self.rssm.dist(&obs.post_logits);
-        let prior = self.rssm.dist(&obs.prior_logits);
-        let kl = kl_balance(&post, &prior, lc.free_bits);
-        let w_kl = if lc.kl_on_first_step { &all } else { &valid };
-        let terms = Terms {
-            video: o,
-            motion: m,
-            reward: r,
-            cont: c,
-            dyn_: masked_mean(&kl.dyn_, w_kl),
-            rep: masked_mean(&kl.rep, w_kl),
-        };
-        // The fraction of valid frames AMAS left the motion term on, and whether there was any
-        // (device-side, no sync).
-        let amas_on = masked_mean(&gate, &valid);
-        let motion_present = amas_on.gt(0.0).to_kind(Kind::Float);
-        let total = self.harmonizers.total(&terms, &lc.scales, &motion_present);
-
-        let ent = |d: &crate::dist::OneHotCategorical| {
-            d.entropy()
-                .sum_dim_intlist(-1, false, Kind::Float)
-                .mean(Kind::Float)
-                .detach()
-        };
-        let report = LossReport {
-            total: total.detach(),
-            terms: terms.map(|t| t.detach()),
-            sigma: self.harmonizers.sigmas(total.device()),
-            kl: kl.kl.mean(Kind::Float),
-            prior_entropy: ent(&prior),
-            post_entropy: ent(&post),
-            amas_on,
-        };
-        Ok((total, report, obs))
-    }
-
-    /// One world-model update: loss, backward, clipped AdamW step (Algorithm 1, "update θ"),
-    /// with its report read back; an error if the loss was not finite (the step is then not
-    /// applied). `opt` must be built over [`WorldModel::variables`].
-    pub fn train_step(&self, batch: &Batch, opt: &mut AdamW, rng: &mut Rng) -> Result<WmStep> {
-        let step = self.train_step_on_device(batch, opt, rng)?;
-        let mut all: Vec<&Tensor> = Vec::new();
-        let _ = step.report.map(|t| all.push(t));
-        all.extend([&step.grad_norm, &step.finite]);
-        let v = crate::readback::read_scalars(&all)?;
-        let mut it = v.into_iter();
-        let mut next = || it.next().unwrap_or(f64::NAN);
-        let report = step.report.map(|_| next());
-        let (grad_norm, finite) = (next(), next());
-        let step = WmStep {
-            report,
-            grad_norm,
-            finite,
-            starts: step.starts,
-        };
-        if step.finite == 0.0 {
-            opt.uncount_step();
-            return Err(crate::finite::non_finite(
-                "world-model",
-                &step.report,
-                Some(step.grad_norm),
-            ));
-        }
-        Ok(step)
-    }
-
-    /// [`WorldModel::train_step`] without reading anything back: every value stays a tensor,
-    /// and a non-finite step is skipped on the device (see [`AdamW::step_with`]).
-    pub fn train_step_on_device(
-        &self,
-        batch: &Batch,
-        opt: &mut AdamW,
-        rng: &mut Rng,
-    ) -> Result<WmStep<Tensor>> {
-        let (total, report, obs) = self.loss_on_device(batch, rng)?;
-        let stats = opt.backward_step(&total);
-        Ok(WmStep {
-            report,
-            grad_norm: stats.grad_norm,
-            finite: stats.finite.to_kind(Kind::Double),
-            starts: obs.posterior_states(),
-        })
-    }
-}
-
-/// Reads a device report back to the host.
-pub fn resolve_report(report: &LossReport<Tensor>) -> Result<LossReport> {
-    let mut all: Vec<&Tensor> = Vec::new();
-    let _ = report.map(|t| all.push(t));
-    let v = crate::readback::read_scalars(&all)?;
-    let mut it = v.into_iter();
-    Ok(report.map(|_| it.next().unwrap_or(f64::NAN)))
 }
 
 #[cfg(test)]

@@ -1,0 +1,69 @@
+//! The world model's training batch: B sequences of T steps as the replay stores them, checked
+//! against the model's shapes.
+
+use tch::{Kind, Tensor};
+
+use crate::config::WorldModelConfig;
+use crate::error::{MawmError, Result};
+
+/// A batch of B sequences of T steps, as the replay stores them (spec §2.1).
+#[derive(Debug)]
+pub struct Batch {
+    /// o_t, (B, T, C, H, W) u8.
+    pub frames: Tensor,
+    /// m_t, (B, T, H, W) in {0, 1} (any numeric kind).
+    pub masks: Tensor,
+    /// a_{t−1} stored at t, (B, T, A) float (one-hot for discrete actions).
+    pub actions: Tensor,
+    /// r_t, (B, T) float.
+    pub rewards: Tensor,
+    /// (B, T) in {0, 1}; 1 at index 0 of every chunk and at episode junctions.
+    pub is_first: Tensor,
+    /// (B, T) in {0, 1}; the continue target is 1 − is_terminal.
+    pub is_terminal: Tensor,
+}
+
+impl Batch {
+    /// Checks shapes against the model; the message names the offending field.
+    pub fn validate(&self, cfg: &WorldModelConfig, action_dim: i64) -> Result<(i64, i64)> {
+        let f = self.frames.size();
+        if f.len() != 5 || f[2..] != [cfg.image_channels, cfg.image_size, cfg.image_size] {
+            return Err(MawmError::Shape(format!(
+                "frames must be (B, T, {}, {}, {}), got {f:?}",
+                cfg.image_channels, cfg.image_size, cfg.image_size
+            )));
+        }
+        let (b, t) = (f[0], f[1]);
+        let expect = |name: &str, got: Vec<i64>, want: Vec<i64>| {
+            if got != want {
+                Err(MawmError::Shape(format!(
+                    "{name} must be {want:?}, got {got:?}"
+                )))
+            } else {
+                Ok(())
+            }
+        };
+        expect(
+            "masks",
+            self.masks.size(),
+            vec![b, t, cfg.image_size, cfg.image_size],
+        )?;
+        expect("actions", self.actions.size(), vec![b, t, action_dim])?;
+        expect("rewards", self.rewards.size(), vec![b, t])?;
+        expect("is_first", self.is_first.size(), vec![b, t])?;
+        expect("is_terminal", self.is_terminal.size(), vec![b, t])?;
+        Ok((b, t))
+    }
+
+    /// The same batch on `device`, with float actions, rewards and flags.
+    pub fn to_device(&self, device: tch::Device) -> Batch {
+        Batch {
+            frames: self.frames.to_device(device),
+            masks: self.masks.to_device(device).to_kind(Kind::Float),
+            actions: self.actions.to_device(device).to_kind(Kind::Float),
+            rewards: self.rewards.to_device(device).to_kind(Kind::Float),
+            is_first: self.is_first.to_device(device).to_kind(Kind::Float),
+            is_terminal: self.is_terminal.to_device(device).to_kind(Kind::Float),
+        }
+    }
+}

@@ -1,0 +1,186 @@
+//! The world model's loss (eq. 2: video, motion, reward, continue and the balanced KL, each
+//! harmonized) and its update step.
+
+use tch::{Kind, Tensor};
+
+use super::{Predictions, WmStep, WorldModel};
+use crate::batch::Batch;
+use crate::config::VideoTarget;
+use crate::dist::bernoulli_log_prob;
+use crate::error::Result;
+use crate::losses::{amas, kl_balance, masked_mean, motion_loss, video_loss, LossReport, Terms};
+use crate::optim::AdamW;
+use crate::rng::Rng;
+use crate::rssm::Observed;
+
+impl WorldModel {
+    /// The loss of eq. 2 on a batch, with every term by name (read back to the host); also
+    /// returns the posterior pass.
+    pub fn loss(&self, batch: &Batch, rng: &mut Rng) -> Result<(Tensor, LossReport, Observed)> {
+        let (total, report, obs) = self.loss_on_device(batch, rng)?;
+        let report = resolve_report(&report)?;
+        Ok((total, report, obs))
+    }
+
+    /// [`WorldModel::loss`] with the report's values left on the device (no synchronisation).
+    pub fn loss_on_device(
+        &self,
+        batch: &Batch,
+        rng: &mut Rng,
+    ) -> Result<(Tensor, LossReport<Tensor>, Observed)> {
+        batch.validate(&self.cfg, self.action_space.dim())?;
+        let lc = &self.cfg.loss;
+        let obs = self.observe(&batch.frames, &batch.actions, &batch.is_first, rng);
+        let pred = self.predict(&obs);
+        let is_first = batch.is_first.to_kind(Kind::Float);
+        let valid = -&is_first + 1.0;
+        let all = valid.ones_like();
+        let masks = batch.masks.to_kind(Kind::Float);
+
+        // AMAS gate (eq. 5); ≡ 1 in the "No AMAS" ablation.
+        let gate = if lc.amas {
+            amas(&masks, lc.r_dizzy, lc.amas_rule)
+        } else {
+            valid.ones_like()
+        };
+
+        let (o, m) = self.frame_terms(batch, &pred, &masks, &gate, &valid);
+        let (r, c) = self.head_terms(batch, &pred);
+
+        // KL balancing with free bits (eq. 3).
+        let post = self.rssm.dist(&obs.post_logits);
+        let prior = self.rssm.dist(&obs.prior_logits);
+        let kl = kl_balance(&post, &prior, lc.free_bits);
+        let w_kl = if lc.kl_on_first_step { &all } else { &valid };
+        let terms = Terms {
+            video: o,
+            motion: m,
+            reward: r,
+            cont: c,
+            dyn_: masked_mean(&kl.dyn_, w_kl),
+            rep: masked_mean(&kl.rep, w_kl),
+        };
+        // The fraction of valid frames AMAS left the motion term on, and whether there was any
+        // (device-side, no sync).
+        let amas_on = masked_mean(&gate, &valid);
+        let motion_present = amas_on.gt(0.0).to_kind(Kind::Float);
+        let total = self.harmonizers.total(&terms, &lc.scales, &motion_present);
+
+        let ent = |d: &crate::dist::OneHotCategorical| {
+            d.entropy()
+                .sum_dim_intlist(-1, false, Kind::Float)
+                .mean(Kind::Float)
+                .detach()
+        };
+        let report = LossReport {
+            total: total.detach(),
+            terms: terms.map(|t| t.detach()),
+            sigma: self.harmonizers.sigmas(total.device()),
+            kl: kl.kl.mean(Kind::Float),
+            prior_entropy: ent(&prior),
+            post_entropy: ent(&post),
+            amas_on,
+        };
+        Ok((total, report, obs))
+    }
+
+    /// One world-model update: loss, backward, clipped AdamW step (Algorithm 1, "update θ"),
+    /// with its report read back; an error if the loss was not finite (the step is then not
+    /// applied). `opt` must be built over [`WorldModel::variables`].
+    pub fn train_step(&self, batch: &Batch, opt: &mut AdamW, rng: &mut Rng) -> Result<WmStep> {
+        let step = self.train_step_on_device(batch, opt, rng)?;
+        let mut all: Vec<&Tensor> = Vec::new();
+        let _ = step.report.map(|t| all.push(t));
+        all.extend([&step.grad_norm, &step.finite]);
+        let v = crate::readback::read_scalars(&all)?;
+        let mut it = v.into_iter();
+        let mut next = || it.next().unwrap_or(f64::NAN);
+        let report = step.report.map(|_| next());
+        let (grad_norm, finite) = (next(), next());
+        let step = WmStep {
+            report,
+            grad_norm,
+            finite,
+            starts: step.starts,
+        };
+        if step.finite == 0.0 {
+            opt.uncount_step();
+            return Err(crate::finite::non_finite(
+                "world-model",
+                &step.report,
+                Some(step.grad_norm),
+            ));
+        }
+        Ok(step)
+    }
+
+    /// [`WorldModel::train_step`] without reading anything back: every value stays a tensor,
+    /// and a non-finite step is skipped on the device (see [`AdamW::step_with`]).
+    pub fn train_step_on_device(
+        &self,
+        batch: &Batch,
+        opt: &mut AdamW,
+        rng: &mut Rng,
+    ) -> Result<WmStep<Tensor>> {
+        let (total, report, obs) = self.loss_on_device(batch, rng)?;
+        let stats = opt.backward_step(&total);
+        Ok(WmStep {
+            report,
+            grad_norm: stats.grad_norm,
+            finite: stats.finite.to_kind(Kind::Double),
+            starts: obs.posterior_states(),
+        })
+    }
+
+    /// Video (eq. 8) and motion (eqs. 4–6) losses, both gated by AMAS. First frames are
+    /// excluded from the video term unless asked for or when reconstructing, and always from
+    /// the motion term (m_0 carries no motion).
+    fn frame_terms(
+        &self,
+        batch: &Batch,
+        pred: &Predictions,
+        masks: &Tensor,
+        gate: &Tensor,
+        valid: &Tensor,
+    ) -> (Tensor, Tensor) {
+        let lc = &self.cfg.loss;
+        let target = Self::preprocess(&batch.frames);
+        let l_o = video_loss(&pred.video, &target, masks, gate, lc.motion_weight);
+        let all_frames =
+            lc.first_frame_prediction || self.cfg.video_target == VideoTarget::Reconstruction;
+        let o = if all_frames {
+            masked_mean(&l_o, &valid.ones_like())
+        } else {
+            masked_mean(&l_o, valid)
+        };
+        let m = match &pred.motion_logits {
+            Some(logits) => masked_mean(
+                &motion_loss(logits, masks, gate, lc.focal_alpha, lc.focal_gamma),
+                valid,
+            ),
+            None => Tensor::zeros([], (Kind::Float, valid.device())),
+        };
+        (o, m)
+    }
+
+    /// Reward and continue NLLs, at every step.
+    fn head_terms(&self, batch: &Batch, pred: &Predictions) -> (Tensor, Tensor) {
+        let r = self
+            .reward
+            .two_hot
+            .nll(&pred.reward_logits, &batch.rewards.to_kind(Kind::Float))
+            .mean(Kind::Float);
+        let cont_target = -batch.is_terminal.to_kind(Kind::Float) + 1.0;
+        let c = -bernoulli_log_prob(&pred.cont_logit, &cont_target).mean(Kind::Float);
+        (r, c)
+    }
+}
+
+/// Reads a device report back to the host.
+pub fn resolve_report(report: &LossReport<Tensor>) -> Result<LossReport> {
+    let mut all: Vec<&Tensor> = Vec::new();
+    let _ = report.map(|t| all.push(t));
+    let v = crate::readback::read_scalars(&all)?;
+    let mut it = v.into_iter();
+    Ok(report.map(|_| it.next().unwrap_or(f64::NAN)))
+}
