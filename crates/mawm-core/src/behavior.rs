@@ -303,20 +303,15 @@ impl ActorCritic {
         self.train_frozen(wm, starts, guard, rng)
     }
 
-    fn train_frozen(
-        &mut self,
-        wm: &WorldModel,
-        starts: &RssmState,
-        guard: &Tensor,
-        rng: &mut Rng,
-    ) -> AcStep {
-        let c = self.cfg;
-        let h = c.horizon;
+    /// Imagines `horizon` steps from `starts` and scores them: rewards, continuation, values
+    /// and the critic's logits over states 0…H−2.
+    fn rollout(&self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> Rollout {
+        let h = self.cfg.horizon;
         // REINFORCE needs no gradient through imagination, rewards, continuation or values:
         // all of it runs without a graph, and the critic runs once over every imagined state
         // (its logits of states 0…H−2 train it, their decoded values are the baselines).
         // Dynamics backpropagation differentiates the returns through the world model.
-        let (feats, actions, reward, cont, value, critic_logits) = if self.reinforce {
+        if self.reinforce {
             let (feats, actions, reward, cont) = tch::no_grad(|| {
                 let (feats, actions) = self.imagine(wm, starts, rng);
                 let reward = wm.reward.predict(&feats);
@@ -326,15 +321,48 @@ impl ActorCritic {
             let logits = self.critic.logits(&feats);
             let value = self.critic.two_hot.decode(&logits.detach());
             let train_logits = logits.narrow(0, 0, h - 1);
-            (feats, actions, reward, cont, value, train_logits)
+            Rollout {
+                feats,
+                actions,
+                reward,
+                cont,
+                value,
+                critic_logits: train_logits,
+            }
         } else {
             let (feats, actions) = self.imagine(wm, starts, rng);
             let reward = wm.reward.predict(&feats);
             let cont = wm.cont.prob(&feats);
             let value = self.critic.predict(&feats);
             let logits = self.critic.logits(&feats.narrow(0, 0, h - 1).detach());
-            (feats, actions, reward, cont, value, logits)
-        };
+            Rollout {
+                feats,
+                actions,
+                reward,
+                cont,
+                value,
+                critic_logits: logits,
+            }
+        }
+    }
+
+    fn train_frozen(
+        &mut self,
+        wm: &WorldModel,
+        starts: &RssmState,
+        guard: &Tensor,
+        rng: &mut Rng,
+    ) -> AcStep {
+        let c = self.cfg;
+        let h = c.horizon;
+        let Rollout {
+            feats,
+            actions,
+            reward,
+            cont,
+            value,
+            critic_logits,
+        } = self.rollout(wm, starts, rng);
         // Rewards, continuation and values of every imagined state (spec §5.2).
         let discount = cont * c.gamma;
         let weights = Tensor::cat(
@@ -400,6 +428,17 @@ impl ActorCritic {
             norm,
         }
     }
+}
+
+/// An imagined rollout of the actor in the world model (time-major, H states).
+struct Rollout {
+    feats: Tensor,
+    actions: Tensor,
+    reward: Tensor,
+    cont: Tensor,
+    value: Tensor,
+    /// The critic's logits of states 0…H−2, which its loss trains.
+    critic_logits: Tensor,
 }
 
 #[cfg(test)]

@@ -174,10 +174,7 @@ pub fn run(plan: &Plan) -> Result<Report> {
         .context("creating the soak's directory")?;
     let reference = tmp.path().join("reference");
     let run = tmp.path().join("soak");
-    let (r, s) = (
-        reference.to_string_lossy().to_string(),
-        run.to_string_lossy().to_string(),
-    );
+    let r = reference.to_string_lossy().to_string();
 
     eprintln!("uninterrupted reference run of {} steps…", plan.steps);
     let t0 = Instant::now();
@@ -190,112 +187,17 @@ pub fn run(plan: &Plan) -> Result<Report> {
 
     let t1 = Instant::now();
     let mut rng = Rng::new(plan.seed ^ 0x50a6);
-    let root = run.join("checkpoint");
     let mut kills = Vec::new();
     let mut unreadable_checkpoints = 0;
     let mut unreadable_logs = 0;
     while kills.len() < plan.kills {
-        let at = checkpoint::latest_step(&root);
-        let args = match at {
-            Some(_) => train_args(&["--resume", &s], plan.steps, plan.seed),
-            None => {
-                // Killed before its first checkpoint: nothing to keep, start again.
-                if run.exists() {
-                    std::fs::remove_dir_all(&run)?;
-                }
-                train_args(&["--out", &s], plan.steps, plan.seed)
-            }
-        };
-        let from = at.unwrap_or(0);
-        // Every third kill: inside the next checkpoint write.
-        let in_write = kills.len() % 3 == 2;
-        let target = if in_write {
-            ((from / CHECKPOINT_EVERY + 1) * CHECKPOINT_EVERY - 1).min(plan.steps - 1)
-        } else {
-            // Up to 1.5 intervals past the checkpoint, or further where the kills left must
-            // spread over the rest of the run.
-            let left = (plan.kills - kills.len()) as u64;
-            let span = (CHECKPOINT_EVERY * 3 / 2).max((plan.steps - from) / (left + 1));
-            (from + 1 + rng.below(span)).min(plan.steps - 1)
-        };
-        let before = leftovers(&root);
-        let (mut child, step) = spawn(&args)?;
-        let started = Instant::now();
-        let mut finished = false;
-        while step.load(Ordering::SeqCst) < target {
-            if child.try_wait()?.is_some() {
-                finished = true;
-                break;
-            }
-            if started.elapsed() > Duration::from_secs(600) {
-                let _ = child.kill();
-                bail!("a soak run made no progress for 10 minutes");
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        if finished {
-            bail!(
-                "the run ended before kill {} (step {target} never came); pass a larger --steps",
-                kills.len() + 1
-            );
-        }
-        if in_write {
-            // Poll for the write's temporary files; give up (and kill anyway) after 20 s.
-            let t = Instant::now();
-            while leftovers(&root).is_subset(&before) && t.elapsed() < Duration::from_secs(20) {
-                if child.try_wait()?.is_some() {
-                    break;
-                }
-                std::thread::sleep(Duration::from_micros(200));
-            }
-        } else {
-            std::thread::sleep(Duration::from_millis(rng.below(400)));
-        }
-        let reached = step.load(Ordering::SeqCst);
-        child.kill()?;
-        child.wait()?;
-        let during = !leftovers(&root).is_subset(&before);
-        let ck = match checkpoint::store::locate(&root) {
-            Ok(loc) => match checkpoint::read_checkpoint(&loc.dir, Device::Cpu) {
-                Ok((m, _)) => m.counters.get("env_steps").copied().unwrap_or(0),
-                Err(e) => {
-                    eprintln!("unreadable checkpoint after a kill: {e}");
-                    unreadable_checkpoints += 1;
-                    0
-                }
-            },
-            Err(_) => 0,
-        };
-        let (opened, bad) = logs_open(&run);
-        unreadable_logs += bad;
-        let k = Kill {
-            reached,
-            checkpoint: ck,
-            lost_steps: reached.saturating_sub(ck),
-            during_checkpoint_write: during,
-            logs_opened: opened,
-        };
-        eprintln!(
-            "kill {}: at step {reached}, newest checkpoint {ck} (lost {}){}",
-            kills.len() + 1,
-            k.lost_steps,
-            if during {
-                ", during a checkpoint write"
-            } else {
-                ""
-            }
-        );
+        let (k, ck_ok, bad_logs) = kill_once(plan, &run, kills.len(), &mut rng)?;
+        unreadable_checkpoints += usize::from(!ck_ok);
+        unreadable_logs += bad_logs;
         kills.push(k);
     }
     eprintln!("resuming to the end…");
-    let args = match checkpoint::latest_step(&root) {
-        Some(_) => train_args(&["--resume", &s], plan.steps, plan.seed),
-        None => {
-            std::fs::remove_dir_all(&run)?;
-            train_args(&["--out", &s], plan.steps, plan.seed)
-        }
-    };
-    let (mut child, _) = spawn(&args)?;
+    let (mut child, _) = spawn(&resume_or_start(plan, &run)?)?;
     if !child.wait()?.success() {
         bail!("the final resume failed");
     }
@@ -326,6 +228,103 @@ pub fn run(plan: &Plan) -> Result<Report> {
         soak_secs: t1.elapsed().as_secs_f64(),
         passed,
     })
+}
+
+/// `mawm train` arguments that continue the soak run from its checkpoint, or start it afresh
+/// where it was killed before its first one (nothing to keep).
+fn resume_or_start(plan: &Plan, run: &Path) -> Result<Vec<String>> {
+    let s = run.to_string_lossy().to_string();
+    if checkpoint::latest_step(&run.join("checkpoint")).is_some() {
+        return Ok(train_args(&["--resume", &s], plan.steps, plan.seed));
+    }
+    if run.exists() {
+        std::fs::remove_dir_all(run)?;
+    }
+    Ok(train_args(&["--out", &s], plan.steps, plan.seed))
+}
+
+/// The step to kill at after the checkpoint at `from`, and whether the kill aims inside a
+/// checkpoint write (every third kill).
+fn kill_target(plan: &Plan, from: u64, done: usize, rng: &mut Rng) -> (u64, bool) {
+    if done % 3 == 2 {
+        let next = (from / CHECKPOINT_EVERY + 1) * CHECKPOINT_EVERY - 1;
+        return (next.min(plan.steps - 1), true);
+    }
+    // Up to 1.5 intervals past the checkpoint, or further where the kills left must spread
+    // over the rest of the run.
+    let left = (plan.kills - done) as u64;
+    let span = (CHECKPOINT_EVERY * 3 / 2).max((plan.steps - from) / (left + 1));
+    ((from + 1 + rng.below(span)).min(plan.steps - 1), false)
+}
+
+/// Starts (or resumes) the run, SIGKILLs it at a random moment and checks what it left: the
+/// kill, whether the newest checkpoint was readable, and the number of unreadable logs.
+fn kill_once(plan: &Plan, run: &Path, done: usize, rng: &mut Rng) -> Result<(Kill, bool, usize)> {
+    let root = run.join("checkpoint");
+    let args = resume_or_start(plan, run)?;
+    let (target, in_write) =
+        kill_target(plan, checkpoint::latest_step(&root).unwrap_or(0), done, rng);
+    let before = leftovers(&root);
+    let (mut child, step) = spawn(&args)?;
+    let started = Instant::now();
+    while step.load(Ordering::SeqCst) < target {
+        if child.try_wait()?.is_some() {
+            bail!(
+                "the run ended before kill {} (step {target} never came); pass a larger --steps",
+                done + 1
+            );
+        }
+        if started.elapsed() > Duration::from_secs(600) {
+            let _ = child.kill();
+            bail!("a soak run made no progress for 10 minutes");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    if in_write {
+        // Poll for the write's temporary files; give up (and kill anyway) after 20 s.
+        let t = Instant::now();
+        while leftovers(&root).is_subset(&before) && t.elapsed() < Duration::from_secs(20) {
+            if child.try_wait()?.is_some() {
+                break;
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    } else {
+        std::thread::sleep(Duration::from_millis(rng.below(400)));
+    }
+    let reached = step.load(Ordering::SeqCst);
+    child.kill()?;
+    child.wait()?;
+    let during = !leftovers(&root).is_subset(&before);
+    let (ck, ck_ok) = match checkpoint::store::locate(&root) {
+        Ok(loc) => match checkpoint::read_checkpoint(&loc.dir, Device::Cpu) {
+            Ok((m, _)) => (m.counters.get("env_steps").copied().unwrap_or(0), true),
+            Err(e) => {
+                eprintln!("unreadable checkpoint after a kill: {e}");
+                (0, false)
+            }
+        },
+        Err(_) => (0, true),
+    };
+    let (opened, bad_logs) = logs_open(run);
+    let k = Kill {
+        reached,
+        checkpoint: ck,
+        lost_steps: reached.saturating_sub(ck),
+        during_checkpoint_write: during,
+        logs_opened: opened,
+    };
+    eprintln!(
+        "kill {}: at step {reached}, newest checkpoint {ck} (lost {}){}",
+        done + 1,
+        k.lost_steps,
+        if during {
+            ", during a checkpoint write"
+        } else {
+            ""
+        }
+    );
+    Ok((k, ck_ok, bad_logs))
 }
 
 pub fn print(r: &Report) {

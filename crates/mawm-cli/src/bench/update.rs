@@ -11,6 +11,7 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use mawm_core::agent::ActCarry;
 use mawm_core::policy::Policy;
 use mawm_core::rng::Rng;
 use mawm_core::{ActionSpace, Agent, Batch, Config};
@@ -188,41 +189,26 @@ pub fn run(plan: &Plan) -> Result<Report> {
     for _ in 0..5 {
         policy.act(&frame_bytes)?;
     }
-    let (mut wm_t, mut ac_t, mut up_t, mut act_t) = (vec![], vec![], vec![], vec![]);
-    let mut policy_t = vec![];
+    let mut rounds = Vec::new();
     for _ in 0..plan.rounds.max(1) {
-        let mut starts = None;
-        wm_t.push(time(device, || {
-            starts = Some(agent.train_world_model(&batch, &mut rng)?.starts);
-            Ok(())
-        })?);
-        let starts = starts.context("world-model step returned no states")?;
-        ac_t.push(time(device, || {
-            agent.train_behavior(&starts, &mut rng)?;
-            Ok(())
-        })?);
-        up_t.push(time(device, || {
-            Ok(agent.update(&batch, &mut rng).map(|_| ())?)
-        })?);
-        let steps = plan.act_steps.max(1);
-        let secs = time(device, || {
-            for _ in 0..steps {
-                let (action, c) = agent.act(&frame, &[false], Some(&carry), true, &mut rng);
-                // The trainer reads every action back to the host; so does the benchmark.
-                let _ = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu))?;
-                carry = c;
-            }
-            Ok(())
-        })?;
-        act_t.push(secs / steps as f64);
-        let secs = time(device, || {
-            for _ in 0..steps {
-                policy.act(&frame_bytes)?;
-            }
-            Ok(())
-        })?;
-        policy_t.push(secs / steps as f64);
+        let mut acting = Acting {
+            policy: &mut policy,
+            frame: &frame,
+            frame_bytes: &frame_bytes,
+            carry: &mut carry,
+            steps: plan.act_steps.max(1),
+        };
+        rounds.push(time_round(
+            &mut agent,
+            &batch,
+            &mut acting,
+            &mut rng,
+            device,
+        )?);
     }
+    let column = |k: usize| rounds.iter().map(|r| r[k]).collect::<Vec<f64>>();
+    let (wm_t, ac_t, up_t, act_t, policy_t) =
+        (column(0), column(1), column(2), column(3), column(4));
 
     let flops = agent.update_flops(b, t);
     let params = agent.param_counts();
@@ -256,6 +242,55 @@ pub fn run(plan: &Plan) -> Result<Report> {
         world_model_fraction_of_matmul: gflops_wm / matmul,
         peak_rss_mib: peak_rss_mib(),
     })
+}
+
+/// What the acting steps of a round act with and on.
+struct Acting<'a> {
+    policy: &'a mut Policy,
+    frame: &'a Tensor,
+    frame_bytes: &'a [u8],
+    carry: &'a mut ActCarry,
+    steps: usize,
+}
+
+/// One timed round, in seconds: a world-model step, an actor-critic step from its states, a
+/// whole update, then one acting step of the agent and one of the exported policy (each the
+/// mean over `acting.steps`).
+fn time_round(
+    agent: &mut Agent,
+    batch: &Batch,
+    acting: &mut Acting<'_>,
+    rng: &mut Rng,
+    device: Device,
+) -> Result<[f64; 5]> {
+    let mut starts = None;
+    let wm = time(device, || {
+        starts = Some(agent.train_world_model(batch, rng)?.starts);
+        Ok(())
+    })?;
+    let starts = starts.context("world-model step returned no states")?;
+    let ac = time(device, || {
+        agent.train_behavior(&starts, rng)?;
+        Ok(())
+    })?;
+    let up = time(device, || Ok(agent.update(batch, rng).map(|_| ())?))?;
+    let steps = acting.steps;
+    let act = time(device, || {
+        for _ in 0..steps {
+            let (action, c) = agent.act(acting.frame, &[false], Some(acting.carry), true, rng);
+            // The trainer reads every action back to the host; so does the benchmark.
+            let _ = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu))?;
+            *acting.carry = c;
+        }
+        Ok(())
+    })?;
+    let policy = time(device, || {
+        for _ in 0..steps {
+            acting.policy.act(acting.frame_bytes)?;
+        }
+        Ok(())
+    })?;
+    Ok([wm, ac, up, act / steps as f64, policy / steps as f64])
 }
 
 /// The report as a few readable lines.

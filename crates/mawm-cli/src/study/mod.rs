@@ -121,65 +121,17 @@ fn run(a: RunArgs) -> Result<ExitCode> {
             Some(py)
         }
     };
-    let out = plan.root.clone();
-    let recorded = out.join("study.json");
-    if recorded.exists() {
-        let before: Plan = read_plan(&out)?;
-        if before != plan {
-            bail!(
-                "{} holds another study (its study.json differs from {}): pass another --out, \
-                 or restore the study file it was started with",
-                out.display(),
-                a.study.display()
-            );
-        }
-    } else {
-        std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-        write_atomic(&recorded, &serde_json::to_string_pretty(&plan)?)?;
-    }
+    record_plan(&plan, &a.study)?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let slots = Slots::for_machine(cores, a.jobs, a.threads_per_run);
     let start = local::initial(&plan, &selected);
-    let todo = start.queue.len();
-    let resume = start
-        .queue
-        .iter()
-        .filter(|&&i| local::start_of(&plan.dir_of(&plan.runs[i])) == Start::Resume)
-        .count();
-    let finished = start
-        .outcomes
-        .iter()
-        .filter(|o| **o == Outcome::Skipped)
-        .count();
-    let left_out = plan.runs.len() - finished - todo;
-    eprintln!(
-        "study `{}`: {} runs{} ({} finished, {} to resume, {} to start) — {}, device {}; output {}",
-        plan.name,
-        finished + todo,
-        if left_out > 0 {
-            format!(" selected of {}", plan.runs.len())
-        } else {
-            String::new()
-        },
-        finished,
-        resume,
-        todo - resume,
-        match a.executor {
-            Executor::Local => format!(
-                "{} at once × {} thread(s)",
-                slots.jobs, slots.threads_per_run
-            ),
-            Executor::Ray => format!("Ray tasks of {} CPU(s) each", slots.threads_per_run),
-        },
-        a.device,
-        out.display()
-    );
+    let left_out = announce(&plan, &start, &a, slots);
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
     }
     let exe = std::env::current_exe().context("locating the mawm binary")?;
-    let bar = indicatif::ProgressBar::new(todo as u64);
+    let bar = indicatif::ProgressBar::new(start.queue.len() as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
             "[{elapsed_precise}] {bar:30} {pos}/{len} runs, ETA {eta}",
@@ -196,7 +148,7 @@ fn run(a: RunArgs) -> Result<ExitCode> {
         }
         bar.inc(1);
     };
-    let logs = out.join("logs");
+    let logs = plan.root.join("logs");
     let outcomes = match &python {
         None => local::run_all(
             &plan,
@@ -235,10 +187,78 @@ fn run(a: RunArgs) -> Result<ExitCode> {
         }
     };
     bar.finish_and_clear();
+    conclude(&plan, &outcomes, left_out)
+}
+
+/// Writes `study.json` into a new output directory, or checks that an existing one holds this
+/// study (so that a rerun continues it and never mixes two studies).
+fn record_plan(plan: &Plan, study_file: &Path) -> Result<()> {
+    let out = &plan.root;
+    let recorded = out.join("study.json");
+    if recorded.exists() {
+        let before: Plan = read_plan(out)?;
+        if before != *plan {
+            bail!(
+                "{} holds another study (its study.json differs from {}): pass another --out, \
+                 or restore the study file it was started with",
+                out.display(),
+                study_file.display()
+            );
+        }
+        return Ok(());
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    write_atomic(&recorded, &serde_json::to_string_pretty(plan)?)
+}
+
+/// The line a study starts with: how many runs are finished, to resume and to start, and how
+/// they run. Returns the number of runs the selection leaves out.
+fn announce(plan: &Plan, start: &local::Initial, a: &RunArgs, slots: Slots) -> usize {
+    let todo = start.queue.len();
+    let resume = start
+        .queue
+        .iter()
+        .filter(|&&i| local::start_of(&plan.dir_of(&plan.runs[i])) == Start::Resume)
+        .count();
+    let finished = start
+        .outcomes
+        .iter()
+        .filter(|o| **o == Outcome::Skipped)
+        .count();
+    let left_out = plan.runs.len() - finished - todo;
+    eprintln!(
+        "study `{}`: {} runs{} ({} finished, {} to resume, {} to start) — {}, device {}; output {}",
+        plan.name,
+        finished + todo,
+        if left_out > 0 {
+            format!(" selected of {}", plan.runs.len())
+        } else {
+            String::new()
+        },
+        finished,
+        resume,
+        todo - resume,
+        match a.executor {
+            Executor::Local => format!(
+                "{} at once × {} thread(s)",
+                slots.jobs, slots.threads_per_run
+            ),
+            Executor::Ray => format!("Ray tasks of {} CPU(s) each", slots.threads_per_run),
+        },
+        a.device,
+        plan.root.display()
+    );
+    left_out
+}
+
+/// Writes `status.json`, prints the tally, and the exit status: 130 while runs are left to
+/// finish, failure if any failed.
+fn conclude(plan: &Plan, outcomes: &[Outcome], left_out: usize) -> Result<ExitCode> {
+    let out = &plan.root;
     let status: Vec<RunStatus> = plan
         .runs
         .iter()
-        .zip(&outcomes)
+        .zip(outcomes)
         .map(|(r, o)| RunStatus {
             env: r.env.clone(),
             variant: r.variant.clone(),

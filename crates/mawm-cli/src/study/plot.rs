@@ -9,6 +9,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, Context, Result};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -129,102 +130,133 @@ where
     let panels = root.split_evenly((1, envs.len()));
     let variants = first_seen(r.curves.iter().map(|c| &c.variant));
     for (area, env) in panels.iter().zip(envs) {
-        let pts: Vec<&CurvePoint> = r.curves.iter().filter(|c| &c.env == env).collect();
-        let x_max = pts.iter().map(|c| c.step).max().unwrap_or(1).max(1) as f64;
-        // The normalisation's two ends as reference lines (random and optimal or human
-        // scores), except DMC's 0 and 1000, which would only flatten the curves.
-        let refs: Vec<(String, f64)> = match Normalization::of(env) {
-            Some(n) if !env.starts_with("dmc:") => {
-                let top = if n.name == "human-normalised" {
-                    "human"
-                } else {
-                    "optimal"
-                };
-                vec![
-                    (format!("random ({:.1})", n.low), n.low),
-                    (format!("{top} ({:.1})", n.high), n.high),
-                ]
-            }
-            _ => Vec::new(),
-        };
-        let lo = pts
-            .iter()
-            .map(|c| c.mean.lo)
-            .chain(refs.iter().map(|r| r.1))
-            .fold(f64::INFINITY, f64::min);
-        let hi = pts
-            .iter()
-            .map(|c| c.mean.hi)
-            .chain(refs.iter().map(|r| r.1))
-            .fold(f64::NEG_INFINITY, f64::max);
-        let pad = ((hi - lo).abs() * 0.05).max(0.5);
-        let mut chart = ChartBuilder::on(area)
-            .caption(format!("{env} ({} study)", r.study), ("sans-serif", 18))
-            .margin(10)
-            .margin_right(24)
-            .x_label_area_size(36)
-            .y_label_area_size(48)
-            .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))?;
-        chart
-            .configure_mesh()
-            .x_desc("agent steps")
-            .y_desc("evaluation return (mean, 95 % CI)")
-            .label_style(("sans-serif", 12))
-            .x_label_formatter(&|x| format!("{x:.0}"))
-            .y_label_formatter(&|y| format!("{y:.0}"))
-            .draw()?;
-        for (k, (label, y)) in refs.iter().enumerate() {
-            let color = if k == 0 {
-                RGBColor(150, 150, 150)
-            } else {
-                RGBColor(60, 60, 60)
-            };
-            // Dashed: short segments along the line.
-            let dash = x_max / 60.0;
-            chart
-                .draw_series((0..60).step_by(2).map(|j| {
-                    let x0 = j as f64 * dash;
-                    PathElement::new(vec![(x0, *y), (x0 + dash, *y)], color.stroke_width(1))
-                }))?
-                .label(label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 7, y)], color.stroke_width(1))
-                });
-        }
-        for (i, v) in variants.iter().enumerate() {
-            let mut line: Vec<&CurvePoint> =
-                pts.iter().copied().filter(|c| &c.variant == v).collect();
-            if line.is_empty() {
-                continue;
-            }
-            line.sort_by_key(|c| c.step);
-            let color = Palette99::pick(i).to_rgba();
-            let band: Vec<(f64, f64)> = line
-                .iter()
-                .map(|c| (c.step as f64, c.mean.hi))
-                .chain(line.iter().rev().map(|c| (c.step as f64, c.mean.lo)))
-                .collect();
-            chart.draw_series(std::iter::once(Polygon::new(
-                band,
-                color.mix(0.18).filled(),
-            )))?;
-            chart
-                .draw_series(LineSeries::new(
-                    line.iter().map(|c| (c.step as f64, c.mean.point)),
-                    color.stroke_width(2),
-                ))?
-                .label(v.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-                });
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 12))
-            .position(SeriesLabelPosition::UpperLeft)
-            .draw()?;
+        draw_panel(area, r, env, &variants)?;
     }
+    Ok(())
+}
+
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// One environment's panel: each variant's mean curve in its 95 % band, over the dashed
+/// reference lines of its normalisation.
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    r: &Report,
+    env: &str,
+    variants: &[String],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let pts: Vec<&CurvePoint> = r.curves.iter().filter(|c| c.env == env).collect();
+    let x_max = pts.iter().map(|c| c.step).max().unwrap_or(1).max(1) as f64;
+    let refs = reference_lines(env);
+    let lo = pts
+        .iter()
+        .map(|c| c.mean.lo)
+        .chain(refs.iter().map(|r| r.1))
+        .fold(f64::INFINITY, f64::min);
+    let hi = pts
+        .iter()
+        .map(|c| c.mean.hi)
+        .chain(refs.iter().map(|r| r.1))
+        .fold(f64::NEG_INFINITY, f64::max);
+    let pad = ((hi - lo).abs() * 0.05).max(0.5);
+    let mut chart = ChartBuilder::on(area)
+        .caption(format!("{env} ({} study)", r.study), ("sans-serif", 18))
+        .margin(10)
+        .margin_right(24)
+        .x_label_area_size(36)
+        .y_label_area_size(48)
+        .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))?;
+    chart
+        .configure_mesh()
+        .x_desc("agent steps")
+        .y_desc("evaluation return (mean, 95 % CI)")
+        .label_style(("sans-serif", 12))
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| format!("{y:.0}"))
+        .draw()?;
+    for (k, (label, y)) in refs.iter().enumerate() {
+        let color = if k == 0 {
+            RGBColor(150, 150, 150)
+        } else {
+            RGBColor(60, 60, 60)
+        };
+        // Dashed: short segments along the line.
+        let dash = x_max / 60.0;
+        chart
+            .draw_series((0..60).step_by(2).map(|j| {
+                let x0 = j as f64 * dash;
+                PathElement::new(vec![(x0, *y), (x0 + dash, *y)], color.stroke_width(1))
+            }))?
+            .label(label.clone())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 7, y)], color.stroke_width(1))
+            });
+    }
+    for (i, v) in variants.iter().enumerate() {
+        let line: Vec<&CurvePoint> = pts.iter().copied().filter(|c| &c.variant == v).collect();
+        draw_curve(&mut chart, line, v, Palette99::pick(i).to_rgba())?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 12))
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()?;
+    Ok(())
+}
+
+/// The normalisation's two ends as reference lines (random and optimal or human scores),
+/// except DMC's 0 and 1000, which would only flatten the curves.
+fn reference_lines(env: &str) -> Vec<(String, f64)> {
+    match Normalization::of(env) {
+        Some(n) if !env.starts_with("dmc:") => {
+            let top = if n.name == "human-normalised" {
+                "human"
+            } else {
+                "optimal"
+            };
+            vec![
+                (format!("random ({:.1})", n.low), n.low),
+                (format!("{top} ({:.1})", n.high), n.high),
+            ]
+        }
+        _ => Vec::new(),
+    }
+}
+
+/// One variant's curve: its band (the interval's ends) and its mean line, labelled.
+fn draw_curve<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    mut line: Vec<&CurvePoint>,
+    label: &str,
+    color: RGBAColor,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    if line.is_empty() {
+        return Ok(());
+    }
+    line.sort_by_key(|c| c.step);
+    let band: Vec<(f64, f64)> = line
+        .iter()
+        .map(|c| (c.step as f64, c.mean.hi))
+        .chain(line.iter().rev().map(|c| (c.step as f64, c.mean.lo)))
+        .collect();
+    chart.draw_series(std::iter::once(Polygon::new(
+        band,
+        color.mix(0.18).filled(),
+    )))?;
+    chart
+        .draw_series(LineSeries::new(
+            line.iter().map(|c| (c.step as f64, c.mean.point)),
+            color.stroke_width(2),
+        ))?
+        .label(label.to_string())
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
     Ok(())
 }

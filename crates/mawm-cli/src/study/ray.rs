@@ -102,10 +102,6 @@ pub fn run_all(
         return Ok(outcomes);
     }
     let cwd = std::env::current_dir().context("reading the current directory")?;
-    let exe_s = exe
-        .to_str()
-        .with_context(|| format!("{} is not UTF-8", exe.display()))?
-        .to_string();
     let mut tasks = Vec::new();
     // Each task's launch (resumed or fresh, log), for the lines its end gives.
     let mut launched = HashMap::new();
@@ -114,18 +110,7 @@ pub fn run_all(
         match local::prepare(plan, run, device, logs) {
             Ok(l) => {
                 launched.insert(i, (l.resumed, l.log.clone()));
-                tasks.push(Task {
-                    index: i,
-                    argv: std::iter::once(exe_s.clone()).chain(l.args).collect(),
-                    env: HashMap::from([(
-                        "MAWM_THREADS".to_string(),
-                        opts.cpus_per_run.to_string(),
-                    )]),
-                    cwd: cwd.clone(),
-                    log: cwd.join(&l.log),
-                    num_cpus: opts.cpus_per_run,
-                    num_gpus: opts.gpus_per_run,
-                });
+                tasks.push(task(i, exe, l, &cwd, opts)?);
             }
             Err(e) => {
                 outcomes[i] = Outcome::Failed {
@@ -135,35 +120,9 @@ pub fn run_all(
             }
         }
     }
-    let task_file = plan.root.join("ray-tasks.json");
-    std::fs::write(&task_file, serde_json::to_string_pretty(&tasks)?)
-        .with_context(|| format!("writing {}", task_file.display()))?;
     let driver_log = logs.join("ray-driver.log");
-    let err = std::fs::File::create(&driver_log)
-        .with_context(|| format!("creating {}", driver_log.display()))?;
     let stop_file = plan.root.join("ray-stop");
-    if stop_file.exists() {
-        std::fs::remove_file(&stop_file)
-            .with_context(|| format!("removing the old {}", stop_file.display()))?;
-    }
-    let mut cmd = Command::new(python);
-    cmd.arg("-c").arg(DRIVER).arg(&task_file);
-    cmd.arg("--stop-file").arg(cwd.join(&stop_file));
-    match &opts.address {
-        Some(a) => {
-            cmd.args(["--address", a]);
-        }
-        None => {
-            cmd.args(["--num-cpus", &opts.local_cpus.to_string()]);
-            cmd.args(["--num-gpus", &opts.local_gpus.to_string()]);
-        }
-    }
-    let mut driver = cmd
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(err)
-        .spawn()
-        .with_context(|| format!("starting the Ray driver with {}", python.display()))?;
+    let mut driver = spawn_driver(plan, python, &tasks, opts, &cwd, &driver_log, &stop_file)?;
     let stdout = driver.stdout.take().context("the Ray driver's stdout")?;
     let (tx, rx) = mpsc::channel::<String>();
     let reader = std::thread::spawn(move || {
@@ -190,28 +149,15 @@ pub fn run_all(
         let Ok(e) = serde_json::from_str::<Ended>(&line) else {
             continue; // not ours (a library printing to stdout)
         };
-        let Some(run) = plan.runs.get(e.index) else {
+        let (Some(run), Some((resumed, log))) = (plan.runs.get(e.index), launched.get(&e.index))
+        else {
             continue;
         };
-        let Some((resumed, log)) = launched.get(&e.index) else {
-            continue;
-        };
-        let stopping = stop.load(Ordering::SeqCst);
-        outcomes[e.index] = match (e.code, e.state.as_deref(), e.error) {
-            (Some(0), _, _) => Outcome::Finished {
-                secs: e.secs,
-                resumed: *resumed,
-            },
-            (Some(130), _, _) => Outcome::Interrupted,
-            (_, Some("pending"), _) => Outcome::Pending,
-            (_, _, Some(_)) | (Some(_), _, _) if stopping => Outcome::Interrupted,
-            (Some(code), _, _) => local::failed(&format!("exit status {code}"), log),
-            (None, _, Some(err)) => Outcome::Failed {
-                error: format!("Ray task failed: {err}"),
-            },
-            (None, _, None) => continue,
-        };
-        on_line(&local::line(run, &outcomes[e.index]), e.index);
+        let index = e.index;
+        if let Some(o) = outcome_of(e, *resumed, log, stop.load(Ordering::SeqCst)) {
+            outcomes[index] = o;
+            on_line(&local::line(run, &outcomes[index]), index);
+        }
     }
     let status = driver.wait().context("waiting for the Ray driver")?;
     reader.join().ok();
@@ -234,6 +180,87 @@ pub fn run_all(
         }
     }
     Ok(outcomes)
+}
+
+/// The Ray task of run `index`: its `mawm train` command line, threads, log and resources.
+fn task(
+    index: usize,
+    exe: &Path,
+    launch: local::Launch,
+    cwd: &Path,
+    opts: &RayOptions,
+) -> Result<Task> {
+    let exe = exe
+        .to_str()
+        .with_context(|| format!("{} is not UTF-8", exe.display()))?
+        .to_string();
+    Ok(Task {
+        index,
+        argv: std::iter::once(exe).chain(launch.args).collect(),
+        env: HashMap::from([("MAWM_THREADS".to_string(), opts.cpus_per_run.to_string())]),
+        cwd: cwd.to_path_buf(),
+        log: cwd.join(&launch.log),
+        num_cpus: opts.cpus_per_run,
+        num_gpus: opts.gpus_per_run,
+    })
+}
+
+/// Writes the task file and starts the Ray driver on it (stdout piped: one JSON line per ended
+/// task; stderr to `driver_log`), with no stop file left from an earlier session.
+fn spawn_driver(
+    plan: &Plan,
+    python: &Path,
+    tasks: &[Task],
+    opts: &RayOptions,
+    cwd: &Path,
+    driver_log: &Path,
+    stop_file: &Path,
+) -> Result<std::process::Child> {
+    let task_file = plan.root.join("ray-tasks.json");
+    std::fs::write(&task_file, serde_json::to_string_pretty(tasks)?)
+        .with_context(|| format!("writing {}", task_file.display()))?;
+    let err = std::fs::File::create(driver_log)
+        .with_context(|| format!("creating {}", driver_log.display()))?;
+    if stop_file.exists() {
+        std::fs::remove_file(stop_file)
+            .with_context(|| format!("removing the old {}", stop_file.display()))?;
+    }
+    let mut cmd = Command::new(python);
+    cmd.arg("-c").arg(DRIVER).arg(&task_file);
+    cmd.arg("--stop-file").arg(cwd.join(stop_file));
+    match &opts.address {
+        Some(a) => {
+            cmd.args(["--address", a]);
+        }
+        None => {
+            cmd.args(["--num-cpus", &opts.local_cpus.to_string()]);
+            cmd.args(["--num-gpus", &opts.local_gpus.to_string()]);
+        }
+    }
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("starting the Ray driver with {}", python.display()))
+}
+
+/// A run's outcome from the driver's line for its task; `None` for a line that settles
+/// nothing. While stopping, a task that ended any other way than finishing was interrupted.
+fn outcome_of(e: Ended, resumed: bool, log: &Path, stopping: bool) -> Option<Outcome> {
+    Some(match (e.code, e.state.as_deref(), e.error) {
+        (Some(0), _, _) => Outcome::Finished {
+            secs: e.secs,
+            resumed,
+        },
+        (Some(130), _, _) => Outcome::Interrupted,
+        (_, Some("pending"), _) => Outcome::Pending,
+        (_, _, Some(_)) | (Some(_), _, _) if stopping => Outcome::Interrupted,
+        (Some(code), _, _) => local::failed(&format!("exit status {code}"), log),
+        (None, _, Some(err)) => Outcome::Failed {
+            error: format!("Ray task failed: {err}"),
+        },
+        (None, _, None) => return None,
+    })
 }
 
 /// The project venv's interpreter, which runs the Ray driver.

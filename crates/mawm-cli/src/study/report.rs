@@ -186,23 +186,39 @@ fn read_run(dir: &Path, r: &RunSpec) -> Result<RunResult> {
 
 /// Every statistic of the report. `results` in plan order (from [`collect`]).
 pub fn build(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Report> {
-    let scores_of = |env: &str, variant: &str| -> Vec<f64> {
-        results
-            .iter()
-            .filter(|r| r.env == env && r.variant == variant)
-            .filter_map(|r| r.score)
-            .collect()
-    };
     let missing = results
         .iter()
         .filter(|r| r.score.is_none())
         .map(|r| format!("{} / {} / seed {}", r.env, r.variant, r.seed))
         .collect();
+    Ok(Report {
+        study: plan.name.clone(),
+        bootstrap: boot,
+        envs: env_rows(plan, results, boot)?,
+        overall: overall_rows(plan, results, boot)?,
+        improvement: improvement_rows(plan, results, boot)?,
+        curves: curve_points(plan, results, boot)?,
+        missing,
+    })
+}
+
+/// The final scores of `variant` on `env`, one per run that has one.
+fn scores_of(results: &[RunResult], env: &str, variant: &str) -> Vec<f64> {
+    results
+        .iter()
+        .filter(|r| r.env == env && r.variant == variant)
+        .filter_map(|r| r.score)
+        .collect()
+}
+
+/// Per environment and variant: mean, median and IQM over seeds, and the optimality gap where
+/// the environment has a normalised scale.
+fn env_rows(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Vec<EnvRow>> {
     let mut envs = Vec::new();
     for env in &plan.envs {
         let norm = Normalization::of(env);
         for v in &plan.variants {
-            let raw = scores_of(env, &v.name);
+            let raw = scores_of(results, env, &v.name);
             if raw.is_empty() {
                 continue;
             }
@@ -228,15 +244,19 @@ pub fn build(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Repo
             });
         }
     }
-    // All environments together: only on a common scale, and only for variants with a score
-    // on every environment.
+    Ok(envs)
+}
+
+/// All environments together: only on a common scale, and only for variants with a score on
+/// every environment.
+fn overall_rows(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Vec<OverallRow>> {
     let normalized = |variant: &str| -> Option<Scores> {
         let tasks: Option<Vec<Vec<f64>>> = plan
             .envs
             .iter()
             .map(|e| {
                 let n = Normalization::of(e)?;
-                let raw = scores_of(e, variant);
+                let raw = scores_of(results, e, variant);
                 (!raw.is_empty()).then(|| raw.iter().map(|&x| n.apply(x)).collect())
             })
             .collect();
@@ -258,44 +278,61 @@ pub fn build(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Repo
             }
         }
     }
+    Ok(overall)
+}
+
+/// P(variant > baseline) per environment and, with several, pooled over all of them.
+fn improvement_rows(
+    plan: &Plan,
+    results: &[RunResult],
+    boot: Bootstrap,
+) -> Result<Vec<ImprovementRow>> {
     let mut improvement = Vec::new();
-    if let Some(base) = &plan.baseline {
-        for v in plan.variants.iter().filter(|v| &v.name != base) {
-            for env in &plan.envs {
-                let (x, y) = (scores_of(env, &v.name), scores_of(env, base));
-                if x.is_empty() || y.is_empty() {
-                    continue;
-                }
-                improvement.push(ImprovementRow {
-                    env: env.clone(),
-                    variant: v.name.clone(),
-                    baseline: base.clone(),
-                    probability: boot
-                        .improvement(&Scores::new(vec![x])?, &Scores::new(vec![y])?)?,
-                });
+    let Some(base) = &plan.baseline else {
+        return Ok(improvement);
+    };
+    for v in plan.variants.iter().filter(|v| &v.name != base) {
+        for env in &plan.envs {
+            let (x, y) = (
+                scores_of(results, env, &v.name),
+                scores_of(results, env, base),
+            );
+            if x.is_empty() || y.is_empty() {
+                continue;
             }
-            // P(improvement) is scale-free per task, so all environments pool without
-            // normalisation; every environment needs runs of both.
-            let pooled: Option<(TaskScores, TaskScores)> = plan
-                .envs
-                .iter()
-                .map(|e| {
-                    let (x, y) = (scores_of(e, &v.name), scores_of(e, base));
-                    (!x.is_empty() && !y.is_empty()).then_some((x, y))
-                })
-                .collect::<Option<Vec<_>>>()
-                .map(|p| p.into_iter().unzip());
-            if let (true, Some((x, y))) = (plan.envs.len() > 1, pooled) {
-                improvement.push(ImprovementRow {
-                    env: "all".into(),
-                    variant: v.name.clone(),
-                    baseline: base.clone(),
-                    probability: boot.improvement(&Scores::new(x)?, &Scores::new(y)?)?,
-                });
-            }
+            improvement.push(ImprovementRow {
+                env: env.clone(),
+                variant: v.name.clone(),
+                baseline: base.clone(),
+                probability: boot.improvement(&Scores::new(vec![x])?, &Scores::new(vec![y])?)?,
+            });
+        }
+        // P(improvement) is scale-free per task, so all environments pool without
+        // normalisation; every environment needs runs of both.
+        let pooled: Option<(TaskScores, TaskScores)> = plan
+            .envs
+            .iter()
+            .map(|e| {
+                let (x, y) = (scores_of(results, e, &v.name), scores_of(results, e, base));
+                (!x.is_empty() && !y.is_empty()).then_some((x, y))
+            })
+            .collect::<Option<Vec<_>>>()
+            .map(|p| p.into_iter().unzip());
+        if let (true, Some((x, y))) = (plan.envs.len() > 1, pooled) {
+            improvement.push(ImprovementRow {
+                env: "all".into(),
+                variant: v.name.clone(),
+                baseline: base.clone(),
+                probability: boot.improvement(&Scores::new(x)?, &Scores::new(y)?)?,
+            });
         }
     }
-    // Curves: fewer replicates per point (there are many points); same method.
+    Ok(improvement)
+}
+
+/// The learning curves: at each evaluated step, the mean over the runs evaluated there with
+/// its interval (fewer bootstrap replicates per point, as there are many points).
+fn curve_points(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Vec<CurvePoint>> {
     let curve_boot = Bootstrap {
         reps: boot.reps.min(2_000),
         ..boot
@@ -327,15 +364,7 @@ pub fn build(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Repo
             }
         }
     }
-    Ok(Report {
-        study: plan.name.clone(),
-        bootstrap: boot,
-        envs,
-        overall,
-        improvement,
-        curves,
-        missing,
-    })
+    Ok(curves)
 }
 
 fn ci(i: &Interval) -> String {
