@@ -133,32 +133,13 @@ pub fn run_all(
         }
     });
     let started = Instant::now();
-    let mut forwarded = false;
-    loop {
-        if stop.load(Ordering::SeqCst) && !forwarded {
-            // Every task watches the stop file and passes SIGINT to its `mawm train`.
-            std::fs::write(&stop_file, b"")
-                .with_context(|| format!("creating {}", stop_file.display()))?;
-            forwarded = true;
-        }
-        let line = match rx.recv_timeout(Duration::from_millis(200)) {
-            Ok(l) => l,
-            Err(mpsc::RecvTimeoutError::Timeout) => continue,
-            Err(mpsc::RecvTimeoutError::Disconnected) => break,
-        };
-        let Ok(e) = serde_json::from_str::<Ended>(&line) else {
-            continue; // not ours (a library printing to stdout)
-        };
-        let (Some(run), Some((resumed, log))) = (plan.runs.get(e.index), launched.get(&e.index))
-        else {
-            continue;
-        };
-        let index = e.index;
-        if let Some(o) = outcome_of(e, *resumed, log, stop.load(Ordering::SeqCst)) {
-            outcomes[index] = o;
-            on_line(&local::line(run, &outcomes[index]), index);
-        }
-    }
+    let ends = Ends {
+        plan,
+        launched: &launched,
+        stop,
+        stop_file: &stop_file,
+    };
+    ends.collect(&rx, &mut outcomes, on_line)?;
     let status = driver.wait().context("waiting for the Ray driver")?;
     reader.join().ok();
     if !status.success() {
@@ -180,6 +161,54 @@ pub fn run_all(
         }
     }
     Ok(outcomes)
+}
+
+/// What reading the driver's lines needs: the runs, their launches, the stop flag and the
+/// stop file that passes it on to the tasks.
+struct Ends<'a> {
+    plan: &'a Plan,
+    launched: &'a HashMap<usize, (bool, PathBuf)>,
+    stop: &'a AtomicBool,
+    stop_file: &'a Path,
+}
+
+impl Ends<'_> {
+    /// Reads the driver's lines until it closes its stdout, settling each run's outcome; a
+    /// stop (Ctrl-C) is forwarded to every task once, through the stop file.
+    fn collect(
+        &self,
+        rx: &mpsc::Receiver<String>,
+        outcomes: &mut [Outcome],
+        on_line: &mut dyn FnMut(&str, usize),
+    ) -> Result<()> {
+        let mut forwarded = false;
+        loop {
+            if self.stop.load(Ordering::SeqCst) && !forwarded {
+                // Every task watches the stop file and passes SIGINT to its `mawm train`.
+                std::fs::write(self.stop_file, b"")
+                    .with_context(|| format!("creating {}", self.stop_file.display()))?;
+                forwarded = true;
+            }
+            let line = match rx.recv_timeout(Duration::from_millis(200)) {
+                Ok(l) => l,
+                Err(mpsc::RecvTimeoutError::Timeout) => continue,
+                Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
+            };
+            let Ok(e) = serde_json::from_str::<Ended>(&line) else {
+                continue; // not ours (a library printing to stdout)
+            };
+            let index = e.index;
+            let (Some(run), Some((resumed, log))) =
+                (self.plan.runs.get(index), self.launched.get(&index))
+            else {
+                continue;
+            };
+            if let Some(o) = outcome_of(e, *resumed, log, self.stop.load(Ordering::SeqCst)) {
+                outcomes[index] = o;
+                on_line(&local::line(run, &outcomes[index]), index);
+            }
+        }
+    }
 }
 
 /// The Ray task of run `index`: its `mawm train` command line, threads, log and resources.
