@@ -1,0 +1,133 @@
+//! The report as markdown tables (`report.md`) and as CSV (one row per environment and variant).
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use mawm_core::stats::Interval;
+
+use super::Report;
+
+fn ci(i: &Interval) -> String {
+    format!("{:.2} [{:.2}, {:.2}]", i.point, i.lo, i.hi)
+}
+
+/// The report as markdown tables.
+pub fn markdown(r: &Report) -> String {
+    let mut s = format!(
+        "# Study `{}`\n\nFinal evaluation return per run; point estimate [95 % CI] from a \
+         stratified bootstrap over seeds ({} replicates).\n\n",
+        r.study, r.bootstrap.reps
+    );
+    s += "| environment | variant | seeds | mean | median | IQM | optimality gap (normalised) |\n";
+    s += "|---|---|---:|---|---|---|---|\n";
+    for e in &r.envs {
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            e.env,
+            e.variant,
+            e.seeds,
+            ci(&e.mean),
+            ci(&e.median),
+            ci(&e.iqm),
+            e.optimality_gap.as_ref().map_or("–".into(), ci)
+        );
+    }
+    if !r.overall.is_empty() {
+        s += "\nAll environments, normalised scores (mean, median of task means; IQM and gap over all runs):\n\n";
+        s += "| variant | environments | mean | median | IQM | optimality gap |\n|---|---:|---|---|---|---|\n";
+        for o in &r.overall {
+            s += &format!(
+                "| {} | {} | {} | {} | {} | {} |\n",
+                o.variant,
+                o.envs,
+                ci(&o.mean),
+                ci(&o.median),
+                ci(&o.iqm),
+                ci(&o.optimality_gap)
+            );
+        }
+    }
+    if !r.improvement.is_empty() {
+        s += "\nProbability of improvement over the baseline (a run of the variant scores higher \
+              than a run of the baseline; 0.5 = no difference):\n\n";
+        s += "| environment | variant | baseline | P(improvement) |\n|---|---|---|---|\n";
+        for p in &r.improvement {
+            s += &format!(
+                "| {} | {} | {} | {} |\n",
+                p.env,
+                p.variant,
+                p.baseline,
+                ci(&p.probability)
+            );
+        }
+    }
+    if !r.missing.is_empty() {
+        s += &format!(
+            "\nLeft out (runs without a final evaluation yet: {}): {}.\n",
+            r.missing.len(),
+            group_missing(&r.missing)
+        );
+    }
+    s
+}
+
+/// `dot / a / seed 0`, `dot / a / seed 1` → `dot / a (seeds 0, 1)`, in first-seen order.
+pub(super) fn group_missing(missing: &[String]) -> String {
+    let mut groups: Vec<(&str, Vec<&str>)> = Vec::new();
+    for m in missing {
+        let (key, seed) = m.rsplit_once(" / seed ").unwrap_or((m.as_str(), ""));
+        match groups.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, seeds)) => seeds.push(seed),
+            None => groups.push((key, vec![seed])),
+        }
+    }
+    groups
+        .iter()
+        .map(|(k, seeds)| {
+            let label = if seeds.len() == 1 { "seed" } else { "seeds" };
+            format!("{k} ({label} {})", seeds.join(", "))
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+/// One row per environment × variant, one column per statistic and bound.
+pub fn write_csv(r: &Report, path: &Path) -> Result<()> {
+    let mut w =
+        csv::Writer::from_path(path).with_context(|| format!("creating {}", path.display()))?;
+    w.write_record([
+        "environment",
+        "variant",
+        "seeds",
+        "mean",
+        "mean_lo",
+        "mean_hi",
+        "median",
+        "median_lo",
+        "median_hi",
+        "iqm",
+        "iqm_lo",
+        "iqm_hi",
+        "optimality_gap",
+        "optimality_gap_lo",
+        "optimality_gap_hi",
+    ])?;
+    for e in &r.envs {
+        let mut row = vec![e.env.clone(), e.variant.clone(), e.seeds.to_string()];
+        for i in [
+            Some(&e.mean),
+            Some(&e.median),
+            Some(&e.iqm),
+            e.optimality_gap.as_ref(),
+        ] {
+            match i {
+                Some(i) => row.extend([i.point, i.lo, i.hi].map(|x| x.to_string())),
+                None => row.extend(["".to_string(), "".to_string(), "".to_string()]),
+            }
+        }
+        w.write_record(&row)?;
+    }
+    w.flush()
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
