@@ -150,4 +150,21 @@ mod tests {
         assert_eq!(crate::layers::count_params(&vs, "in"), 36);
         assert_eq!(crate::layers::count_params(&vs, "out"), 65_538);
     }
+
+    /// `zeros`: the spatial gate starts at σ(0) = ½ on every pixel, whatever the seed, and the
+    /// channel MLP keeps its random start.
+    #[test]
+    fn a_zero_initialised_spatial_gate_starts_half_open() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let c = Cbam::new(&vs.root(), 4, 2, 3, GateInit::Zeros);
+        assert_eq!(
+            c.spatial.weight.abs().sum(Kind::Float).double_value(&[]),
+            0.0
+        );
+        assert!(c.w1.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+        let f = Tensor::randn([2, 4, 5, 5], (Kind::Float, Device::Cpu));
+        let fc = c.channel_attention(&f);
+        let diff = (c.forward(&f) - fc * 0.5).abs().max().double_value(&[]);
+        assert!(diff < 1e-6, "{diff}");
+    }
 }

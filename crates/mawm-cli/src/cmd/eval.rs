@@ -11,8 +11,9 @@ use mawm_core::space::ActionSpace;
 use mawm_core::trainer::load_agent;
 use mawm_core::Agent;
 use serde_json::json;
+use tch::Device;
 
-use super::*;
+use super::{print_eval, read_run_info, resolve_device};
 use crate::registry;
 
 #[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -46,70 +47,123 @@ pub(crate) struct EvalArgs {
     json: bool,
 }
 
+/// What a `mawm eval` plays, decided before any environment starts.
+#[derive(Debug, PartialEq)]
+pub(crate) struct EvalPlan {
+    pub(crate) env_id: String,
+    pub(crate) player: Player,
+    pub(crate) episodes: usize,
+    pub(crate) seed: u64,
+    pub(crate) device: Device,
+    pub(crate) json: bool,
+}
+
+/// Who acts.
+#[derive(Debug, PartialEq)]
+pub(crate) enum Player {
+    Random,
+    /// A training checkpoint's agent (a run's checkpoint root or one checkpoint).
+    Agent(PathBuf),
+    /// A directory written by `mawm export-policy`.
+    Policy(PathBuf),
+}
+
+/// `mawm eval`: [`resolve`], then [`execute`].
 pub(crate) fn eval(a: EvalArgs) -> Result<ExitCode> {
+    execute(resolve(&a)?)
+}
+
+/// Flags into an [`EvalPlan`]: the environment (`--env`, else the run's), the player and its
+/// files; reads `run.json` and a manifest, writes nothing.
+pub(crate) fn resolve(a: &EvalArgs) -> Result<EvalPlan> {
     let device = resolve_device(&a.device)?;
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
     let run = a.run.as_ref().map(|d| read_run_info(d)).transpose()?;
     let env_id = match (&a.env, &run) {
         (Some(e), _) => e.clone(),
         (None, Some(r)) => r.env.clone(),
-        (None, None) => {
-            let from_ck = a
-                .checkpoint
-                .as_ref()
-                .and_then(|c| c.parent())
-                .and_then(|p| read_run_info(p).ok());
-            from_ck
-                .map(|r| r.env)
-                .context("name the environment with --env (or pass --run DIR)")?
-        }
+        (None, None) => a
+            .checkpoint
+            .as_ref()
+            .and_then(|c| c.parent())
+            .and_then(|p| read_run_info(p).ok())
+            .map(|r| r.env)
+            .context("name the environment with --env (or pass --run DIR)")?,
     };
-    if a.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    let mut env = registry::make(&env_id, a.seed)?;
-    let mut rng = Rng::new(a.seed);
-    let stats = match a.policy {
-        PolicyKind::Random => evaluate_random(env.as_mut(), a.episodes, &mut rng)?,
+    registry::check_id(&env_id)?;
+    let player = match a.policy {
+        PolicyKind::Random => Player::Random,
         PolicyKind::Agent => {
             let ck = match (&a.checkpoint, &a.run) {
                 (Some(c), _) => c.clone(),
-                (None, Some(_)) => a
-                    .run
-                    .as_ref()
-                    .map(|d| d.join("checkpoint"))
-                    .unwrap_or_default(),
+                (None, Some(r)) => r.join("checkpoint"),
                 (None, None) => bail!("pass --run DIR or --checkpoint DIR (or --policy random)"),
             };
             let exported = mawm_core::checkpoint::read_manifest(&ck)
                 .map(|m| m.extra["kind"] == "policy")
                 .unwrap_or(false);
             if exported {
-                // A directory from `mawm export-policy`: the acting networks only.
-                let mut p = mawm_core::policy::Policy::load(&ck, device)
-                    .with_context(|| format!("loading the policy {}", ck.display()))?
-                    .with_seed(a.seed);
-                evaluate_policy(&mut p, env.as_mut(), a.episodes, &mut rng)?
+                Player::Policy(ck)
             } else {
-                let space: ActionSpace = env.action_space();
-                let (agent, _, _): (Agent, _, _) = load_agent(&ck, &space, device)
-                    .with_context(|| format!("loading checkpoint {}", ck.display()))?;
-                evaluate_agent(&agent, env.as_mut(), a.episodes, &mut rng)?
+                Player::Agent(ck)
             }
         }
     };
-    let hns = registry::atari_game(&env_id)
+    Ok(EvalPlan {
+        env_id,
+        player,
+        episodes: a.episodes,
+        seed: a.seed,
+        device,
+        json: a.json,
+    })
+}
+
+/// Plays the plan's episodes and prints their statistics (and the human-normalised score on
+/// Atari).
+pub(crate) fn execute(plan: EvalPlan) -> Result<ExitCode> {
+    let mut env = registry::make(&plan.env_id, plan.seed)?;
+    let mut rng = Rng::new(plan.seed);
+    let stats = match &plan.player {
+        Player::Random => evaluate_random(env.as_mut(), plan.episodes, &mut rng)?,
+        Player::Policy(dir) => {
+            // The acting networks only.
+            let mut p = mawm_core::policy::Policy::load(dir, plan.device)
+                .with_context(|| format!("loading the policy {}", dir.display()))?
+                .with_seed(plan.seed);
+            evaluate_policy(&mut p, env.as_mut(), plan.episodes, &mut rng)?
+        }
+        Player::Agent(ck) => {
+            let space: ActionSpace = env.action_space();
+            let (agent, _, _): (Agent, _, _) = load_agent(ck, &space, plan.device)
+                .with_context(|| format!("loading checkpoint {}", ck.display()))?;
+            evaluate_agent(&agent, env.as_mut(), plan.episodes, &mut rng)?
+        }
+    };
+    let name = match plan.player {
+        Player::Random => "random",
+        Player::Agent(_) | Player::Policy(_) => "agent",
+    };
+    let env_id = &plan.env_id;
+    let hns = registry::atari_game(env_id)
         .and_then(|g| mawm_core::scores::human_normalized(g, stats.mean));
-    if a.json {
-        let mut v = json!({"env": env_id, "policy": format!("{:?}", a.policy).to_lowercase(), "episodes": stats.episodes, "mean": stats.mean, "median": stats.median, "std": stats.std, "returns": stats.returns});
+    if plan.json {
+        let mut v = json!({"env": env_id, "policy": name, "episodes": stats.episodes, "mean": stats.mean, "median": stats.median, "std": stats.std, "returns": stats.returns});
         if let Some(h) = hns {
             v["hns"] = json!(h);
         }
         println!("{v}");
     } else {
-        print_eval(&format!("{env_id} ({:?} policy)", a.policy), &stats);
+        let label = if name == "random" { "Random" } else { "Agent" };
+        print_eval(&format!("{env_id} ({label} policy)"), &stats);
         if let Some(h) = hns {
             println!("human-normalised score: {h:.3}");
         }
     }
     Ok(ExitCode::SUCCESS)
 }
+
+#[cfg(test)]
+mod tests;
