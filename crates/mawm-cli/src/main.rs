@@ -1,8 +1,13 @@
 //! `mawm`: train, evaluate and inspect MAWM agents.
 //!
-//! Flags are first turned into a resolved plan (merged config, device, paths), then run.
+//! Flags are first turned into a resolved plan (merged config, device, paths), then run: each
+//! subcommand is one file of `cmd/` (`cmd/train.rs`: `resolve` → `TrainPlan` → `execute`).
+//! What they use lives beside it: the environments (`registry`), config layering (`layers`),
+//! the logs (`mcap_log`, `tensorboard`, `csv_export`), benchmarks (`bench/`), studies
+//! (`study/`).
 
 mod bench;
+mod cmd;
 mod csv_export;
 mod doctor;
 mod layers;
@@ -12,14 +17,12 @@ mod registry;
 mod study;
 mod tensorboard;
 
-mod cmd;
-
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use cmd::*;
+use cmd::{eval, export_policy, info, inspect, train};
 
 #[derive(Parser, Debug)]
 #[command(

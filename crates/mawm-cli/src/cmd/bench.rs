@@ -7,7 +7,7 @@ use anyhow::{bail, Result};
 use clap::{Args, ValueEnum};
 use mawm_core::Preset;
 
-use super::*;
+use super::{resolve_config, resolve_device, ConfigArgs};
 
 #[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum BenchKind {

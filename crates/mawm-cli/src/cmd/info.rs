@@ -8,7 +8,7 @@ use mawm_core::space::ActionSpace;
 use mawm_core::{Agent, DeviceSpec, Preset};
 use serde_json::json;
 
-use super::*;
+use super::{resolve_config, ConfigArgs};
 use crate::{layers, registry};
 
 #[derive(Args, Debug)]
