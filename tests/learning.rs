@@ -24,10 +24,11 @@ fn alone() -> MutexGuard<'static, ()> {
 }
 
 /// How far above a random policy the `dot` agent must score (mean return over 50 episodes).
-/// The `tiny` preset's default budget (5,000 steps) gave +48.3 (seed 0), +46.5 (seed 1 at
-/// 4,500), +47.4, +43.4 (seeds 2, 3) on this project's machine — and +0.9 for seed 4, which
-/// does not learn in this budget (see `Config::preset`); the test runs seed 0. A policy that
-/// has only begun to use the dot (+10 to +20, seen 500 steps before the jump) fails.
+/// The `tiny` preset's default budget (5,000 steps, zero-initialised CBAM spatial gates) gave
+/// +47.7, +46.4, +48.5, +44.9, +45.8 for seeds 0–4 on this project's AMD EPYC machine (one
+/// thread per run; see `Config::preset`), so every seed clears this with ~20 of room; the test
+/// runs seed 0 (`MAWM_DOT_SEED` another). A policy that has only begun to use the dot (+10 to
+/// +20, seen 1,000 steps before the end on the slowest seeds) fails.
 const MARGIN: f64 = 25.0;
 
 /// Reward 1 for action 2, else 0; constant frames; 16-step episodes. Random return 16/3 ≈ 5.3.

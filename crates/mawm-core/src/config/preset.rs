@@ -6,7 +6,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Config, WorldModelConfig};
+use super::{Config, GateInit, WorldModelConfig};
 use crate::error::{MawmError, Result};
 
 /// Named configurations. `paper` is Table 8 exactly. [`Preset::world_model`] overrides only sizes,
@@ -108,18 +108,24 @@ impl Config {
                 c.wm.loss.scales.video = 0.05;
                 c.behavior.actor_optim.lr = 3e-4;
                 c.behavior.critic_optim.lr = 3e-4;
-                // 5,000 steps ≈ 4,550 updates: ≈ 11 min on this project's 2-core Intel machine
-                // (≈ 0.14 s per update). Measured on `dot` (50 evaluation episodes, random ≈ 7,
-                // optimal ≈ 56.9): the policy starts to use the dot between 2,500 and 4,000
-                // steps depending on the seed and the CPU (seed 0 was at 40.3 at 4,000 steps
-                // here and at 24.6 on an AMD EPYC), so 4,000 steps was the floor, not a budget.
-                // At 5,000 (4,500 for seed 1): seeds 0–3 score 55.8, 54.0, 54.9, 50.9 (+43 to
-                // +48 over random); seed 4 does not learn (8.4 vs 7.5): its encoder's output
-                // CBAM gate saturates at 0 (see `encoder.cbam_lr_scale`).
+                // Both CBAM spatial gates start at zero weights (σ = ½ everywhere) instead of
+                // spec §3.7's truncated normal: with two weights reading post-SiLU channel
+                // maxima, a normal draw can shut the output gate for good (`dot` seed 4:
+                // w = (−1.65, −0.93), embedding constant from step 1,250, return 8.4 vs random
+                // 7.5). See `encoder.cbam_spatial_init`.
+                c.wm.encoder.cbam_spatial_init = GateInit::Zeros;
+                // 5,000 steps ≈ 4,550 updates. Measured on `dot` with this recipe (one libtorch
+                // thread per run, 2–3 runs at a time on this project's 2-core AMD EPYC machine;
+                // `mawm eval` of each final checkpoint, 50 episodes, random ≈ 6, optimal ≈ 56.9):
+                // seeds 0–4 score 54.2, 53.7, 52.9, 51.1, 53.3 — +47.7, +46.4, +48.5, +44.9,
+                // +45.8 over random (with the truncated-normal gates: seeds 0–3 +43 to +48, seed 4
+                // +0.9). Evaluations at 1k–4k steps: 0–5, 2–20, 15–38, 45–54, so the policy
+                // uses the dot between 2,000 and 4,000 steps; shorter budgets mostly do not learn.
                 c.train.steps = 5_000;
                 c.train.eval_every = 1_000;
-                // Dot episodes are 64 steps: 20 of them cost seconds and give a usable mean.
-                c.train.eval_episodes = 20;
+                // Dot episodes are 64 steps: 50 of them cost seconds and give a usable mean
+                // (the returns are 0 or ~60, so 20 episodes leave the mean ±5 apart).
+                c.train.eval_episodes = 50;
                 c.train.log_every = 250;
             }
         }

@@ -47,7 +47,7 @@ fn presets_only_change_sizes() {
 }
 
 #[test]
-fn tiny_recipe_changes_only_the_named_optimiser_and_video_keys() {
+fn tiny_recipe_changes_only_the_named_optimiser_video_and_gate_keys() {
     let (paper, tiny) = (Config::preset(Preset::Paper), Config::preset(Preset::Tiny));
     let (p, t) = (paper.wm.optim, tiny.wm.optim);
     assert_eq!((t.lr, t.beta2), (1e-3, 0.9));
@@ -65,8 +65,19 @@ fn tiny_recipe_changes_only_the_named_optimiser_and_video_keys() {
         tiny.behavior.actor_optim.beta2,
         paper.behavior.actor_optim.beta2
     );
-    // `small` keeps Table 8's optimiser and loss.
+    // The CPU recipe's encoder change: only the CBAM spatial gates' initial weights.
+    assert_eq!(tiny.wm.encoder.cbam_spatial_init, GateInit::Zeros);
+    assert_eq!(paper.wm.encoder.cbam_spatial_init, GateInit::TruncNormal);
+    let mut enc = tiny.wm.encoder;
+    enc.cbam_spatial_init = paper.wm.encoder.cbam_spatial_init;
+    assert_eq!(enc.cbam, paper.wm.encoder.cbam);
+    assert_eq!(
+        (enc.cbam_lr_scale, enc.cbam_in_kernel, enc.cbam_out_kernel),
+        (1.0, 3, 1)
+    );
+    // `small` keeps Table 8's optimiser, loss and initialisation.
     let small = Config::preset(Preset::Small);
+    assert_eq!(small.wm.encoder.cbam_spatial_init, GateInit::TruncNormal);
     assert_eq!(
         (small.wm.optim, small.wm.loss),
         (paper.wm.optim, paper.wm.loss)
