@@ -136,25 +136,32 @@ pub fn non_schedule_change(saved: &Config, now: &Config) -> Option<(String, Stri
     first_difference(&a, &b)
 }
 
-/// Recursive merge of `overlay` into `base`; keys absent from `base` are errors naming the path.
 /// `wm.loss.scales.o` etc. (the paper's subscripts) as the names the configuration uses.
 fn legacy_key(key: &str) -> String {
-    if let Some(term) = key.strip_prefix("wm.loss.scales.") {
-        if let Some((_, name)) = crate::losses::TERM_ALIASES.iter().find(|(a, _)| *a == term) {
-            return format!("wm.loss.scales.{name}");
-        }
+    match key.strip_prefix("wm.loss.scales.") {
+        Some(term) => format!("wm.loss.scales.{}", term_name(term)),
+        None => key.to_string(),
     }
-    key.to_string()
 }
 
+/// A loss term's name for its paper subscript (`o` → `video`), else `term` itself.
+fn term_name(term: &str) -> &str {
+    crate::losses::TERM_ALIASES
+        .iter()
+        .find(|(alias, _)| *alias == term)
+        .map_or(term, |(_, name)| name)
+}
+
+/// Recursive merge of `overlay` into `base`; keys absent from `base` are errors naming the path.
 fn merge_json(base: &mut serde_json::Value, overlay: serde_json::Value, path: &str) -> Result<()> {
     match (base, overlay) {
         (serde_json::Value::Object(b), serde_json::Value::Object(o)) => {
             for (k, v) in o {
-                let k = match legacy_key(&format!("{path}.{k}")).rsplit_once('.') {
-                    // A config file's `[wm.loss.scales] o = …`.
-                    Some((_, name)) if path == "wm.loss.scales" => name.to_string(),
-                    _ => k,
+                // A config file's `[wm.loss.scales] o = …`.
+                let k = if path == "wm.loss.scales" {
+                    term_name(&k).to_string()
+                } else {
+                    k
                 };
                 let p = if path.is_empty() {
                     k.clone()
