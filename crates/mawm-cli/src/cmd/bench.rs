@@ -5,9 +5,11 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Result};
 use clap::{Args, ValueEnum};
-use mawm_core::Preset;
+use mawm_core::{Config, Preset};
 
 use super::{resolve_config, resolve_device, ConfigArgs};
+use crate::bench::{soak, update};
+use crate::registry;
 
 #[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum BenchKind {
@@ -42,7 +44,7 @@ pub(crate) struct BenchArgs {
     device: String,
     /// `update`: mawm (the preset as it is) or dreamerv3 (every MAWM addition off).
     #[arg(long, value_enum, default_value = "mawm")]
-    mode: crate::bench::update::Mode,
+    mode: update::Mode,
     /// libtorch intra-op threads (default: the trainer's choice for the preset and device).
     #[arg(long)]
     threads: Option<i32>,
@@ -76,69 +78,145 @@ pub(crate) struct BenchArgs {
     json: bool,
 }
 
+/// What `mawm bench` measures, resolved from its flags.
+#[derive(Debug)]
+pub(crate) enum Job {
+    Logging {
+        cfg: Config,
+        env: String,
+    },
+    Memory {
+        cfg: Config,
+        env: String,
+        updates: u64,
+    },
+    Soak(soak::Plan),
+    Checkpoint {
+        stored: u64,
+        new: u64,
+        dir: Option<PathBuf>,
+    },
+    Update(update::Plan),
+}
+
+/// A benchmark and the process settings it runs under.
+#[derive(Debug)]
+pub(crate) struct BenchPlan {
+    pub(crate) job: Job,
+    pub(crate) device: tch::Device,
+    /// libtorch intra-op threads, when `--threads` sets them.
+    pub(crate) threads: Option<i32>,
+    pub(crate) json: bool,
+}
+
+/// `mawm bench`: [`resolve`], then [`execute`].
 pub(crate) fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
+    execute(resolve(&a)?)
+}
+
+/// Flags into a [`BenchPlan`]: the layered config (`tiny` unless `--preset`) with `--steps`
+/// and no evaluation, the device and thread count, checked; changes no process setting.
+pub(crate) fn resolve(a: &BenchArgs) -> Result<BenchPlan> {
     let device = resolve_device(&a.device)?;
-    mawm_core::runtime::tune_process(device);
     let layered = resolve_config(&a.config, Preset::Tiny, None)?;
     let (mut cfg, preset) = (layered.cfg, layered.preset);
     cfg.train.steps = a.steps;
     cfg.train.eval_every = 0;
     cfg.validate()?;
-    if let Some(n) = a.threads {
-        if n < 1 {
-            bail!("--threads must be at least 1");
-        }
-        tch::set_num_threads(n);
+    if a.threads.is_some_and(|n| n < 1) {
+        bail!("--threads must be at least 1");
     }
-    match a.what {
-        BenchKind::Logging => crate::bench::logging(cfg, &a.env, device, a.json)?,
-        BenchKind::Memory => {
-            let report = crate::bench::memory::run(cfg, &a.env, device, a.updates)?;
-            if a.json {
-                println!("{}", serde_json::to_string(&report)?);
-            } else {
-                crate::bench::memory::print(&report);
-            }
-        }
-        BenchKind::Soak => {
-            let report = crate::bench::soak::run(&crate::bench::soak::Plan {
-                kills: a.kills,
-                steps: a.steps,
-                seed: a.seed,
-                dir: a.dir.clone(),
-            })?;
-            if a.json {
-                println!("{}", serde_json::to_string(&report)?);
-            } else {
-                crate::bench::soak::print(&report);
-            }
-            if !report.passed {
-                return Ok(ExitCode::from(1));
-            }
-        }
+    let env = a.env.clone();
+    if matches!(a.what, BenchKind::Logging | BenchKind::Memory) {
+        registry::check_id(&env)?;
+    }
+    let job = match a.what {
+        BenchKind::Logging => Job::Logging { cfg, env },
+        BenchKind::Memory => Job::Memory {
+            cfg,
+            env,
+            updates: a.updates,
+        },
+        BenchKind::Soak => Job::Soak(soak::Plan {
+            kills: a.kills,
+            steps: a.steps,
+            seed: a.seed,
+            dir: a.dir.clone(),
+        }),
         BenchKind::Checkpoint => {
-            let report = crate::bench::checkpoint::run(a.stored, a.new, a.dir.clone())?;
-            if a.json {
-                println!("{}", serde_json::to_string(&report)?);
-            } else {
-                crate::bench::checkpoint::print(&report);
+            if a.stored < 1 || a.new < 1 {
+                bail!("--stored and --new must be at least 1");
+            }
+            Job::Checkpoint {
+                stored: a.stored,
+                new: a.new,
+                dir: a.dir.clone(),
             }
         }
         BenchKind::Update => {
-            let report = crate::bench::update::run(&crate::bench::update::Plan {
+            if a.rounds < 1 {
+                bail!("--rounds must be at least 1");
+            }
+            Job::Update(update::Plan {
                 preset: preset.to_string(),
                 cfg,
                 mode: a.mode,
                 device,
                 rounds: a.rounds,
                 act_steps: a.act_steps,
-            })?;
-            if a.json {
-                println!("{}", serde_json::to_string(&report)?);
-            } else {
-                crate::bench::update::print(&report);
+            })
+        }
+    };
+    Ok(BenchPlan {
+        job,
+        device,
+        threads: a.threads,
+        json: a.json,
+    })
+}
+
+/// Prints a report as one JSON object or as text.
+fn emit<R: serde::Serialize>(json: bool, report: &R, print: impl Fn(&R)) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(report)?);
+    } else {
+        print(report);
+    }
+    Ok(())
+}
+
+/// Applies the process settings (allocator/OpenMP tuning for the device, threads), then runs
+/// the benchmark. Exit status 1 when a soak finds a fault.
+pub(crate) fn execute(plan: BenchPlan) -> Result<ExitCode> {
+    mawm_core::runtime::tune_process(plan.device);
+    if let Some(n) = plan.threads {
+        tch::set_num_threads(n);
+    }
+    let (device, json) = (plan.device, plan.json);
+    match plan.job {
+        Job::Logging { cfg, env } => crate::bench::logging(cfg, &env, device, json)?,
+        Job::Memory { cfg, env, updates } => {
+            let report = crate::bench::memory::run(cfg, &env, device, updates)?;
+            emit(json, &report, crate::bench::memory::print)?;
+        }
+        Job::Soak(p) => {
+            let report = soak::run(&p)?;
+            emit(json, &report, soak::print)?;
+            if !report.passed {
+                return Ok(ExitCode::from(1));
             }
+        }
+        Job::Checkpoint { stored, new, dir } => {
+            let report = crate::bench::checkpoint::run(stored, new, dir)?;
+            emit(json, &report, crate::bench::checkpoint::print)?;
+        }
+        Job::Update(p) => {
+            let report = update::run(&p)?;
+            emit(json, &report, update::print)?;
         }
     }
     Ok(ExitCode::SUCCESS)
 }
+
+#[cfg(test)]
+mod tests;

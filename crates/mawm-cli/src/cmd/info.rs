@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::Args;
 use mawm_core::space::ActionSpace;
-use mawm_core::{Agent, DeviceSpec, Preset};
+use mawm_core::{Agent, Config, DeviceSpec, Preset, Protocol};
 use serde_json::json;
 
 use super::{resolve_config, ConfigArgs};
@@ -23,28 +23,76 @@ pub(crate) struct InfoArgs {
     json: bool,
 }
 
+/// What `mawm info` describes: the layered configuration for an action space.
+#[derive(Debug)]
+pub(crate) struct InfoPlan {
+    pub(crate) cfg: Config,
+    pub(crate) preset: Preset,
+    pub(crate) protocol: Option<Protocol>,
+    /// What the protocol line says, when an environment was named.
+    pub(crate) protocol_note: Option<String>,
+    pub(crate) space: ActionSpace,
+    pub(crate) json: bool,
+}
+
+/// `mawm info`: [`resolve`], then [`execute`].
 pub(crate) fn info(a: InfoArgs) -> Result<ExitCode> {
+    execute(resolve(&a)?)
+}
+
+/// Flags into an [`InfoPlan`] (`paper` unless `--preset`); a named environment is started
+/// once, for its action space. Writes nothing.
+pub(crate) fn resolve(a: &InfoArgs) -> Result<InfoPlan> {
     let layered = resolve_config(&a.config, Preset::Paper, a.env.as_deref())?;
-    let (cfg, preset) = (layered.cfg.clone(), layered.preset);
-    let protocol = a.env.as_deref().map(|e| layers::protocol_line(&layered, e));
+    layered.cfg.validate()?;
+    let protocol_note = a.env.as_deref().map(|e| layers::protocol_line(&layered, e));
     let space = match &a.env {
         Some(id) => registry::make(id, 0)?.action_space(),
         None => ActionSpace::Discrete { n: 6 },
     };
-    let agent = Agent::new(&cfg, &space, tch::Device::Cpu, cfg.train.seed)?;
+    Ok(InfoPlan {
+        cfg: layered.cfg,
+        preset: layered.preset,
+        protocol: layered.protocol,
+        protocol_note,
+        space,
+        json: a.json,
+    })
+}
+
+/// Builds the agent on the CPU (to count its parameters) and prints the plan.
+pub(crate) fn execute(plan: InfoPlan) -> Result<ExitCode> {
+    let InfoPlan {
+        cfg, preset, space, ..
+    } = &plan;
+    let agent = Agent::new(cfg, space, tch::Device::Cpu, cfg.train.seed)?;
     let c = agent.param_counts();
     let w = c.world_model;
-    let params = json!({
-        "encoder": w.encoder, "rssm": w.rssm, "video_predictor": w.video_predictor, "motion_predictor": w.motion_predictor,
-        "reward_head": w.reward_head, "continue_head": w.continue_head, "harmonizers": w.harmonizers,
-        "world_model": w.total, "actor": c.actor, "critic": c.critic, "slow_critic": c.slow_critic, "total": c.total,
-    });
-    if a.json {
+    let counts = [
+        ("encoder", w.encoder),
+        ("rssm", w.rssm),
+        ("video_predictor", w.video_predictor),
+        ("motion_predictor", w.motion_predictor),
+        ("reward_head", w.reward_head),
+        ("continue_head", w.continue_head),
+        ("harmonizers", w.harmonizers),
+        ("world_model", w.total),
+        ("actor", c.actor),
+        ("critic", c.critic),
+        ("total", c.total),
+        ("slow_critic", c.slow_critic),
+    ];
+    let device = DeviceSpec::Auto.resolve()?;
+    if plan.json {
+        let params: serde_json::Map<String, serde_json::Value> = counts
+            .iter()
+            .map(|(k, v)| (k.to_string(), json!(v)))
+            .collect();
         println!(
             "{}",
-            json!({"preset": preset.to_string(), "action_space": space, "params": params, "config": cfg,
-                   "protocol": layered.protocol, "protocol_note": protocol,
-                   "device": format!("{:?}", DeviceSpec::Auto.resolve()?)})
+            json!({"preset": preset.to_string(), "action_space": space, "params": params,
+                   "config": cfg, "protocol": plan.protocol, "protocol_note": plan.protocol_note,
+                   "device": format!("{device:?}")})
         );
         return Ok(ExitCode::SUCCESS);
     }
@@ -52,57 +100,43 @@ pub(crate) fn info(a: InfoArgs) -> Result<ExitCode> {
         "mawm {} — preset {preset}, action space {space:?}",
         env!("CARGO_PKG_VERSION")
     );
-    if let Some(p) = &protocol {
+    if let Some(p) = &plan.protocol_note {
         println!("{p}");
     }
-    println!(
-        "{}",
-        toml::to_string_pretty(&cfg)
-            .unwrap_or_else(|_| serde_json::to_string_pretty(&cfg).unwrap_or_default())
-    );
+    println!("{}", toml::to_string_pretty(cfg)?);
     println!("parameters:");
-    for (k, v) in [
-        ("encoder", w.encoder),
-        ("rssm", w.rssm),
-        ("video predictor", w.video_predictor),
-        ("motion predictor", w.motion_predictor),
-        ("reward head", w.reward_head),
-        ("continue head", w.continue_head),
-        ("harmonizers", w.harmonizers),
-        ("world model", w.total),
-        ("actor", c.actor),
-        ("critic", c.critic),
-        ("total (trained)", c.total),
-        ("slow critic (EMA copy)", c.slow_critic),
-    ] {
-        println!("  {k:<24} {v:>12}");
+    for (k, v) in counts {
+        let label = match k {
+            "total" => "total (trained)".to_string(),
+            "slow_critic" => "slow critic (EMA copy)".to_string(),
+            _ => k.replace('_', " "),
+        };
+        println!("  {label:<24} {v:>12}");
     }
     println!(
-        "device: {:?} (CUDA available: {})",
-        DeviceSpec::Auto.resolve()?,
+        "device: {device:?} (CUDA available: {})",
         tch::Cuda::is_available()
     );
     Ok(ExitCode::SUCCESS)
 }
 
+/// `mawm envs`: the registry's environments (nothing to resolve).
 pub(crate) fn envs(json_out: bool) -> Result<ExitCode> {
     let list = registry::list();
     if json_out {
         println!("{}", json!({"envs": list}));
     } else {
         for e in list {
-            println!(
-                "{:<28} {:<10} {}{}",
-                e.id,
-                e.suite,
-                e.description,
-                if e.available {
-                    ""
-                } else {
-                    "  [needs the Python bridge]"
-                }
-            );
+            let note = if e.available {
+                ""
+            } else {
+                "  [needs the Python bridge]"
+            };
+            println!("{:<28} {:<10} {}{note}", e.id, e.suite, e.description);
         }
     }
     Ok(ExitCode::SUCCESS)
 }
+
+#[cfg(test)]
+mod tests;

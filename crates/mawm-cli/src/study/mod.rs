@@ -104,23 +104,7 @@ fn run(a: RunArgs) -> Result<ExitCode> {
     // Resolve first: the study file, the output directory and the slots, before any run starts.
     let plan = Plan::load(&a.study, a.out.as_deref())?;
     let selected = select(&plan, &a.envs, &a.variants)?;
-    if a.ray_address.is_some() && a.executor != Executor::Ray {
-        bail!("--ray-address needs --executor ray");
-    }
-    let python = match a.executor {
-        Executor::Local => None,
-        Executor::Ray => {
-            let py = ray::venv_python()?;
-            let version = ray::check(&py)?;
-            eprintln!(
-                "executor: Ray {version} ({})",
-                a.ray_address
-                    .as_deref()
-                    .unwrap_or("a local cluster on loopback")
-            );
-            Some(py)
-        }
-    };
+    let python = executor_python(&a)?;
     record_plan(&plan, &a.study)?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let slots = Slots::for_machine(cores, a.jobs, a.threads_per_run);
@@ -131,13 +115,7 @@ fn run(a: RunArgs) -> Result<ExitCode> {
         signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
     }
     let exe = std::env::current_exe().context("locating the mawm binary")?;
-    let bar = indicatif::ProgressBar::new(start.queue.len() as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "[{elapsed_precise}] {bar:30} {pos}/{len} runs, ETA {eta}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
+    let bar = progress_bar(start.queue.len());
     bar.tick();
     let mut on_line = |line: &str, _| {
         // indicatif drops println when stderr is not a terminal (a log file, a test).
@@ -161,18 +139,7 @@ fn run(a: RunArgs) -> Result<ExitCode> {
             &mut on_line,
         )?,
         Some(py) => {
-            let cuda = a.device.starts_with("cuda");
-            let opts = ray::RayOptions {
-                address: a.ray_address.clone(),
-                cpus_per_run: slots.threads_per_run,
-                gpus_per_run: a.gpus_per_run.unwrap_or(if cuda { 1.0 } else { 0.0 }),
-                local_cpus: cores,
-                local_gpus: if cuda {
-                    tch::Cuda::device_count().max(0) as usize
-                } else {
-                    0
-                },
-            };
+            let opts = ray_options(&a, slots, cores);
             ray::run_all(
                 &plan,
                 &exe,
@@ -188,6 +155,53 @@ fn run(a: RunArgs) -> Result<ExitCode> {
     };
     bar.finish_and_clear();
     conclude(&plan, &outcomes, left_out)
+}
+
+/// The venv's Python for `--executor ray` (checked to import Ray), none for the local executor.
+fn executor_python(a: &RunArgs) -> Result<Option<PathBuf>> {
+    if a.ray_address.is_some() && a.executor != Executor::Ray {
+        bail!("--ray-address needs --executor ray");
+    }
+    if a.executor == Executor::Local {
+        return Ok(None);
+    }
+    let py = ray::venv_python()?;
+    let version = ray::check(&py)?;
+    eprintln!(
+        "executor: Ray {version} ({})",
+        a.ray_address
+            .as_deref()
+            .unwrap_or("a local cluster on loopback")
+    );
+    Ok(Some(py))
+}
+
+/// What each Ray task asks for: the slot's threads and, on CUDA, one GPU unless told otherwise.
+fn ray_options(a: &RunArgs, slots: Slots, cores: usize) -> ray::RayOptions {
+    let cuda = a.device.starts_with("cuda");
+    ray::RayOptions {
+        address: a.ray_address.clone(),
+        cpus_per_run: slots.threads_per_run,
+        gpus_per_run: a.gpus_per_run.unwrap_or(if cuda { 1.0 } else { 0.0 }),
+        local_cpus: cores,
+        local_gpus: if cuda {
+            tch::Cuda::device_count().max(0) as usize
+        } else {
+            0
+        },
+    }
+}
+
+/// One tick per finished run.
+fn progress_bar(runs: usize) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(runs as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "[{elapsed_precise}] {bar:30} {pos}/{len} runs, ETA {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
 }
 
 /// Writes `study.json` into a new output directory, or checks that an existing one holds this

@@ -1,0 +1,73 @@
+use super::*;
+use clap::Parser;
+
+#[derive(Parser)]
+struct Flags {
+    #[command(flatten)]
+    a: BenchArgs,
+}
+
+fn plan(args: &[&str]) -> Result<BenchPlan> {
+    let flags = Flags::try_parse_from(std::iter::once("mawm").chain(args.iter().copied()))?;
+    resolve(&flags.a)
+}
+
+#[test]
+fn update_takes_the_preset_mode_and_rounds() {
+    let p = plan(&[
+        "update",
+        "--preset",
+        "small",
+        "--mode",
+        "dreamerv3",
+        "--rounds",
+        "3",
+        "--threads",
+        "1",
+    ])
+    .unwrap();
+    assert_eq!(p.threads, Some(1));
+    assert_eq!(p.device, tch::Device::Cpu);
+    let Job::Update(u) = p.job else {
+        panic!("not an update benchmark: {:?}", p.job)
+    };
+    assert_eq!(u.preset, "small");
+    assert_eq!(u.mode, update::Mode::Dreamerv3);
+    assert_eq!(u.rounds, 3);
+    assert_eq!(u.cfg.train.eval_every, 0);
+}
+
+#[test]
+fn a_run_benchmark_gets_the_steps_and_no_evaluation() {
+    let p = plan(&["logging", "--steps", "600", "--set", "train.seed=7"]).unwrap();
+    let Job::Logging { cfg, env } = p.job else {
+        panic!("not the logging benchmark: {:?}", p.job)
+    };
+    assert_eq!(env, "dot");
+    assert_eq!(
+        (cfg.train.steps, cfg.train.eval_every, cfg.train.seed),
+        (600, 0, 7)
+    );
+    let mut expected = Config::preset(Preset::Tiny);
+    expected.train.steps = 600;
+    expected.train.eval_every = 0;
+    expected.train.seed = 7;
+    assert_eq!(cfg, expected);
+}
+
+#[test]
+fn impossible_settings_are_refused_before_anything_runs() {
+    for (args, says) in [
+        (&["update", "--threads", "0"][..], "--threads"),
+        (&["update", "--rounds", "0"][..], "--rounds"),
+        (&["checkpoint", "--stored", "0"][..], "--stored"),
+        (
+            &["memory", "--env", "no-such-env"][..],
+            "unknown environment",
+        ),
+        (&["update", "--device", "tpu"][..], "--device"),
+    ] {
+        let e = plan(args).unwrap_err();
+        assert!(format!("{e:#}").contains(says), "{args:?}: {e:#}");
+    }
+}

@@ -1,0 +1,40 @@
+use super::*;
+use clap::Parser;
+
+#[derive(Parser)]
+struct Flags {
+    #[command(flatten)]
+    a: InfoArgs,
+}
+
+fn plan(args: &[&str]) -> Result<InfoPlan> {
+    let flags = Flags::try_parse_from(std::iter::once("mawm").chain(args.iter().copied()))?;
+    resolve(&flags.a)
+}
+
+#[test]
+fn the_default_is_the_paper_preset_for_six_actions() {
+    let p = plan(&[]).unwrap();
+    assert_eq!(p.preset, Preset::Paper);
+    assert_eq!(p.space, ActionSpace::Discrete { n: 6 });
+    assert_eq!(p.cfg, Config::preset(Preset::Paper));
+    assert!(p.protocol_note.is_none() && !p.json);
+}
+
+#[test]
+fn the_environment_gives_the_action_space_and_a_protocol_line() {
+    let p = plan(&["--preset", "tiny", "--env", "dot", "--json"]).unwrap();
+    assert_eq!(p.preset, Preset::Tiny);
+    assert_eq!(p.space, registry::make("dot", 0).unwrap().action_space());
+    assert!(p.protocol_note.is_some());
+    assert!(p.json);
+}
+
+#[test]
+fn overrides_are_applied_and_bad_ones_refused() {
+    let p = plan(&["--preset", "small", "--set", "wm.loss.amas=false"]).unwrap();
+    assert!(!p.cfg.wm.loss.amas);
+    let e = plan(&["--set", "wm.no_such_key=1"]).unwrap_err();
+    assert!(format!("{e:#}").contains("no_such_key"), "{e:#}");
+    assert!(plan(&["--env", "no-such-env"]).is_err());
+}
