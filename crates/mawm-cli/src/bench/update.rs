@@ -155,6 +155,33 @@ pub fn peak_rss_mib() -> Option<f64> {
     super::proc_status_mib("VmHWM:")
 }
 
+/// Warm-up (allocator, kernel selection, oneDNN primitive caches): two updates, a few acting
+/// steps of the agent and of a [`Policy`] copied from it. Returns the acting carry, the policy
+/// and the frame as bytes.
+fn warm_up(
+    cfg: &Config,
+    agent: &mut Agent,
+    batch: &Batch,
+    frame: &Tensor,
+    rng: &mut Rng,
+) -> Result<(ActCarry, Policy, Vec<u8>)> {
+    for _ in 0..2 {
+        agent.update(batch, rng)?;
+    }
+    let (_, mut carry) = agent.act(frame, &[true], None, true, rng);
+    for _ in 0..5 {
+        carry = agent.act(frame, &[false], Some(&carry), true, rng).1;
+    }
+    let mut policy = Policy::from_agent(cfg, agent)
+        .context("copying the agent's acting part")?
+        .sampled(cfg.train.seed);
+    let frame_bytes: Vec<u8> = Vec::try_from(frame.permute([0, 2, 3, 1]).flatten(0, -1))?;
+    for _ in 0..5 {
+        policy.act(&frame_bytes)?;
+    }
+    Ok((carry, policy, frame_bytes))
+}
+
 /// Runs the measurement.
 pub fn run(plan: &Plan) -> Result<Report> {
     let mut cfg = plan.cfg.clone();
@@ -173,22 +200,7 @@ pub fn run(plan: &Plan) -> Result<Report> {
     let frame = (rng.uniform(&[1, 3, cfg.wm.image_size, cfg.wm.image_size], Device::Cpu) * 255.0)
         .to_kind(Kind::Uint8);
 
-    // Warm-up: allocator, kernel selection, oneDNN primitive caches.
-    for _ in 0..2 {
-        agent.update(&batch, &mut rng)?;
-    }
-    let (_, mut carry) = agent.act(&frame, &[true], None, true, &mut rng);
-    for _ in 0..5 {
-        carry = agent.act(&frame, &[false], Some(&carry), true, &mut rng).1;
-    }
-
-    let mut policy = Policy::from_agent(&cfg, &agent)
-        .context("copying the agent's acting part")?
-        .sampled(cfg.train.seed);
-    let frame_bytes: Vec<u8> = Vec::try_from(frame.permute([0, 2, 3, 1]).flatten(0, -1))?;
-    for _ in 0..5 {
-        policy.act(&frame_bytes)?;
-    }
+    let (mut carry, mut policy, frame_bytes) = warm_up(&cfg, &mut agent, &batch, &frame, &mut rng)?;
     let mut rounds = Vec::new();
     for _ in 0..plan.rounds.max(1) {
         let mut acting = Acting {
