@@ -121,6 +121,10 @@ impl Config {
                 // +45.8 over random (with the truncated-normal gates: seeds 0–3 +43 to +48, seed 4
                 // +0.9). Evaluations at 1k–4k steps: 0–5, 2–20, 15–38, 45–54, so the policy
                 // uses the dot between 2,000 and 4,000 steps; shorter budgets mostly do not learn.
+                // 4,500 steps, tried on a 2-core Intel Xeon machine of this project: +39.2 (seed
+                // 0, 2 threads, 765 s: no faster than 12 min there), +48.2, +44.8, +45.4, +44.8
+                // (seeds 1–4, 1 thread each); seed 0 was at 3.7 at 3,000 steps, so the last
+                // 500 steps are this budget's room for a CPU on which a seed learns late.
                 c.train.steps = 5_000;
                 c.train.eval_every = 1_000;
                 // Dot episodes are 64 steps: 50 of them cost seconds and give a usable mean
