@@ -104,11 +104,8 @@ fn fill(r: &mut Replay, n: u64) -> Result<()> {
 }
 
 /// Fills, checkpoints twice and reads back under `dir` (a temporary directory by default).
+/// `stored` and `new` are at least 1 (`mawm bench`'s resolving checks them).
 pub fn run(stored: u64, new: u64, dir: Option<PathBuf>) -> Result<Report> {
-    anyhow::ensure!(
-        stored >= 1 && new >= 1,
-        "--stored and --new must be at least 1"
-    );
     let tmp = tempfile::tempdir_in(dir.unwrap_or_else(std::env::temp_dir))
         .context("creating the benchmark's directory")?;
     let root = tmp.path().join("checkpoint");

@@ -68,25 +68,26 @@ pub(crate) fn execute(plan: InfoPlan) -> Result<ExitCode> {
     let agent = Agent::new(cfg, space, tch::Device::Cpu, cfg.train.seed)?;
     let c = agent.param_counts();
     let w = c.world_model;
+    // (JSON key, printed label, count)
     let counts = [
-        ("encoder", w.encoder),
-        ("rssm", w.rssm),
-        ("video_predictor", w.video_predictor),
-        ("motion_predictor", w.motion_predictor),
-        ("reward_head", w.reward_head),
-        ("continue_head", w.continue_head),
-        ("harmonizers", w.harmonizers),
-        ("world_model", w.total),
-        ("actor", c.actor),
-        ("critic", c.critic),
-        ("total", c.total),
-        ("slow_critic", c.slow_critic),
+        ("encoder", "encoder", w.encoder),
+        ("rssm", "rssm", w.rssm),
+        ("video_predictor", "video predictor", w.video_predictor),
+        ("motion_predictor", "motion predictor", w.motion_predictor),
+        ("reward_head", "reward head", w.reward_head),
+        ("continue_head", "continue head", w.continue_head),
+        ("harmonizers", "harmonizers", w.harmonizers),
+        ("world_model", "world model", w.total),
+        ("actor", "actor", c.actor),
+        ("critic", "critic", c.critic),
+        ("total", "total (trained)", c.total),
+        ("slow_critic", "slow critic (EMA copy)", c.slow_critic),
     ];
     let device = DeviceSpec::Auto.resolve()?;
     if plan.json {
         let params: serde_json::Map<String, serde_json::Value> = counts
             .iter()
-            .map(|(k, v)| (k.to_string(), json!(v)))
+            .map(|(k, _, v)| (k.to_string(), json!(v)))
             .collect();
         println!(
             "{}",
@@ -105,12 +106,7 @@ pub(crate) fn execute(plan: InfoPlan) -> Result<ExitCode> {
     }
     println!("{}", toml::to_string_pretty(cfg)?);
     println!("parameters:");
-    for (k, v) in counts {
-        let label = match k {
-            "total" => "total (trained)".to_string(),
-            "slow_critic" => "slow critic (EMA copy)".to_string(),
-            _ => k.replace('_', " "),
-        };
+    for (_, label, v) in counts {
         println!("  {label:<24} {v:>12}");
     }
     println!(

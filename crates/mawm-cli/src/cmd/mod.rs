@@ -115,3 +115,11 @@ pub(crate) fn print_eval(label: &str, e: &EvalStats) {
         e.mean, e.median, e.std, e.episodes
     );
 }
+
+/// A subcommand's flags parsed from `args` (without the program name), for the resolve tests.
+#[cfg(test)]
+pub(crate) fn parse_flags<A: clap::Args + clap::FromArgMatches>(args: &[&str]) -> Result<A> {
+    let cmd = A::augment_args(clap::Command::new("mawm"));
+    let matches = cmd.try_get_matches_from(std::iter::once("mawm").chain(args.iter().copied()))?;
+    Ok(A::from_arg_matches(&matches)?)
+}

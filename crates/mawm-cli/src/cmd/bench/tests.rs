@@ -1,15 +1,8 @@
 use super::*;
-use clap::Parser;
-
-#[derive(Parser)]
-struct Flags {
-    #[command(flatten)]
-    a: BenchArgs,
-}
+use crate::cmd::parse_flags;
 
 fn plan(args: &[&str]) -> Result<BenchPlan> {
-    let flags = Flags::try_parse_from(std::iter::once("mawm").chain(args.iter().copied()))?;
-    resolve(&flags.a)
+    resolve(&parse_flags::<BenchArgs>(args)?)
 }
 
 #[test]

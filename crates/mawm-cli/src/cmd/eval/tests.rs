@@ -1,17 +1,10 @@
 use super::*;
+use crate::cmd::parse_flags;
 use crate::cmd::write_json;
 use crate::cmd::RunInfo;
-use clap::Parser;
-
-#[derive(Parser)]
-struct Flags {
-    #[command(flatten)]
-    a: EvalArgs,
-}
 
 fn plan(args: &[&str]) -> Result<EvalPlan> {
-    let flags = Flags::try_parse_from(std::iter::once("mawm").chain(args.iter().copied()))?;
-    resolve(&flags.a)
+    resolve(&parse_flags::<EvalArgs>(args)?)
 }
 
 /// A run directory's `run.json` (no checkpoint: resolving does not read one).

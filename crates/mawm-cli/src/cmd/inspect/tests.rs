@@ -1,15 +1,8 @@
 use super::*;
-use clap::Parser;
-
-#[derive(Parser)]
-struct Flags {
-    #[command(flatten)]
-    a: InspectArgs,
-}
+use crate::cmd::parse_flags;
 
 fn plan(args: &[&str]) -> Result<InspectPlan> {
-    let flags = Flags::try_parse_from(std::iter::once("mawm").chain(args.iter().copied()))?;
-    resolve(&flags.a)
+    resolve(&parse_flags::<InspectArgs>(args)?)
 }
 
 #[test]
