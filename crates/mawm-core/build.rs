@@ -6,7 +6,13 @@ use std::path::PathBuf;
 
 fn main() {
     mawm_build::link_libtorch();
-    for f in ["channel_norm_silu.cpp", "channel_norm_silu_kernels.cpp"] {
+    for f in [
+        "channel_norm_silu.cpp",
+        "channel_norm_silu_kernels.cpp",
+        "cbam_gate.cpp",
+        "cbam_gate_kernels.cpp",
+        "cephes_exp.h",
+    ] {
         println!("cargo:rerun-if-changed=csrc/{f}");
     }
     println!("cargo:rustc-check-cfg=cfg(mawm_kernels)");
@@ -37,6 +43,7 @@ fn main() {
         .flag("-DGLOG_USE_GLOG_EXPORT")
         .opt_level(3)
         .file("csrc/channel_norm_silu.cpp")
+        .file("csrc/cbam_gate.cpp")
         .compile("mawm_kernels_glue");
 
     // The loops: AVX2 + FMA intrinsics on x86-64 (called only where the CPU has both).
@@ -45,10 +52,13 @@ fn main() {
         .pic(true)
         .warnings(false)
         .flag("-std=c++17")
+        // `#pragma omp simd` (vectorised sums) without the OpenMP runtime.
+        .flag("-fopenmp-simd")
         .opt_level(3);
     if std::env::var("CARGO_CFG_TARGET_ARCH").as_deref() == Ok("x86_64") {
         k.flag("-mavx2").flag("-mfma");
     }
     k.file("csrc/channel_norm_silu_kernels.cpp")
+        .file("csrc/cbam_gate_kernels.cpp")
         .compile("mawm_kernels_simd");
 }

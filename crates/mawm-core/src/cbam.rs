@@ -65,7 +65,15 @@ impl Cbam {
 
     /// Eq. 9: g = σ(W2·ReLU(W1·AvgPool(F)) + W2·ReLU(W1·MaxPool(F))), F^c = g ⊙ F.
     /// (N, C, H, W) → (N, C, H, W).
+    /// (The composition of [`Cbam::channel_gate`] and the scaling; [`Cbam::forward`] does the
+    /// scaling itself.)
+    #[cfg(test)]
     pub fn channel_attention(&self, f: &Tensor) -> Tensor {
+        f * self.channel_gate(f).unsqueeze(-1).unsqueeze(-1)
+    }
+
+    /// Eq. 9's gate g, (N, C, H, W) → (N, C).
+    pub fn channel_gate(&self, f: &Tensor) -> Tensor {
         let avg = f.mean_dim([2i64, 3].as_slice(), false, Kind::Float);
         let max = f.amax([2i64, 3].as_slice(), false);
         let mlp = |x: &Tensor| {
@@ -73,8 +81,7 @@ impl Cbam {
                 .relu()
                 .linear::<&Tensor>(&self.w2, None)
         };
-        let g = (mlp(&avg) + mlp(&max)).sigmoid();
-        f * g.unsqueeze(-1).unsqueeze(-1)
+        (mlp(&avg) + mlp(&max)).sigmoid()
     }
 
     /// Eq. 10: s = σ(Conv_k([mean_c F^c ; max_c F^c])), F^s = s ⊙ F^c. (N, C, H, W) → same.
@@ -93,9 +100,13 @@ impl Cbam {
         f * s
     }
 
-    /// Channel attention, then spatial attention.
+    /// Channel attention, then spatial attention. On a CPU, for an `f` that needs no gradient
+    /// (the encoder's input image), the scaling and the spatial gate run as one fused kernel
+    /// ([`crate::fused::cbam_gate`]; output channels-last); otherwise as the composition.
     pub fn forward(&self, f: &Tensor) -> Tensor {
-        self.spatial_attention(&self.channel_attention(f))
+        let g = self.channel_gate(f);
+        crate::fused::cbam_gate(f, &g, &self.spatial.weight)
+            .unwrap_or_else(|| self.spatial_attention(&(f * g.unsqueeze(-1).unsqueeze(-1))))
     }
 }
 
@@ -138,6 +149,29 @@ mod tests {
         let want = [0.267795, 0.548090, -0.269600, 0.0];
         for (a, b) in v.iter().zip(want) {
             assert!((*a as f64 - b).abs() < 1e-5, "{v:?}");
+        }
+    }
+
+    /// The fused image path of `forward` (an input without gradient on a CPU) against the
+    /// composition, values and the gradients of all three weights, on u8-grid images.
+    #[test]
+    fn forward_on_an_image_equals_the_composition_with_gradients() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let c = Cbam::new(&vs.root(), 3, 1, 3, GateInit::TruncNormal);
+        let f = Tensor::randint(256, [4, 3, 64, 64], (Kind::Float, Device::Cpu)) / 255.0 - 0.5;
+        let up = Tensor::randn([4, 3, 64, 64], (Kind::Float, Device::Cpu));
+        let weights = [&c.w1, &c.w2, &c.spatial.weight];
+        let run = |y: Tensor| {
+            let g = Tensor::run_backward(&[(&y * &up).sum(Kind::Float)], &weights, false, false);
+            (y.detach().contiguous(), g)
+        };
+        let (ya, ga) = run(c.forward(&f));
+        let (yb, gb) = run(c.spatial_attention(&c.channel_attention(&f)));
+        assert!(ya.allclose(&yb, 1e-5, 1e-5, false));
+        for (k, (a, b)) in ga.iter().zip(&gb).enumerate() {
+            let err = (a - b).abs().max().double_value(&[]);
+            let scale = b.abs().max().double_value(&[]);
+            assert!(err <= 1e-4 * (1.0 + scale), "weight {k}: off by {err}");
         }
     }
 

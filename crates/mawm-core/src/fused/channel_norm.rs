@@ -1,19 +1,17 @@
-//! Fused CPU kernels (C++ in `csrc/`, compiled by the build script against libtorch).
-//!
-//! A `tiny`/`small` update is bound by memory passes over full-resolution feature maps, not by
-//! arithmetic: the per-pixel channel LayerNorm + affine + SiLU of every conv stage cost a dozen
-//! passes forward and backward as separate ATen ops (permute, LayerNorm, multiply, add, SiLU and
-//! their backwards), about a fifth of a `tiny` world-model step. [`channel_norm_silu`] does the
-//! forward in one pass and the backward in one, as a libtorch autograd function. It computes
-//! the same function as the composition (tests compare values and all three gradients); where it
-//! does not apply (GPU tensors, other dtypes or layouts) the caller uses the composition.
+//! The per-pixel channel LayerNorm + affine + SiLU of every conv stage, fused
+//! (`csrc/channel_norm_silu*.cpp`): as separate ATen ops (permute, LayerNorm, multiply, add,
+//! SiLU and their backwards) it cost a dozen passes, about a fifth of a `tiny` world-model step.
 
 #[cfg(mawm_kernels)]
-use std::ffi::{c_char, CStr};
+use std::ffi::c_char;
 
 use tch::{Device, Kind, Tensor};
 #[cfg(mawm_kernels)]
 use torch_sys::C_tensor;
+
+use super::cpu_supported;
+#[cfg(mawm_kernels)]
+use super::take_result;
 
 #[cfg(mawm_kernels)]
 extern "C" {
@@ -24,20 +22,6 @@ extern "C" {
         eps: f64,
         out: *mut *mut C_tensor,
     ) -> *mut c_char;
-    fn mawm_free_error(e: *mut c_char);
-}
-
-/// Whether this build has the kernels and this CPU runs them (they are compiled for AVX2 +
-/// FMA).
-pub fn cpu_supported() -> bool {
-    #[cfg(all(mawm_kernels, target_arch = "x86_64"))]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(all(mawm_kernels, target_arch = "x86_64")))]
-    {
-        false
-    }
 }
 
 /// Whether [`channel_norm_silu`] takes `x`: a 4-D float CPU tensor in channels-last order, on
@@ -64,13 +48,7 @@ pub fn channel_norm_silu(x: &Tensor, w: &Tensor, b: &Tensor, eps: f64) -> Option
         // `Tensor::from_ptr` takes ownership of. On failure it returns a message we free.
         unsafe {
             let err = mawm_channel_norm_silu(x.as_ptr(), w.as_ptr(), b.as_ptr(), eps, &mut out);
-            if !err.is_null() {
-                let msg = CStr::from_ptr(err).to_string_lossy().into_owned();
-                mawm_free_error(err);
-                debug_assert!(false, "channel_norm_silu refused its input: {msg}");
-                return None;
-            }
-            Some(Tensor::from_ptr(out))
+            take_result(err, out, "channel_norm_silu")
         }
     }
     #[cfg(not(mawm_kernels))]

@@ -1,0 +1,57 @@
+//! Fused CPU kernels (C++ in `csrc/`, compiled by the build script against libtorch).
+//!
+//! A `tiny`/`small` update is bound by memory passes over full-resolution maps, not by
+//! arithmetic. Each kernel here does in one pass forward and one backward, as a libtorch
+//! autograd function, what a dozen ATen ops and their backwards do, and computes the same
+//! function (tests compare values and gradients with the composition); where it does not apply
+//! (GPU tensors, other dtypes or layouts) the caller uses the composition.
+//! - [`channel_norm_silu`]: the per-pixel channel LayerNorm + affine + SiLU of every conv stage.
+//! - [`cbam_gate`]: CBAM's channel scaling and spatial gate (eq. 10) on the encoder's input image.
+
+#[cfg(mawm_kernels)]
+use std::ffi::{c_char, CStr};
+
+#[cfg(mawm_kernels)]
+use tch::Tensor;
+#[cfg(mawm_kernels)]
+use torch_sys::C_tensor;
+
+mod cbam_gate;
+mod channel_norm;
+
+pub use cbam_gate::cbam_gate;
+pub use channel_norm::channel_norm_silu;
+
+#[cfg(mawm_kernels)]
+extern "C" {
+    fn mawm_free_error(e: *mut c_char);
+}
+
+/// Whether this build has the kernels and this CPU runs them (they are compiled for AVX2 +
+/// FMA).
+pub fn cpu_supported() -> bool {
+    #[cfg(all(mawm_kernels, target_arch = "x86_64"))]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(all(mawm_kernels, target_arch = "x86_64")))]
+    {
+        false
+    }
+}
+
+/// Takes ownership of a kernel's result: the new tensor handle, or its error message.
+///
+/// # Safety
+/// `err` is null or a message the kernel allocated; when it is null, `out` is a tensor handle
+/// the kernel created.
+#[cfg(mawm_kernels)]
+unsafe fn take_result(err: *mut c_char, out: *mut C_tensor, what: &str) -> Option<Tensor> {
+    if !err.is_null() {
+        let msg = CStr::from_ptr(err).to_string_lossy().into_owned();
+        mawm_free_error(err);
+        debug_assert!(false, "{what} refused its input: {msg}");
+        return None;
+    }
+    Some(Tensor::from_ptr(out))
+}
