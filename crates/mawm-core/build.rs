@@ -11,6 +11,8 @@ fn main() {
         "channel_norm_silu_kernels.cpp",
         "cbam_gate.cpp",
         "cbam_gate_kernels.cpp",
+        "deconv_out.cpp",
+        "deconv_out_kernels.cpp",
         "cephes_exp.h",
     ] {
         println!("cargo:rerun-if-changed=csrc/{f}");
@@ -44,6 +46,7 @@ fn main() {
         .opt_level(3)
         .file("csrc/channel_norm_silu.cpp")
         .file("csrc/cbam_gate.cpp")
+        .file("csrc/deconv_out.cpp")
         .compile("mawm_kernels_glue");
 
     // The loops: AVX2 + FMA intrinsics on x86-64 (called only where the CPU has both).
@@ -60,5 +63,6 @@ fn main() {
     }
     k.file("csrc/channel_norm_silu_kernels.cpp")
         .file("csrc/cbam_gate_kernels.cpp")
+        .file("csrc/deconv_out_kernels.cpp")
         .compile("mawm_kernels_simd");
 }

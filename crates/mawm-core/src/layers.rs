@@ -296,8 +296,15 @@ impl Conv {
 
     /// (N, C_in, H, W) → (N, C_out, H', W'). The input is taken in channels-last memory order
     /// (converted if it is not), the order oneDNN's CPU kernels run without reorders; the
-    /// output comes in the same order.
+    /// output comes in the same order — except for the decoders' last layer (4×4, stride 2,
+    /// bias, ≤ 4 outputs) on a CPU, which runs as a fused kernel with a planar output
+    /// ([`crate::fused::deconv_out`]).
     pub fn forward(&self, x: &Tensor) -> Tensor {
+        if let (true, 2, 1, Some(b)) = (self.transposed, self.stride, self.padding, &self.bias) {
+            if let Some(y) = crate::fused::deconv_out(x, &self.weight, b) {
+                return y;
+            }
+        }
         self.forward_in_layout(&channels_last(x))
     }
 

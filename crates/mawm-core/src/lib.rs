@@ -107,8 +107,8 @@ pub use world_model::{Batch, WorldModel};
 #[doc(hidden)]
 pub mod internals {
     pub use crate::encoder::Encoder;
-    pub use crate::fused::cbam_gate;
     pub use crate::fused::cpu_supported as fused_norm_supported;
+    pub use crate::fused::{cbam_gate, deconv_out};
     pub use crate::layers::{channels_last, Norm};
 }
 

@@ -7,6 +7,7 @@
 //! (GPU tensors, other dtypes or layouts) the caller uses the composition.
 //! - [`channel_norm_silu`]: the per-pixel channel LayerNorm + affine + SiLU of every conv stage.
 //! - [`cbam_gate`]: CBAM's channel scaling and spatial gate (eq. 10) on the encoder's input image.
+//! - [`deconv_out`]: the decoders' last transposed convolution, to 1–4 channels at full size.
 
 #[cfg(mawm_kernels)]
 use std::ffi::{c_char, CStr};
@@ -18,9 +19,11 @@ use torch_sys::C_tensor;
 
 mod cbam_gate;
 mod channel_norm;
+mod deconv_out;
 
 pub use cbam_gate::cbam_gate;
 pub use channel_norm::channel_norm_silu;
+pub use deconv_out::deconv_out;
 
 #[cfg(mawm_kernels)]
 extern "C" {
