@@ -13,6 +13,8 @@ fn main() {
         "cbam_gate_kernels.cpp",
         "deconv_out.cpp",
         "deconv_out_kernels.cpp",
+        "video_loss.cpp",
+        "video_loss_kernels.cpp",
         "cephes_exp.h",
     ] {
         println!("cargo:rerun-if-changed=csrc/{f}");
@@ -47,6 +49,7 @@ fn main() {
         .file("csrc/channel_norm_silu.cpp")
         .file("csrc/cbam_gate.cpp")
         .file("csrc/deconv_out.cpp")
+        .file("csrc/video_loss.cpp")
         .compile("mawm_kernels_glue");
 
     // The loops: AVX2 + FMA intrinsics on x86-64 (called only where the CPU has both).
@@ -64,5 +67,6 @@ fn main() {
     k.file("csrc/channel_norm_silu_kernels.cpp")
         .file("csrc/cbam_gate_kernels.cpp")
         .file("csrc/deconv_out_kernels.cpp")
+        .file("csrc/video_loss_kernels.cpp")
         .compile("mawm_kernels_simd");
 }

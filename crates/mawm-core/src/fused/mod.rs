@@ -8,6 +8,7 @@
 //! - [`channel_norm_silu`]: the per-pixel channel LayerNorm + affine + SiLU of every conv stage.
 //! - [`cbam_gate`]: CBAM's channel scaling and spatial gate (eq. 10) on the encoder's input image.
 //! - [`deconv_out`]: the decoders' last transposed convolution, to 1–4 channels at full size.
+//! - [`video_loss`]: the motion-aware video loss of eq. 8 against the u8 frames.
 
 #[cfg(mawm_kernels)]
 use std::ffi::{c_char, CStr};
@@ -20,10 +21,12 @@ use torch_sys::C_tensor;
 mod cbam_gate;
 mod channel_norm;
 mod deconv_out;
+mod video_loss;
 
 pub use cbam_gate::cbam_gate;
 pub use channel_norm::channel_norm_silu;
 pub use deconv_out::deconv_out;
+pub use video_loss::video_loss;
 
 #[cfg(mawm_kernels)]
 extern "C" {

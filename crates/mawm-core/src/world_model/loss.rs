@@ -144,8 +144,17 @@ impl WorldModel {
         valid: &Tensor,
     ) -> (Tensor, Tensor) {
         let lc = &self.cfg.loss;
-        let target = Self::preprocess(&batch.frames);
-        let l_o = video_loss(&pred.video, &target, masks, gate, lc.motion_weight);
+        let omega = lc.motion_weight;
+        let l_o = crate::fused::video_loss(&pred.video, &batch.frames, masks, gate, omega)
+            .unwrap_or_else(|| {
+                video_loss(
+                    &pred.video,
+                    &Self::preprocess(&batch.frames),
+                    masks,
+                    gate,
+                    omega,
+                )
+            });
         let all_frames =
             lc.first_frame_prediction || self.cfg.video_target == VideoTarget::Reconstruction;
         let o = if all_frames {
