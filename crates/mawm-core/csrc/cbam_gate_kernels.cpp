@@ -180,13 +180,13 @@ extern "C" void mawm_cbam_gate_backward(const float* f, const float* g, const fl
       const float gk = gn[ch];
       const float* fk = fn + ch * hw;
       const float* dk = dyc.data() + ch * hw;
-      float acc = 0.f;
+      double acc = 0.0;
 #pragma omp simd reduction(+ : acc)
       for (int64_t p = 0; p < hw; ++p) {
         const float tie = (fk[p] * gk == mx[p]) ? b[p] : 0.f;
-        acc += (dk[p] * sn[p] + a[p] + tie) * fk[p];
+        acc += static_cast<double>((dk[p] * sn[p] + a[p] + tie) * fk[p]);
       }
-      dg[n * c + ch] = acc;
+      dg[n * c + ch] = static_cast<float>(acc);
     }
   }
 }

@@ -14,17 +14,18 @@ extern "C" void mawm_video_loss_forward(const float* pred, const uint8_t* frames
   for (int64_t n = begin; n < end; ++n) {
     const float* m = mask + n * p;
     const float k = omega * gate[n];
-    float sum = 0.f;
+    // Summed in double: a float sum over a frame's 12,288 values drifts by ~1e-5 relative.
+    double sum = 0.0;
     for (int64_t ch = 0; ch < c; ++ch) {
       const float* x = pred + (n * c + ch) * p;
       const uint8_t* f = frames + (n * c + ch) * p;
 #pragma omp simd reduction(+ : sum)
       for (int64_t i = 0; i < p; ++i) {
         const float e = x[i] - static_cast<float>(f[i]) / 255.f;
-        sum += e * e * (1.f - (1.f - m[i]) * k);
+        sum += static_cast<double>(e * e * (1.f - (1.f - m[i]) * k));
       }
     }
-    loss[n] = sum;
+    loss[n] = static_cast<float>(sum);
   }
 }
 
