@@ -46,7 +46,7 @@ pub fn cbam_gate_applies(f: &Tensor, g: &Tensor, w: &Tensor) -> bool {
 }
 
 /// Eq. 10 after eq. 9's scaling: (f·g)·σ(Conv_k([mean_c f·g ; max_c f·g])), for an `f` that
-/// needs no gradient (see [`cbam_gate_applies`]); `None` where it does not apply. `g` (N, C) is
+/// needs no gradient (see `cbam_gate_applies`); `None` where it does not apply. `g` (N, C) is
 /// the channel gate, `w` the spatial kernel (1, 2, k, k). Output channels-last; gradients flow
 /// to `g` and `w`.
 pub fn cbam_gate(f: &Tensor, g: &Tensor, w: &Tensor) -> Option<Tensor> {

@@ -45,7 +45,7 @@ pub fn deconv_out_applies(x: &Tensor, w: &Tensor, b: &Tensor) -> bool {
 }
 
 /// `x.conv_transpose2d(w, b, stride 2, padding 1)` for a 4×4 kernel (see
-/// [`deconv_out_applies`]); `None` where it does not apply. Output (N, C_out, 2H, 2W),
+/// `deconv_out_applies`); `None` where it does not apply. Output (N, C_out, 2H, 2W),
 /// contiguous; gradients flow to `x`, `w` and `b`.
 pub fn deconv_out(x: &Tensor, w: &Tensor, b: &Tensor) -> Option<Tensor> {
     if !deconv_out_applies(x, w, b) {

@@ -46,7 +46,7 @@ pub fn video_loss_applies(pred: &Tensor, frames: &Tensor, mask: &Tensor, gate: &
 }
 
 /// [`crate::losses::video_loss`] of `pred` against the u8 `frames` (targets frame / 255), per
-/// frame (B, T); `None` where it does not apply (see [`video_loss_applies`]).
+/// frame (B, T); `None` where it does not apply (see `video_loss_applies`).
 pub fn video_loss(
     pred: &Tensor,
     frames: &Tensor,
