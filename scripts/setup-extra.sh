@@ -13,13 +13,14 @@ case "$extra" in
 esac
 venv="$(pwd)/.venv"
 req="$(pwd)/python/requirements-$extra.txt"
+cons="$(pwd)/python/constraints.txt"
 stamp="$venv/.mawm-$extra-stamp"
-want="$(sha256sum "$req" | cut -d' ' -f1)"
+want="$(cat "$req" "$cons" | sha256sum | cut -d' ' -f1)"
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   printf 'mawm setup-%s: installed (%s)\n' "$extra" "$(grep "^$module==" "$req")" >&2
   exit 0
 fi
 printf 'mawm setup-%s: installing the pinned packages of python/requirements-%s.txt (%s)\n' "$extra" "$extra" "$size" >&2
-"$venv/bin/python" -m pip install --disable-pip-version-check --progress-bar off -q -r "$req"
+"$venv/bin/python" -m pip install --disable-pip-version-check --progress-bar off -q -r "$req" -c "$cons"
 "$venv/bin/python" -c "import $module; print('mawm setup-$extra:', '$module', $module.__version__, 'ready')" >&2
 echo "$want" > "$stamp"

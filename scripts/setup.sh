@@ -7,6 +7,7 @@ cd "$(dirname "$0")/.."
 root=$(pwd)
 venv="$root/.venv"
 req="$root/python/requirements.txt"
+cons="$root/python/constraints.txt"
 stamp="$venv/.mawm-setup-stamp"
 
 say() { printf 'mawm setup: %s\n' "$*" >&2; }
@@ -23,7 +24,7 @@ pick_python() {
 }
 
 # What the installed venv must match: the pins, the bridge package's metadata, the base Python.
-want="$( { cat "$req"; cat "$root/python/pyproject.toml" 2>/dev/null || true; } | sha256sum | cut -d' ' -f1)"
+want="$( { cat "$req" "$cons"; cat "$root/python/pyproject.toml" 2>/dev/null || true; } | sha256sum | cut -d' ' -f1)"
 if [ -x "$venv/bin/python" ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && [ -e "$venv/libtorch/lib" ]; then
   say ".venv is up to date (delete .venv to rebuild it)"
   exit 0
@@ -36,7 +37,7 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 
 say "installing pinned packages from python/requirements.txt (first time: ~5 GB download for torch; cached afterwards)"
-"$venv/bin/python" -m pip install --disable-pip-version-check --progress-bar off -q -r "$req"
+"$venv/bin/python" -m pip install --disable-pip-version-check --progress-bar off -q -r "$req" -c "$cons"
 if [ -f "$root/python/pyproject.toml" ]; then
   say "installing the bridge package python/ (editable)"
   "$venv/bin/python" -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e "$root/python"
