@@ -62,7 +62,10 @@ fn learns_the_rewarded_action_of_a_bandit() {
     // action: its reward is only visible through the action the RSSM was fed. With the paper's
     // learning rates the tiny world model needs thousands of updates to pick up the action's
     // effect; 1e-3 for the world model and the critic makes it happen within ~800 updates
-    // (measured), so this test fits in minutes on a CPU.
+    // (measured), so this test fits in minutes on a CPU. Windows of 8 steps (half the preset's)
+    // still see the action and its reward, and an update takes 57 % of the time (84 vs 147 ms,
+    // `mawm bench update --preset tiny --set train.batch_length=8`): seeds 0, 1 and 2 all
+    // reached 16.0 (one thread each, 1,001 updates).
     let _alone = alone();
     let mut cfg = Config::preset(Preset::Tiny);
     cfg.train.steps = 1100;
@@ -70,7 +73,7 @@ fn learns_the_rewarded_action_of_a_bandit() {
     cfg.train.image_clip = 0;
     cfg.train.checkpoint_every = 0;
     cfg.train.batch_size = 8;
-    cfg.train.batch_length = 16;
+    cfg.train.batch_length = 8;
     cfg.train.prefill = 200;
     cfg.train.pretrain = 100;
     cfg.train.updates_per_step = 1.0;

@@ -7,6 +7,8 @@ use std::path::PathBuf;
 fn main() {
     mawm_build::link_libtorch();
     for f in [
+        "glue.h",
+        "kernels_glue.cpp",
         "channel_norm_silu.cpp",
         "channel_norm_silu_kernels.cpp",
         "cbam_gate.cpp",
@@ -21,7 +23,7 @@ fn main() {
     }
     println!("cargo:rustc-check-cfg=cfg(mawm_kernels)");
     // torch-sys reports its libtorch on Linux and macOS; elsewhere the fused kernels are left
-    // out and the ATen compositions run (src/fused.rs).
+    // out and the ATen compositions run (src/fused/).
     let Some(lib) = std::env::var_os("DEP_TCH_LIBTORCH_LIB").map(PathBuf::from) else {
         println!("cargo:warning=libtorch location unknown: building without the fused CPU kernels");
         return;
@@ -34,7 +36,8 @@ fn main() {
         .join("include");
     let abi = std::env::var("LIBTORCH_CXX11_ABI").unwrap_or_else(|_| "1".into());
 
-    // The autograd glue: plain flags, like torch-sys's own C++.
+    // The autograd glue: plain flags, like torch-sys's own C++. One translation unit that
+    // includes each kernel's glue file, so the libtorch headers (~12 s) compile once.
     cc::Build::new()
         .cpp(true)
         .pic(true)
@@ -46,10 +49,7 @@ fn main() {
         .flag(format!("-D_GLIBCXX_USE_CXX11_ABI={abi}"))
         .flag("-DGLOG_USE_GLOG_EXPORT")
         .opt_level(3)
-        .file("csrc/channel_norm_silu.cpp")
-        .file("csrc/cbam_gate.cpp")
-        .file("csrc/deconv_out.cpp")
-        .file("csrc/video_loss.cpp")
+        .file("csrc/kernels_glue.cpp")
         .compile("mawm_kernels_glue");
 
     // The loops: AVX2 + FMA intrinsics on x86-64 (called only where the CPU has both).

@@ -1,18 +1,12 @@
 // CBAM's channel scaling and spatial attention (eq. 10) on a float CPU batch that needs no
 // gradient itself (the encoder's input image), with its backward, as one autograd function
-// (see src/fused.rs for why and for the fallback):
+// (see src/fused/cbam_gate.rs for why and for the fallback):
 //   y = (f·g)·σ(Conv_k([mean_c f·g ; max_c f·g])),
 // f (N, C, H, W), the channel gate g (N, C) of eq. 9, the spatial kernel w (1, 2, k, k).
 // The backward returns the gradients of g and w only. The arithmetic is in
-// cbam_gate_kernels.cpp.
+// cbam_gate_kernels.cpp. Compiled as part of kernels_glue.cpp.
 
-#include <ATen/ATen.h>
-#include <ATen/Parallel.h>
-#include <torch/csrc/autograd/custom_function.h>
-
-#include <cstring>
-#include <string>
-#include <vector>
+#include "glue.h"
 
 extern "C" void mawm_cbam_gate_forward(const float* f, const float* g, const float* wt,
                                        float* y, float* s, int64_t begin, int64_t end,
@@ -24,8 +18,8 @@ extern "C" void mawm_cbam_gate_backward(const float* f, const float* g, const fl
 
 namespace {
 
-using torch::autograd::AutogradContext;
-using torch::autograd::variable_list;
+using mawm_glue::AutogradContext;
+using mawm_glue::variable_list;
 
 struct CbamGate : public torch::autograd::Function<CbamGate> {
   static at::Tensor forward(AutogradContext* ctx, const at::Tensor& f_in, const at::Tensor& g_in,
@@ -34,7 +28,8 @@ struct CbamGate : public torch::autograd::Function<CbamGate> {
     const at::Tensor g = g_in.contiguous();
     const at::Tensor w = w_in.contiguous();
     const int64_t n = f.size(0), c = f.size(1), h = f.size(2), wd = f.size(3), k = w.size(3);
-    at::Tensor y = at::empty({n, c, h, wd}, f.options().memory_format(at::MemoryFormat::ChannelsLast));
+    at::Tensor y =
+        at::empty({n, c, h, wd}, f.options().memory_format(at::MemoryFormat::ChannelsLast));
     at::Tensor s = at::empty({n, h, wd}, f.options());
     const float* fp = f.const_data_ptr<float>();
     const float* gp = g.const_data_ptr<float>();
@@ -57,10 +52,8 @@ struct CbamGate : public torch::autograd::Function<CbamGate> {
     const at::Tensor dy = grads[0].contiguous(at::MemoryFormat::ChannelsLast);
     const int64_t n = f.size(0), c = f.size(1), h = f.size(2), wd = f.size(3), k = w.size(3);
     at::Tensor dg = at::empty({n, c}, g.options());
-    const int threads = at::get_num_threads();
-    const int64_t taps = 2 * k * k;
     // Per-thread sums of dw in double, reduced at the end.
-    std::vector<double> partial(static_cast<size_t>(threads) * taps, 0.0);
+    mawm_glue::PerThreadSums<double> dw_sums(2 * k * k);
     const float* fp = f.const_data_ptr<float>();
     const float* gp = g.const_data_ptr<float>();
     const float* wp = w.const_data_ptr<float>();
@@ -68,28 +61,21 @@ struct CbamGate : public torch::autograd::Function<CbamGate> {
     const float* dyp = dy.const_data_ptr<float>();
     float* dgp = dg.data_ptr<float>();
     at::parallel_for(0, n, 1, [&](int64_t begin, int64_t end) {
-      double* acc = partial.data() + static_cast<size_t>(at::get_thread_num()) * taps;
-      mawm_cbam_gate_backward(fp, gp, wp, sp, dyp, dgp, acc, begin, end, c, h, wd, k);
+      mawm_cbam_gate_backward(fp, gp, wp, sp, dyp, dgp, dw_sums.mine(), begin, end, c, h, wd,
+                              k);
     });
     at::Tensor dw = at::empty({1, 2, k, k}, w.options());
-    float* dwp = dw.data_ptr<float>();
-    for (int64_t i = 0; i < taps; ++i) {
-      double sum = 0.0;
-      for (int t = 0; t < threads; ++t) sum += partial[static_cast<size_t>(t) * taps + i];
-      dwp[i] = static_cast<float>(sum);
-    }
+    dw_sums.reduce(dw.data_ptr<float>());
     return {at::Tensor(), dg, dw};
   }
 };
 
 }  // namespace
 
-// C entry point for Rust (tensor handles are tch's `at::Tensor*`). On success writes a new
-// handle to `out` and returns null; on failure returns a malloc'ed message (freed by the caller
-// with `mawm_free_error`).
+// C entry point for Rust (tensor handles are tch's `at::Tensor*`; see mawm_glue::guarded).
 extern "C" char* mawm_cbam_gate(const at::Tensor* f, const at::Tensor* g, const at::Tensor* w,
                                 at::Tensor** out) {
-  try {
+  return mawm_glue::guarded(out, [&] {
     TORCH_CHECK(f->dim() == 4, "cbam_gate: f must be (N, C, H, W)");
     TORCH_CHECK(f->scalar_type() == at::kFloat && f->device().is_cpu() &&
                     g->scalar_type() == at::kFloat && g->device().is_cpu() &&
@@ -102,9 +88,6 @@ extern "C" char* mawm_cbam_gate(const at::Tensor* f, const at::Tensor* g, const 
     TORCH_CHECK(w->dim() == 4 && w->size(0) == 1 && w->size(1) == 2 && w->size(2) == w->size(3) &&
                     w->size(3) % 2 == 1,
                 "cbam_gate: w must be (1, 2, k, k) with k odd");
-    *out = new at::Tensor(CbamGate::apply(*f, *g, *w));
-    return nullptr;
-  } catch (const std::exception& e) {
-    return strdup(e.what());
-  }
+    return CbamGate::apply(*f, *g, *w);
+  });
 }

@@ -1,5 +1,6 @@
 // Fused per-pixel channel LayerNorm + affine + SiLU for channels-last float CPU feature maps,
-// with its backward, as one autograd function (see src/fused.rs for why and for the fallback).
+// with its backward, as one autograd function (see src/fused/channel_norm.rs for why and for
+// the fallback).
 //
 // For every pixel p of x (N, C, H, W) stored NHWC, over its C contiguous values:
 //   mean = Σ x / C, var = Σ (x − mean)² / C, r = 1 / √(var + ε), x̂ = (x − mean)·r,
@@ -8,19 +9,14 @@
 //   dx = r·(g − mean(g) − x̂·mean(g·x̂)),  dw = Σ_p dz·x̂,  db = Σ_p dz.
 // One pass reads x and writes y; the backward reads x and dy and writes dx — instead of the
 // dozen full-size passes of permute, LayerNorm, affine and SiLU with their backwards.
+// Compiled as part of kernels_glue.cpp.
 
-#include <ATen/ATen.h>
-#include <ATen/Parallel.h>
-#include <torch/csrc/autograd/custom_function.h>
-
-#include <cstring>
-#include <string>
-#include <vector>
+#include "glue.h"
 
 namespace {
 
-using torch::autograd::AutogradContext;
-using torch::autograd::variable_list;
+using mawm_glue::AutogradContext;
+using mawm_glue::variable_list;
 
 // Rows of C values; pixels are split across threads in blocks of this many.
 constexpr int64_t kGrain = 256;
@@ -71,9 +67,8 @@ struct ChannelNormSilu : public torch::autograd::Function<ChannelNormSilu> {
     const int64_t c = x.size(1);
     const int64_t pixels = x.numel() / c;
     at::Tensor dx = at::empty_like(x, at::MemoryFormat::ChannelsLast);
-    const int threads = at::get_num_threads();
-    // Per-thread partial sums of dw and db, reduced at the end.
-    std::vector<float> partial(static_cast<size_t>(threads) * 2 * c, 0.f);
+    // Per-thread partial sums of dw and db (one slot: dw then db), reduced at the end.
+    mawm_glue::PerThreadSums<float> sums(2 * c);
     const float* xp = x.const_data_ptr<float>();
     const float* wp = w.const_data_ptr<float>();
     const float* bp = b.const_data_ptr<float>();
@@ -82,32 +77,21 @@ struct ChannelNormSilu : public torch::autograd::Function<ChannelNormSilu> {
     const float* dyp = dy.const_data_ptr<float>();
     float* dxp = dx.data_ptr<float>();
     at::parallel_for(0, pixels, kGrain, [&](int64_t begin, int64_t end) {
-      float* acc = partial.data() + static_cast<size_t>(at::get_thread_num()) * 2 * c;
+      float* acc = sums.mine();
       mawm_cns_backward(xp, wp, bp, mp, rp, dyp, dxp, acc, acc + c, begin, end, c);
     });
-    at::Tensor dw = at::zeros({c}, w.options());
-    at::Tensor db = at::zeros({c}, b.options());
-    float* dwp = dw.data_ptr<float>();
-    float* dbp = db.data_ptr<float>();
-    for (int t = 0; t < threads; ++t) {
-      const float* acc = partial.data() + static_cast<size_t>(t) * 2 * c;
-      for (int64_t k = 0; k < c; ++k) {
-        dwp[k] += acc[k];
-        dbp[k] += acc[c + k];
-      }
-    }
-    return {dx, dw, db, at::Tensor()};
+    at::Tensor dwb = at::empty({2 * c}, w.options());
+    sums.reduce(dwb.data_ptr<float>());
+    return {dx, dwb.narrow(0, 0, c), dwb.narrow(0, c, c), at::Tensor()};
   }
 };
 
 }  // namespace
 
-// C entry point for Rust. The tensor handles are tch's (`at::Tensor*`). On success writes a new
-// handle to `out` and returns null; on failure returns a malloc'ed message (freed by the caller
-// with `mawm_free_error`).
+// C entry point for Rust (tensor handles are tch's `at::Tensor*`; see mawm_glue::guarded).
 extern "C" char* mawm_channel_norm_silu(const at::Tensor* x, const at::Tensor* w,
                                         const at::Tensor* b, double eps, at::Tensor** out) {
-  try {
+  return mawm_glue::guarded(out, [&] {
     TORCH_CHECK(x->dim() == 4, "channel_norm_silu: x must be (N, C, H, W)");
     TORCH_CHECK(x->scalar_type() == at::kFloat && x->device().is_cpu(),
                 "channel_norm_silu: float CPU tensors only");
@@ -118,11 +102,6 @@ extern "C" char* mawm_channel_norm_silu(const at::Tensor* x, const at::Tensor* w
                 "channel_norm_silu: gain and bias need C entries");
     TORCH_CHECK(w->is_contiguous() && b->is_contiguous(),
                 "channel_norm_silu: gain and bias must be contiguous");
-    *out = new at::Tensor(ChannelNormSilu::apply(*x, *w, *b, eps));
-    return nullptr;
-  } catch (const std::exception& e) {
-    return strdup(e.what());
-  }
+    return ChannelNormSilu::apply(*x, *w, *b, eps);
+  });
 }
-
-extern "C" void mawm_free_error(char* e) { free(e); }

@@ -2,15 +2,9 @@
 // to 1–4 output channels — as one autograd function for float CPU tensors (see
 // src/fused/deconv_out.rs for why and for the fallback). Input channels-last, output planar
 // (N, Cout, 2H, 2W) like the targets it is compared with; the backward gives dx (channels-last),
-// dw and db. The arithmetic is in deconv_out_kernels.cpp.
+// dw and db. The arithmetic is in deconv_out_kernels.cpp. Compiled as part of kernels_glue.cpp.
 
-#include <ATen/ATen.h>
-#include <ATen/Parallel.h>
-#include <torch/csrc/autograd/custom_function.h>
-
-#include <cstring>
-#include <string>
-#include <vector>
+#include "glue.h"
 
 extern "C" void mawm_deconv_out_forward(const float* x, const float* wt, const float* bias,
                                         float* y, int64_t begin, int64_t end, int64_t cin,
@@ -21,8 +15,8 @@ extern "C" void mawm_deconv_out_backward(const float* x, const float* wt, const 
 
 namespace {
 
-using torch::autograd::AutogradContext;
-using torch::autograd::variable_list;
+using mawm_glue::AutogradContext;
+using mawm_glue::variable_list;
 
 struct DeconvOut : public torch::autograd::Function<DeconvOut> {
   static at::Tensor forward(AutogradContext* ctx, const at::Tensor& x_in, const at::Tensor& w_in,
@@ -53,36 +47,27 @@ struct DeconvOut : public torch::autograd::Function<DeconvOut> {
     const int64_t cout = w.size(1);
     const int64_t taps = cin * cout * 16;
     at::Tensor dx = at::empty_like(x, at::MemoryFormat::ChannelsLast);
-    const int threads = at::get_num_threads();
-    // Per-thread sums of dw and db in double, reduced at the end.
-    std::vector<double> partial(static_cast<size_t>(threads) * (taps + cout), 0.0);
+    // Per-thread sums of dw and db (one slot: dw then db) in double, reduced at the end.
+    mawm_glue::PerThreadSums<double> sums(taps + cout);
     const float* xp = x.const_data_ptr<float>();
     const float* wp = w.const_data_ptr<float>();
     const float* dyp = dy.const_data_ptr<float>();
     float* dxp = dx.data_ptr<float>();
     at::parallel_for(0, n, 1, [&](int64_t begin, int64_t end) {
-      double* acc = partial.data() + static_cast<size_t>(at::get_thread_num()) * (taps + cout);
-      mawm_deconv_out_backward(xp, wp, dyp, dxp, acc, begin, end, cin, cout, h, wd);
+      mawm_deconv_out_backward(xp, wp, dyp, dxp, sums.mine(), begin, end, cin, cout, h, wd);
     });
     at::Tensor dwb = at::empty({taps + cout}, w.options());
-    float* out = dwb.data_ptr<float>();
-    for (int64_t i = 0; i < taps + cout; ++i) {
-      double sum = 0.0;
-      for (int t = 0; t < threads; ++t) sum += partial[static_cast<size_t>(t) * (taps + cout) + i];
-      out[i] = static_cast<float>(sum);
-    }
+    sums.reduce(dwb.data_ptr<float>());
     return {dx, dwb.narrow(0, 0, taps).view({cin, cout, 4, 4}), dwb.narrow(0, taps, cout)};
   }
 };
 
 }  // namespace
 
-// C entry point for Rust (tensor handles are tch's `at::Tensor*`). On success writes a new
-// handle to `out` and returns null; on failure returns a malloc'ed message (freed by the caller
-// with `mawm_free_error`).
+// C entry point for Rust (tensor handles are tch's `at::Tensor*`; see mawm_glue::guarded).
 extern "C" char* mawm_deconv_out(const at::Tensor* x, const at::Tensor* w, const at::Tensor* b,
                                  at::Tensor** out) {
-  try {
+  return mawm_glue::guarded(out, [&] {
     TORCH_CHECK(x->dim() == 4 && x->size(0) > 0 && x->size(1) > 0,
                 "deconv_out: x must be a non-empty (N, C, H, W)");
     TORCH_CHECK(x->scalar_type() == at::kFloat && x->device().is_cpu() &&
@@ -92,9 +77,6 @@ extern "C" char* mawm_deconv_out(const at::Tensor* x, const at::Tensor* w, const
     TORCH_CHECK(w->dim() == 4 && w->size(0) == x->size(1) && w->size(2) == 4 && w->size(3) == 4,
                 "deconv_out: w must be (C_in, C_out, 4, 4)");
     TORCH_CHECK(b->dim() == 1 && b->size(0) == w->size(1), "deconv_out: bias must be (C_out)");
-    *out = new at::Tensor(DeconvOut::apply(*x, *w, *b));
-    return nullptr;
-  } catch (const std::exception& e) {
-    return strdup(e.what());
-  }
+    return DeconvOut::apply(*x, *w, *b);
+  });
 }

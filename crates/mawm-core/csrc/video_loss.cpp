@@ -1,13 +1,10 @@
 // The motion-aware video loss (eq. 8) per frame as one autograd function for float CPU
 // predictions against u8 frames (see src/fused/video_loss.rs for why and for the fallback):
 // l (B, T) = Σ_{c,h,w} (ô − frame/255)²·(1 − ω·(1 − m)·g). The gradient goes to ô only (the
-// frames, masks and AMAS gate are data). The arithmetic is in video_loss_kernels.cpp.
+// frames, masks and AMAS gate are data). The arithmetic is in video_loss_kernels.cpp. Compiled
+// as part of kernels_glue.cpp.
 
-#include <ATen/ATen.h>
-#include <ATen/Parallel.h>
-#include <torch/csrc/autograd/custom_function.h>
-
-#include <cstring>
+#include "glue.h"
 
 extern "C" void mawm_video_loss_forward(const float* pred, const uint8_t* frames,
                                         const float* mask, const float* gate, float omega,
@@ -20,8 +17,8 @@ extern "C" void mawm_video_loss_backward(const float* pred, const uint8_t* frame
 
 namespace {
 
-using torch::autograd::AutogradContext;
-using torch::autograd::variable_list;
+using mawm_glue::AutogradContext;
+using mawm_glue::variable_list;
 
 struct VideoLoss : public torch::autograd::Function<VideoLoss> {
   static at::Tensor forward(AutogradContext* ctx, const at::Tensor& pred_in,
@@ -74,13 +71,11 @@ struct VideoLoss : public torch::autograd::Function<VideoLoss> {
 
 }  // namespace
 
-// C entry point for Rust (tensor handles are tch's `at::Tensor*`). On success writes a new
-// handle to `out` and returns null; on failure returns a malloc'ed message (freed by the caller
-// with `mawm_free_error`).
+// C entry point for Rust (tensor handles are tch's `at::Tensor*`; see mawm_glue::guarded).
 extern "C" char* mawm_video_loss(const at::Tensor* pred, const at::Tensor* frames,
                                  const at::Tensor* mask, const at::Tensor* gate, double omega,
                                  at::Tensor** out) {
-  try {
+  return mawm_glue::guarded(out, [&] {
     TORCH_CHECK(pred->dim() == 5 && pred->scalar_type() == at::kFloat && pred->device().is_cpu(),
                 "video_loss: pred must be a float CPU (B, T, C, H, W)");
     TORCH_CHECK(frames->sizes() == pred->sizes() && frames->scalar_type() == at::kByte &&
@@ -96,9 +91,6 @@ extern "C" char* mawm_video_loss(const at::Tensor* pred, const at::Tensor* frame
                 "video_loss: gate must be a float CPU (B, T)");
     TORCH_CHECK(!frames->requires_grad() && !mask->requires_grad() && !gate->requires_grad(),
                 "video_loss: only pred may need a gradient");
-    *out = new at::Tensor(VideoLoss::apply(*pred, *frames, *mask, *gate, omega));
-    return nullptr;
-  } catch (const std::exception& e) {
-    return strdup(e.what());
-  }
+    return VideoLoss::apply(*pred, *frames, *mask, *gate, omega);
+  });
 }
