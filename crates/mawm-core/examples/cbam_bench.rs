@@ -3,25 +3,11 @@
 //! (`mawm_core::fused::cbam_gate`) against the ATen composition, for the B·T images of one
 //! update of each preset (3 × 64 × 64, k = 3).
 //! `cargo run --release -p mawm-core --example cbam_bench [threads]`
-use std::time::Instant;
+#[path = "common/timing.rs"]
+mod timing;
 
 use mawm_core::internals::{cbam_gate, channels_last};
 use tch::{Device, Kind, Tensor};
-
-fn time(f: &mut dyn FnMut()) -> f64 {
-    for _ in 0..3 {
-        f();
-    }
-    let mut v: Vec<f64> = (0..11)
-        .map(|_| {
-            let s = Instant::now();
-            f();
-            s.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
 
 /// `Cbam::spatial_attention` of f·g, as ATen ops.
 fn composed(f: &Tensor, g: &Tensor, w: &Tensor) -> Tensor {
@@ -63,10 +49,10 @@ fn main() {
         let up = channels_last(&Tensor::randn([n, 3, 64, 64], opts));
         let fused = |f: &Tensor, g: &Tensor, w: &Tensor| cbam_gate(f, g, w).expect("kernel");
         let run = |op: &dyn Fn(&Tensor, &Tensor, &Tensor) -> Tensor| {
-            let fwd = time(&mut || {
+            let fwd = timing::median_ms(&mut || {
                 let _ = tch::no_grad(|| op(&f, &g, &w));
             });
-            let both = time(&mut || {
+            let both = timing::median_ms(&mut || {
                 let y = op(&f, &g, &w);
                 let _ =
                     Tensor::run_backward(&[(&y * &up).sum(Kind::Float)], &[&g, &w], false, false);

@@ -2,25 +2,11 @@
 //! channels), forward and backward, fused (`mawm_core::fused::deconv_out`) against ATen's
 //! `conv_transpose2d` (oneDNN), for the B·T images of a `tiny` and a `small` update.
 //! `cargo run --release -p mawm-core --example deconv_bench [threads]`
-use std::time::Instant;
+#[path = "common/timing.rs"]
+mod timing;
 
 use mawm_core::internals::{channels_last, deconv_out};
 use tch::{Device, Kind, Tensor};
-
-fn time(f: &mut dyn FnMut()) -> f64 {
-    for _ in 0..3 {
-        f();
-    }
-    let mut v: Vec<f64> = (0..11)
-        .map(|_| {
-            let s = Instant::now();
-            f();
-            s.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
 
 fn main() {
     mawm_core::runtime::tune_allocator();
@@ -42,10 +28,10 @@ fn main() {
             let fused = || deconv_out(&x, &w, &b).expect("kernel");
             let aten = || x.conv_transpose2d(&w, Some(&b), [2, 2], [1, 1], [0, 0], 1, [1, 1]);
             let run = |op: &dyn Fn() -> Tensor| {
-                let fwd = time(&mut || {
+                let fwd = timing::median_ms(&mut || {
                     let _ = tch::no_grad(op);
                 });
-                let both = time(&mut || {
+                let both = timing::median_ms(&mut || {
                     let y = op();
                     let _ = Tensor::run_backward(
                         &[(&y * &up).sum(Kind::Float)],

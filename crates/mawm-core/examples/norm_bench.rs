@@ -1,22 +1,11 @@
 //! Times the per-pixel channel LayerNorm + SiLU stage, forward and backward, fused
 //! (`mawm_core::fused`) against the ATen composition, at the conv-stage shapes of each preset.
 //! `cargo run --release -p mawm-core --example norm_bench [threads]`
-use std::time::Instant;
+#[path = "common/timing.rs"]
+mod timing;
 
 use mawm_core::internals::{channels_last, Norm};
 use tch::{nn, Device, Kind, Tensor};
-
-fn time(f: &mut dyn FnMut()) -> f64 {
-    for _ in 0..3 {
-        f();
-    }
-    let reps = 10;
-    let s = Instant::now();
-    for _ in 0..reps {
-        f();
-    }
-    s.elapsed().as_secs_f64() / reps as f64 * 1e3
-}
 
 fn main() {
     mawm_core::runtime::tune_allocator();
@@ -41,11 +30,11 @@ fn main() {
             let x = channels_last(&Tensor::randn([n, c, hw, hw], (Kind::Float, Device::Cpu)))
                 .set_requires_grad(true);
             let g = channels_last(&Tensor::randn([n, c, hw, hw], (Kind::Float, Device::Cpu)));
-            let fused = time(&mut || {
+            let fused = timing::median_ms(&mut || {
                 let y = norm.forward_channels_silu(&x);
                 let _ = Tensor::run_backward(&[&(&y * &g).sum(Kind::Float)], &[&x], false, false);
             });
-            let aten = time(&mut || {
+            let aten = timing::median_ms(&mut || {
                 let y = norm.forward_channels(&x).silu();
                 let _ = Tensor::run_backward(&[&(&y * &g).sum(Kind::Float)], &[&x], false, false);
             });

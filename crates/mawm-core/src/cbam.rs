@@ -65,11 +65,11 @@ impl Cbam {
 
     /// Eq. 9: g = σ(W2·ReLU(W1·AvgPool(F)) + W2·ReLU(W1·MaxPool(F))), F^c = g ⊙ F.
     /// (N, C, H, W) → (N, C, H, W).
-    /// (The composition of [`Cbam::channel_gate`] and the scaling; [`Cbam::forward`] does the
-    /// scaling itself.)
+    /// (The tests' composition of [`Cbam::channel_gate`] and `scale`; [`Cbam::forward`] hands
+    /// the gate to the fused kernel where it applies.)
     #[cfg(test)]
     pub fn channel_attention(&self, f: &Tensor) -> Tensor {
-        f * self.channel_gate(f).unsqueeze(-1).unsqueeze(-1)
+        scale(f, &self.channel_gate(f))
     }
 
     /// Eq. 9's gate g, (N, C, H, W) → (N, C).
@@ -106,8 +106,13 @@ impl Cbam {
     pub fn forward(&self, f: &Tensor) -> Tensor {
         let g = self.channel_gate(f);
         crate::fused::cbam_gate(f, &g, &self.spatial.weight)
-            .unwrap_or_else(|| self.spatial_attention(&(f * g.unsqueeze(-1).unsqueeze(-1))))
+            .unwrap_or_else(|| self.spatial_attention(&scale(f, &g)))
     }
+}
+
+/// Eq. 9's F^c = g ⊙ F: the gate g (N, C) over every pixel of F (N, C, H, W).
+fn scale(f: &Tensor, g: &Tensor) -> Tensor {
+    f * g.unsqueeze(-1).unsqueeze(-1)
 }
 
 #[cfg(test)]

@@ -11,9 +11,9 @@ use tch::{Device, Kind, Tensor};
 #[cfg(mawm_kernels)]
 use torch_sys::C_tensor;
 
-use super::cpu_supported;
 #[cfg(mawm_kernels)]
-use super::take_result;
+use super::call_kernel;
+use super::cpu_supported;
 
 #[cfg(mawm_kernels)]
 extern "C" {
@@ -55,12 +55,12 @@ pub fn cbam_gate(f: &Tensor, g: &Tensor, w: &Tensor) -> Option<Tensor> {
     }
     #[cfg(mawm_kernels)]
     {
-        let mut out: *mut C_tensor = std::ptr::null_mut();
         // SAFETY: the three handles are live tch tensors for the whole call; the kernel only
         // reads them and hands over a new handle or an error message.
         unsafe {
-            let err = mawm_cbam_gate(f.as_ptr(), g.as_ptr(), w.as_ptr(), &mut out);
-            take_result(err, out, "cbam_gate")
+            call_kernel("cbam_gate", |out| {
+                mawm_cbam_gate(f.as_ptr(), g.as_ptr(), w.as_ptr(), out)
+            })
         }
     }
     #[cfg(not(mawm_kernels))]

@@ -9,9 +9,9 @@ use tch::{Device, Kind, Tensor};
 #[cfg(mawm_kernels)]
 use torch_sys::C_tensor;
 
-use super::cpu_supported;
 #[cfg(mawm_kernels)]
-use super::take_result;
+use super::call_kernel;
+use super::cpu_supported;
 
 #[cfg(mawm_kernels)]
 extern "C" {
@@ -42,13 +42,13 @@ pub fn channel_norm_silu(x: &Tensor, w: &Tensor, b: &Tensor, eps: f64) -> Option
     }
     #[cfg(mawm_kernels)]
     {
-        let mut out: *mut C_tensor = std::ptr::null_mut();
         // SAFETY: the three handles are live tch tensors (`at::Tensor*`) for the whole call; the
         // kernel only reads them and, on success, hands over a new handle in `out`, which
         // `Tensor::from_ptr` takes ownership of. On failure it returns a message we free.
         unsafe {
-            let err = mawm_channel_norm_silu(x.as_ptr(), w.as_ptr(), b.as_ptr(), eps, &mut out);
-            take_result(err, out, "channel_norm_silu")
+            call_kernel("channel_norm_silu", |out| {
+                mawm_channel_norm_silu(x.as_ptr(), w.as_ptr(), b.as_ptr(), eps, out)
+            })
         }
     }
     #[cfg(not(mawm_kernels))]

@@ -9,9 +9,9 @@ use tch::{Device, Kind, Tensor};
 #[cfg(mawm_kernels)]
 use torch_sys::C_tensor;
 
-use super::cpu_supported;
 #[cfg(mawm_kernels)]
-use super::take_result;
+use super::call_kernel;
+use super::cpu_supported;
 
 #[cfg(mawm_kernels)]
 extern "C" {
@@ -53,12 +53,12 @@ pub fn deconv_out(x: &Tensor, w: &Tensor, b: &Tensor) -> Option<Tensor> {
     }
     #[cfg(mawm_kernels)]
     {
-        let mut out: *mut C_tensor = std::ptr::null_mut();
         // SAFETY: the three handles are live tch tensors for the whole call; the kernel only
         // reads them and hands over a new handle or an error message.
         unsafe {
-            let err = mawm_deconv_out(x.as_ptr(), w.as_ptr(), b.as_ptr(), &mut out);
-            take_result(err, out, "deconv_out")
+            call_kernel("deconv_out", |out| {
+                mawm_deconv_out(x.as_ptr(), w.as_ptr(), b.as_ptr(), out)
+            })
         }
     }
     #[cfg(not(mawm_kernels))]

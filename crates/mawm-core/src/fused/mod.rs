@@ -46,13 +46,20 @@ pub fn cpu_supported() -> bool {
     }
 }
 
-/// Takes ownership of a kernel's result: the new tensor handle, or its error message.
+/// Calls a kernel's C entry point through `entry` (given where to write the new tensor handle)
+/// and takes ownership of its result: the new tensor, or `None` for an error message (freed
+/// here; debug builds stop on it, since the `*_applies` checks should have kept it out).
 ///
 /// # Safety
-/// `err` is null or a message the kernel allocated; when it is null, `out` is a tensor handle
-/// the kernel created.
+/// `entry` calls one of the `csrc/` entry points with live tensor handles; it returns null
+/// after writing a handle it created, or a message it allocated.
 #[cfg(mawm_kernels)]
-unsafe fn take_result(err: *mut c_char, out: *mut C_tensor, what: &str) -> Option<Tensor> {
+unsafe fn call_kernel(
+    what: &str,
+    entry: impl FnOnce(*mut *mut C_tensor) -> *mut c_char,
+) -> Option<Tensor> {
+    let mut out: *mut C_tensor = std::ptr::null_mut();
+    let err = entry(&mut out);
     if !err.is_null() {
         let msg = CStr::from_ptr(err).to_string_lossy().into_owned();
         mawm_free_error(err);

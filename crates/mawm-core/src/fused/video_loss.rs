@@ -9,9 +9,9 @@ use tch::{Device, Kind, Tensor};
 #[cfg(mawm_kernels)]
 use torch_sys::C_tensor;
 
-use super::cpu_supported;
 #[cfg(mawm_kernels)]
-use super::take_result;
+use super::call_kernel;
+use super::cpu_supported;
 
 #[cfg(mawm_kernels)]
 extern "C" {
@@ -59,19 +59,13 @@ pub fn video_loss(
     }
     #[cfg(mawm_kernels)]
     {
-        let mut out: *mut C_tensor = std::ptr::null_mut();
         // SAFETY: the four handles are live tch tensors for the whole call; the kernel only
         // reads them and hands over a new handle or an error message.
         unsafe {
-            let err = mawm_video_loss(
-                pred.as_ptr(),
-                frames.as_ptr(),
-                mask.as_ptr(),
-                gate.as_ptr(),
-                omega,
-                &mut out,
-            );
-            take_result(err, out, "video_loss")
+            call_kernel("video_loss", |out| {
+                let (p, f) = (pred.as_ptr(), frames.as_ptr());
+                mawm_video_loss(p, f, mask.as_ptr(), gate.as_ptr(), omega, out)
+            })
         }
     }
     #[cfg(not(mawm_kernels))]
