@@ -26,7 +26,8 @@ fn alone() -> MutexGuard<'static, ()> {
 /// How far above a random policy the `dot` agent must score (mean return over 50 episodes).
 /// The `tiny` preset's default budget (5,000 steps, zero-initialised CBAM spatial gates) gave
 /// +47.7, +46.4, +48.5, +44.9, +45.8 for seeds 0–4 on this project's AMD EPYC machine (one
-/// thread per run; see `Config::preset`), so every seed clears this with ~20 of room; the test
+/// thread per run; see `Config::preset`) and, with the fused kernels, +46.7, +46.5, +48.1,
+/// +49.0, +45.9 on its Intel Xeon machine, so every seed clears this with ~20 of room; the test
 /// runs seed 0 (`MAWM_DOT_SEED` another). A policy that has only begun to use the dot (+10 to
 /// +20, seen 1,000 steps before the end on the slowest seeds) fails.
 const MARGIN: f64 = 25.0;

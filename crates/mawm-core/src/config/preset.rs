@@ -126,8 +126,8 @@ impl Config {
                 // (seeds 1–4, 1 thread each); seed 0 was at 3.7 at 3,000 steps, so the last
                 // 500 steps are this budget's room for a CPU on which a seed learns late.
                 // With the fused CBAM, deconvolution and video-loss kernels (same Intel
-                // machine, 5,000 steps): seed 0 +46.7 (2 threads, 626 s), seeds 1 and 2 +46.5
-                // and +48.1 (1 thread each, two at a time).
+                // machine, 5,000 steps): seed 0 +46.7 (2 threads, 626 s), seeds 1–4 +46.5,
+                // +48.1, +49.0, +45.9 (1 thread each, two at a time).
                 c.train.steps = 5_000;
                 c.train.eval_every = 1_000;
                 // Dot episodes are 64 steps: 50 of them cost seconds and give a usable mean
