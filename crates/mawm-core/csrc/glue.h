@@ -19,8 +19,8 @@ using torch::autograd::AutogradContext;
 using torch::autograd::variable_list;
 
 // Per-thread partial sums of `width` values (a backward's weight gradients): each thread of an
-// `at::parallel_for` adds into its own slot, `reduce` sums the slots in thread order (so the
-// result does not depend on how the work was split at equal thread counts).
+// `at::parallel_for` adds into its own slot, `reduce` sums the slots in thread order (so at a
+// given thread count every call rounds the same way).
 template <typename Acc>
 class PerThreadSums {
  public:
