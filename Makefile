@@ -18,20 +18,17 @@ setup-tensorboard: setup
 train: setup
 	cargo run --release -p mawm-cli -- train $(ARGS)
 
-# The suite tests the Ray executor too, so it adds the Ray extra; MAWM_REQUIRE_RAY makes a
-# missing Ray a failure there instead of a skipped test. Then the CLI without the Python bridge
-# (--no-default-features) must build and train a Rust environment, and mawm-core must build and run
-# as a dependency of a crate outside the workspace (examples/embed). Lints first: formatting,
-# clippy and the libraries' docs, all with warnings denied.
-test: setup-ray setup-tensorboard lint
-	MAWM_REQUIRE_RAY=1 MAWM_REQUIRE_TENSORBOARD=1 cargo test --workspace
-	bash scripts/check-no-python.sh
-	bash scripts/check-embed.sh
+# The whole suite: lints (formatting, clippy, the libraries' docs, warnings denied), every test
+# (with the Ray and TensorBoard extras; MAWM_REQUIRE_RAY and MAWM_REQUIRE_TENSORBOARD make a
+# missing one a failure instead of a skipped test), the CLI without the Python bridge
+# (--no-default-features) building and training a Rust environment, and mawm-core building and
+# running as a dependency of a crate outside the workspace (examples/embed). scripts/test.sh runs
+# the minutes-long learning tests beside the rest, so that both cores stay busy.
+test:
+	@bash scripts/test.sh
 
 lint: setup
-	cargo fmt --all --check
-	cargo clippy --workspace --all-targets -- -D warnings
-	RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --lib
+	@bash scripts/lint.sh
 
 bench: setup
 	cargo bench --workspace

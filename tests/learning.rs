@@ -24,13 +24,15 @@ fn alone() -> MutexGuard<'static, ()> {
 }
 
 /// How far above a random policy the `dot` agent must score (mean return over 50 episodes).
-/// The `tiny` preset's default budget (5,000 steps, zero-initialised CBAM spatial gates) gave
-/// +47.7, +46.4, +48.5, +44.9, +45.8 for seeds 0–4 on this project's AMD EPYC machine (one
-/// thread per run; see `Config::preset`) and, with the fused kernels, +46.7, +46.5, +48.1,
-/// +49.0, +45.9 on its Intel Xeon machine, so every seed clears this with ~20 of room; the test
-/// runs seed 0 (`MAWM_DOT_SEED` another). A policy that has only begun to use the dot (+10 to
-/// +20, seen 1,000 steps before the end on the slowest seeds) fails.
-const MARGIN: f64 = 25.0;
+/// This test trains the `tiny` preset's default budget (5,000 steps, 4,551 updates) on 8-step
+/// windows instead of its 16, which halves an update (84 vs 147 ms); on this project's Intel Xeon
+/// machine (one thread per run, two runs at a time) seeds 0–4 ended +35.4, +46.4, +47.8, +45.2,
+/// +40.5 (evaluations at 4,000 steps +35.1, +24.1, +35.5, +38.7, +26.1; all seeds were below
+/// +12 at 3,000). So every seed clears this with 15 of room at the end, and would still pass had
+/// it begun to use the dot 1,000 steps later; the test runs seed 0 (`MAWM_DOT_SEED` another). A
+/// policy that has only begun to use the dot (+10 to +20) fails. (The preset's own 16-step
+/// windows learn earlier: +46.7, +46.5, +48.1, +49.0, +45.9 on the same machine, README.)
+const MARGIN: f64 = 20.0;
 
 /// Reward 1 for action 2, else 0; constant frames; 16-step episodes. Random return 16/3 ≈ 5.3.
 struct BanditEnv {
@@ -108,8 +110,10 @@ fn learns_the_rewarded_action_of_a_bandit() {
 fn learns_the_dot_task() {
     // The learning check: synthetic environment (1) — a 3×3 dot on a fixed texture,
     // reward inside the central zone — with the default `tiny` preset (its CPU recipe and its
-    // whole default budget) and a fixed seed. The trained agent (actor mode) must beat a random
-    // policy by a clear margin, both evaluated on the same evaluation seed the CLI uses.
+    // whole default budget) on 8-step windows (see `MARGIN`) and a fixed seed. The trained agent
+    // (actor mode) must beat a random policy by a clear margin, both evaluated on the same
+    // evaluation seed the CLI uses. `make test` runs it in the background on one libtorch
+    // thread (scripts/test.sh).
     // `MAWM_DOT_SEED=S cargo test --release --test learning learns_the_dot -- --nocapture`
     // repeats the check for another seed; `MAWM_THREADS` sets the libtorch threads.
     let mut cfg = Config::preset(Preset::Tiny);
@@ -125,6 +129,7 @@ fn learns_the_dot_task() {
     cfg.train.eval_episodes = episodes;
     cfg.train.checkpoint_every = 0;
     cfg.train.image_clip = 0;
+    cfg.train.batch_length = 8;
     let mut t = Trainer::new(
         cfg.clone(),
         Box::new(DotEnv::new(DotKind::Dot, cfg.train.seed)),

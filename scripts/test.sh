@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# `make test`: lints, the whole test suite, the build without the Python bridge and the build as
+# a dependency outside the workspace — arranged so that a 2-core machine is kept busy.
+#
+# The `dot` learning test (tests/learning.rs, 4,551 updates: the longest test by far) runs in
+# the background while everything else runs beside it, every process on one libtorch thread: a
+# training on two threads gains only ~1.5x from the second core, and two-thread OpenMP regions
+# on a core that another process holds wait for each other, so one thread each finishes
+# soonest. Its output is kept in a log and printed at the end; any failure fails the script.
+# The Ray and TensorBoard extras (needed only to run tests) install while the tests build.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+logs="$(mktemp -d)"
+# An interrupted run does not leave the background jobs training.
+trap 'kill $(jobs -p) 2>/dev/null || true; rm -rf "$logs"' EXIT
+elapsed() { echo "test.sh: $1 ($(( $(date +%s) - start )) s)" >&2; }
+start=$(date +%s)
+
+bash scripts/setup.sh
+elapsed "set-up done"
+cargo fmt --all --check
+(bash scripts/setup-extra.sh ray && bash scripts/setup-extra.sh tensorboard) >"$logs/extras" 2>&1 &
+extras=$!
+
+# The test build first, so that the dot test can start as soon as possible; the lints (clippy
+# and the docs, on the other core) follow while it trains.
+# The learning test's binary comes from this very build (building it alone, `-p mawm`, would
+# unify the dependencies' features differently and compile much of the tree a second time).
+cargo test --workspace --no-run --message-format=json-render-diagnostics >"$logs/build.json"
+learning=$(grep -o '"executable":"[^"]*/deps/learning-[^"]*"' "$logs/build.json" |
+  sed 's/"executable":"\(.*\)"/\1/' | tail -n 1)
+[ -x "$learning" ] || { echo "test.sh: could not find the learning test binary" >&2; exit 1; }
+# One libtorch thread for every test (MAWM_THREADS for mawm's own choice, OMP_NUM_THREADS for
+# libtorch's default), unless the caller chose.
+export MAWM_THREADS="${MAWM_THREADS:-1}" OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
+elapsed "tests built; the dot learning test runs in the background (its log at the end)"
+"$learning" --exact learns_the_dot_task --nocapture >"$logs/dot" 2>&1 &
+dot=$!
+
+bash scripts/lint.sh
+elapsed "lints passed"
+if ! wait "$extras"; then
+  cat "$logs/extras" >&2
+  echo "test.sh: installing the Ray and TensorBoard extras failed (above)" >&2
+  exit 1
+fi
+cat "$logs/extras" >&2
+
+export MAWM_REQUIRE_RAY=1 MAWM_REQUIRE_TENSORBOARD=1
+status=0
+cargo test --workspace -- --skip learns_the_dot_task || status=1
+elapsed "the suite but the dot test finished"
+bash scripts/check-no-python.sh || status=1
+elapsed "check-no-python finished"
+bash scripts/check-embed.sh || status=1
+elapsed "the rest of the suite finished; waiting for the dot learning test"
+
+dot_status=0
+wait "$dot" || dot_status=1
+echo "---- the dot learning test (tests/learning.rs, one libtorch thread) ----" >&2
+cat "$logs/dot" >&2
+if [ "$dot_status" -ne 0 ]; then
+  echo "test.sh: the dot learning test failed (above)" >&2
+  status=1
+fi
+[ "$status" -eq 0 ] || { echo "test.sh: FAILED" >&2; exit 1; }
+elapsed "all passed"
