@@ -23,7 +23,7 @@ train: setup
 # missing one a failure instead of a skipped test), the CLI without the Python bridge
 # (--no-default-features) building and training a Rust environment, and mawm-core building and
 # running as a dependency of a crate outside the workspace (examples/embed). scripts/test.sh runs
-# the minutes-long learning tests beside the rest, so that both cores stay busy.
+# the minutes-long dot learning test beside the rest, so that both cores stay busy.
 test:
 	@bash scripts/test.sh
 

@@ -4,7 +4,7 @@
 # no .cargo/config.toml, no path into the workspace but the dependency itself) and runs it: its
 # own Env, a short training with a checkpoint, then a Policy loaded back. The binary runs without
 # LD_LIBRARY_PATH (its build.rs calls mawm_build::link_libtorch). The workspace's target
-# directory is shared so that the dependencies are not rebuilt (only mawm-core is, ≈ 20 s).
+# directory is shared so that most dependencies are not compiled again.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 tmp="$(mktemp -d)"
@@ -12,6 +12,15 @@ trap 'rm -rf "$tmp"' EXIT
 cp -r "$root/examples/embed/." "$tmp/"
 sed "s|@MAWM@|$root|g" "$tmp/Cargo.toml.in" > "$tmp/Cargo.toml"
 rm "$tmp/Cargo.toml.in"
+# Feature pins (as in crates/mawm-cli/Cargo.toml): the workspace's other members ask for more
+# features of these crates than mawm-core does (mcap's and prost's derive macros, numpy), and
+# each feature set is its own artifact, so without them this build would compile the proc
+# macros' syn stack, serde and everything built on them a second time. They add nothing to what
+# mawm-core compiles to, and the example (examples/embed/Cargo.toml.in) stays without them.
+# (tch and mawm-core are still compiled again here: their artifacts differ from the
+# workspace's for a reason these pins do not reach.)
+sed -i '/^mawm-core = /a num-complex = "0.4"\nnum-integer = "0.1"\nnum-traits = { version = "0.2", features = ["i128"] }\nserde_core = "1"' "$tmp/Cargo.toml"
+sed -i '/^mawm-build = /a proc-macro2 = { version = "1", features = ["span-locations"] }\nsyn2 = { package = "syn", version = "2", features = ["extra-traits", "fold", "full", "visit"] }\nsyn3 = { package = "syn", version = "3", features = ["extra-traits", "full", "visit-mut"] }' "$tmp/Cargo.toml"
 cp "$root/Cargo.lock" "$tmp/Cargo.lock"
 cd "$tmp"
 # Only the documented setting; everything else from a clean environment of cargo variables.
