@@ -7,7 +7,7 @@
 # training on two threads gains only ~1.5x from the second core, and two-thread OpenMP regions
 # on a core that another process holds wait for each other, so one thread each finishes
 # soonest. Its output is kept in a log and printed at the end; any failure fails the script.
-# The Ray and TensorBoard extras (needed only to run tests) install while the tests build.
+# The Ray and TensorBoard extras (needed only to run tests) install while its binary builds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 logs="$(mktemp -d)"
@@ -22,18 +22,18 @@ cargo fmt --all --check
 (bash scripts/setup-extra.sh ray && bash scripts/setup-extra.sh tensorboard) >"$logs/extras" 2>&1 &
 extras=$!
 
-# The test build first, so that the dot test can start as soon as possible; the lints (clippy
-# and the docs, on the other core) follow while it trains.
-# The learning test's binary comes from this very build (building it alone, `-p mawm`, would
-# unify the dependencies' features differently and compile much of the tree a second time).
-cargo test --workspace --no-run --message-format=json-render-diagnostics >"$logs/build.json"
+# The dot test's binary first, so that it starts as soon as possible; the lints, the rest of the
+# test build and the suite follow on the other core while it trains. `--workspace` makes it the
+# very binary that `cargo test --workspace` builds (`-p mawm` alone would unify the
+# dependencies' features differently and compile much of the tree a second time).
+cargo test --workspace --no-run --test learning --message-format=json-render-diagnostics >"$logs/build.json"
 learning=$(grep -o '"executable":"[^"]*/deps/learning-[^"]*"' "$logs/build.json" |
   sed 's/"executable":"\(.*\)"/\1/' | tail -n 1)
 [ -x "$learning" ] || { echo "test.sh: could not find the learning test binary" >&2; exit 1; }
 # One libtorch thread for every test (MAWM_THREADS for mawm's own choice, OMP_NUM_THREADS for
 # libtorch's default), unless the caller chose.
 export MAWM_THREADS="${MAWM_THREADS:-1}" OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
-elapsed "tests built; the dot learning test runs in the background (its log at the end)"
+elapsed "the dot learning test built; it runs in the background (its log at the end)"
 "$learning" --exact learns_the_dot_task --nocapture >"$logs/dot" 2>&1 &
 dot=$!
 
@@ -47,6 +47,8 @@ fi
 cat "$logs/extras" >&2
 
 export MAWM_REQUIRE_RAY=1 MAWM_REQUIRE_TENSORBOARD=1
+cargo test --workspace --no-run
+elapsed "the rest of the tests built"
 status=0
 cargo test --workspace -- --skip learns_the_dot_task || status=1
 elapsed "the suite but the dot test finished"
