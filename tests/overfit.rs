@@ -62,9 +62,7 @@ fn moving_square_batch(b: i64, t: i64) -> Batch {
 #[test]
 fn tiny_world_model_overfits_one_batch() {
     // libtorch threads: MAWM_THREADS (one under `make test`, beside the dot test), else one per core.
-    if let Some(n) = mawm::runtime::cpu_threads(Device::Cpu) {
-        tch::set_num_threads(n);
-    }
+    mawm::runtime::tune_process(Device::Cpu);
     let cfg = Preset::Tiny.world_model();
     let vs = nn::VarStore::new(Device::Cpu);
     let wm = with_init_seed(1, || {
