@@ -14,6 +14,7 @@ fn main() {
         "cbam_gate.cpp",
         "cbam_gate_kernels.cpp",
         "deconv_out.cpp",
+        "conv_in.cpp",
         "deconv_out_kernels.cpp",
         "video_loss.cpp",
         "video_loss_kernels.cpp",

@@ -8,6 +8,7 @@
 #include "cbam_gate.cpp"
 #include "channel_norm_silu.cpp"
 #include "deconv_out.cpp"
+#include "conv_in.cpp"
 #include "video_loss.cpp"
 
 extern "C" void mawm_free_error(char* e) { free(e); }

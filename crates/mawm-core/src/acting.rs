@@ -46,8 +46,7 @@ pub fn act(
         let mut noise = Noise::draw(rng, 2 * e * z + actor_noise, dev);
         let post = match carry {
             Some(c) if !is_first.iter().any(|f| *f) => {
-                rssm.filter_step_from(&c.state, &c.action, &embed, &mut noise)
-                    .1
+                rssm.posterior_step_from(&c.state, &c.action, &embed, &mut noise)
             }
             Some(c) => {
                 // Reset the rows that start an episode (only here are the flags uploaded).
@@ -60,13 +59,12 @@ pub fn act(
                     stoch: &c.state.stoch * &keep + &init.stoch * &first,
                     logits: c.state.logits.shallow_clone(),
                 };
-                rssm.filter_step_from(&prev, &(&c.action * &keep), &embed, &mut noise)
-                    .1
+                rssm.posterior_step_from(&prev, &(&c.action * &keep), &embed, &mut noise)
             }
             None => {
                 let init = rssm.initial(e);
                 let action = Tensor::zeros([e, nets.action_dim], (Kind::Float, dev));
-                rssm.filter_step_from(&init, &action, &embed, &mut noise).1
+                rssm.posterior_step_from(&init, &action, &embed, &mut noise)
             }
         };
         let policy = nets.actor.policy(&post.feat());

@@ -298,12 +298,22 @@ impl Conv {
     /// (converted if it is not), the order oneDNN's CPU kernels run without reorders; the
     /// output comes in the same order — except for the decoders' last layer (4×4, stride 2,
     /// bias, ≤ 4 outputs) on a CPU, which runs as a fused kernel with a planar output
-    /// ([`crate::fused::deconv_out`]).
+    /// ([`crate::fused::deconv_out`]). The encoder's first layer (4×4, stride 2, no bias, ≤ 4
+    /// inputs that need a gradient) takes its input gradient from the same kernel
+    /// ([`crate::fused::conv_in`]).
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        if let (true, 2, 1, Some(b)) = (self.transposed, self.stride, self.padding, &self.bias) {
-            if let Some(y) = crate::fused::deconv_out(x, &self.weight, b) {
-                return y;
+        match (self.transposed, self.stride, self.padding, &self.bias) {
+            (true, 2, 1, Some(b)) => {
+                if let Some(y) = crate::fused::deconv_out(x, &self.weight, b) {
+                    return y;
+                }
             }
+            (false, 2, 1, None) => {
+                if let Some(y) = crate::fused::conv_in(x, &self.weight) {
+                    return y;
+                }
+            }
+            _ => {}
         }
         self.forward_in_layout(&channels_last(x))
     }

@@ -288,6 +288,35 @@ impl Rssm {
         (prior, post)
     }
 
+    /// The posterior of [`Rssm::filter_step_from`] alone, for acting: h_t and the sampled z_t,
+    /// without the prior head, whose ẑ_t acting never reads. It advances the noise tape past the
+    /// prior's draws, so the posterior sample (and every later draw) is the one
+    /// `filter_step_from` gives, bit for bit.
+    pub fn posterior_step_from(
+        &self,
+        prev: &RssmState,
+        action: &Tensor,
+        embed: &Tensor,
+        noise: &mut Noise,
+    ) -> RssmState {
+        let u = self
+            .img_in
+            .forward(&Tensor::cat(&[&prev.stoch, action], -1));
+        let deter = self.gru_step(&u, &prev.deter);
+        let b = deter.size()[0];
+        let _prior_draws = noise.uniform(&[b, self.cfg.z_num]);
+        let logits = self.post_logits(&deter, embed);
+        let stoch = self
+            .dist(&logits)
+            .sample_with(&noise.uniform(&[b, self.cfg.z_num]))
+            .flatten(-2, -1);
+        RssmState {
+            deter,
+            stoch,
+            logits,
+        }
+    }
+
     /// The posterior pass over a sequence, starting from the initial state (every chunk has
     /// is_first at index 0; it resets wherever is_first is set).
     ///

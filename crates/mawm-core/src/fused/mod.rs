@@ -8,6 +8,8 @@
 //! - [`channel_norm_silu`]: the per-pixel channel LayerNorm + affine + SiLU of every conv stage.
 //! - [`cbam_gate`]: CBAM's channel scaling and spatial gate (eq. 10) on the encoder's input image.
 //! - [`deconv_out`]: the decoders' last transposed convolution, to 1–4 channels at full size.
+//! - [`conv_in`]: the encoder's first convolution, whose input gradient is that same transposed
+//!   convolution (forward and weight gradient stay ATen's).
 //! - [`video_loss`]: the motion-aware video loss of eq. 8 against the u8 frames.
 
 #[cfg(mawm_kernels)]
@@ -20,11 +22,13 @@ use torch_sys::C_tensor;
 
 mod cbam_gate;
 mod channel_norm;
+mod conv_in;
 mod deconv_out;
 mod video_loss;
 
 pub use cbam_gate::cbam_gate;
 pub use channel_norm::channel_norm_silu;
+pub use conv_in::conv_in;
 pub use deconv_out::deconv_out;
 pub use video_loss::video_loss;
 

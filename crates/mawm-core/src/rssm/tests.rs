@@ -181,3 +181,44 @@ fn is_first_resets_to_the_initial_state() {
         .sum_dim_intlist(-1, false, Kind::Float);
     assert!(sums.allclose(&Tensor::ones_like(&sums), 1e-6, 1e-6, false));
 }
+
+/// Acting's posterior-only step skips the prior head but must give the posterior (and leave
+/// the noise tape where) `filter_step_from` does, bit for bit.
+#[test]
+fn posterior_step_equals_the_filter_steps_posterior() {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = RssmConfig {
+        deter: 16,
+        hidden: 12,
+        z_num: 4,
+        z_class: 5,
+        unimix: 0.01,
+    };
+    let r = Rssm::new(&vs.root(), &cfg, 3, 10);
+    let b = 3;
+    let cpu = (Kind::Float, Device::Cpu);
+    let prev = RssmState {
+        deter: Tensor::randn([b, 16], cpu),
+        stoch: Tensor::randn([b, 20], cpu),
+        logits: Tensor::randn([b, 4, 5], cpu),
+    };
+    let action = Tensor::randn([b, 3], cpu);
+    let embed = Tensor::randn([b, 10], cpu);
+    let draws = |seed| Noise::draw(&mut crate::rng::Rng::new(seed), 2 * b * 4 + 7, Device::Cpu);
+    for seed in 0..4 {
+        let (mut na, mut nb) = (draws(seed), draws(seed));
+        let want = r.filter_step_from(&prev, &action, &embed, &mut na).1;
+        let got = r.posterior_step_from(&prev, &action, &embed, &mut nb);
+        for (w, g) in [
+            (&want.deter, &got.deter),
+            (&want.stoch, &got.stoch),
+            (&want.logits, &got.logits),
+        ] {
+            assert!(w.equal(g), "seed {seed}: the posterior differs");
+        }
+        assert!(
+            na.uniform(&[7]).equal(&nb.uniform(&[7])),
+            "the tape moved differently"
+        );
+    }
+}
