@@ -26,12 +26,14 @@ fn alone() -> MutexGuard<'static, ()> {
 /// How far above a random policy the `dot` agent must score (mean return over 50 episodes).
 /// This test trains the `tiny` preset's default budget (5,000 steps, 4,551 updates) on 8-step
 /// windows instead of its 16, which halves an update (84 vs 147 ms); on this project's Intel Xeon
-/// machine (one thread per run, two runs at a time) seeds 0–4 ended +35.4, +46.4, +47.8, +45.2,
-/// +40.5 (evaluations at 4,000 steps +35.1, +24.1, +35.5, +38.7, +26.1; all seeds were below
-/// +12 at 3,000). So every seed clears this with 15 of room at the end, and would still pass had
-/// it begun to use the dot 1,000 steps later; the test runs seed 0 (`MAWM_DOT_SEED` another). A
-/// policy that has only begun to use the dot (+10 to +20) fails. (The preset's own 16-step
-/// windows learn earlier: +46.7, +46.5, +48.1, +49.0, +45.9 on the same machine, README.)
+/// machine (one thread per run, two runs at a time) seeds 0–4 ended +47.1, +45.3, +44.3, +49.8,
+/// +36.6 (evaluations at 4,000 steps +21.1, +20.5, +30.7, +48.2, +14.8; all seeds were below
+/// +6 at 3,000), measured with the fused first-layer input gradient (before it, with other float
+/// rounding: +35.4 to +47.8). So every seed clears this with 16 of room at the end; one that
+/// began to use the dot 1,000 steps later would be at the line. The test runs seed 0
+/// (`MAWM_DOT_SEED` another). A policy that has only begun to use the dot (+10 to +20) fails.
+/// (The preset's own 16-step windows learn earlier: +46.7, +46.5, +48.1, +49.0, +45.9 on the
+/// same machine before that change, README.)
 const MARGIN: f64 = 20.0;
 
 /// Reward 1 for action 2, else 0; constant frames; 16-step episodes. Random return 16/3 ≈ 5.3.

@@ -129,9 +129,11 @@ impl Config {
                 // machine, 5,000 steps): seed 0 +46.7 (2 threads, 626 s), seeds 1–4 +46.5,
                 // +48.1, +49.0, +45.9 (1 thread each, two at a time).
                 // 8-step windows (`train.batch_length = 8`) halve an update (84 vs 147 ms) but
-                // learn later: seeds 0–4 +35.4, +46.4, +47.8, +45.2, +40.5 at 5,000 steps, all
-                // below +9 at 3,000 (same machine, 1 thread each); the dot learning test uses
-                // them, the demo keeps 16 for its room.
+                // learn later: seeds 0–4 +47.1, +45.3, +44.3, +49.8, +36.6 at 5,000 steps, all
+                // below +6 at 3,000 (same machine, 1 thread each, with the fused first-layer
+                // input gradient; before it +35.4 to +47.8); the dot learning test uses them,
+                // the demo keeps 16 for its room. The 16-step results above predate that
+                // change, which alters only float rounding.
                 c.train.steps = 5_000;
                 c.train.eval_every = 1_000;
                 // Dot episodes are 64 steps: 50 of them cost seconds and give a usable mean
