@@ -194,6 +194,14 @@ impl Rssm {
         }
     }
 
+    /// h_t = f(h_{t−1}, z_{t−1}, a_{t−1}): the input layer on [z ; a], then the GRU.
+    fn deter_step(&self, prev: &RssmState, action: &Tensor) -> Tensor {
+        let u = self
+            .img_in
+            .forward(&Tensor::cat(&[&prev.stoch, action], -1));
+        self.gru_step(&u, &prev.deter)
+    }
+
     /// [`Rssm::img_step`] with its sample drawn from a noise tape (B·Z_num uniforms).
     pub fn prior_step(
         &self,
@@ -201,10 +209,7 @@ impl Rssm {
         action: &Tensor,
         noise: Option<&mut Noise>,
     ) -> RssmState {
-        let u = self
-            .img_in
-            .forward(&Tensor::cat(&[&prev.stoch, action], -1));
-        let deter = self.gru_step(&u, &prev.deter);
+        let deter = self.deter_step(prev, action);
         let logits = self.prior_logits(&deter);
         let d = self.dist(&logits);
         let stoch = match noise {
@@ -274,18 +279,23 @@ impl Rssm {
         noise: &mut Noise,
     ) -> (RssmState, RssmState) {
         let prior = self.prior_step(prev, action, Some(&mut *noise));
-        let logits = self.post_logits(&prior.deter, embed);
-        let b = prior.deter.size()[0];
+        let post = self.posterior(prior.deter.shallow_clone(), embed, noise);
+        (prior, post)
+    }
+
+    /// z_t ~ q(· | h_t, e_t), sampled from the next B·Z_num uniforms of the tape.
+    fn posterior(&self, deter: Tensor, embed: &Tensor, noise: &mut Noise) -> RssmState {
+        let logits = self.post_logits(&deter, embed);
+        let b = deter.size()[0];
         let stoch = self
             .dist(&logits)
             .sample_with(&noise.uniform(&[b, self.cfg.z_num]))
             .flatten(-2, -1);
-        let post = RssmState {
-            deter: prior.deter.shallow_clone(),
+        RssmState {
+            deter,
             stoch,
             logits,
-        };
-        (prior, post)
+        }
     }
 
     /// The posterior of [`Rssm::filter_step_from`] alone, for acting: h_t and the sampled z_t,
@@ -299,22 +309,9 @@ impl Rssm {
         embed: &Tensor,
         noise: &mut Noise,
     ) -> RssmState {
-        let u = self
-            .img_in
-            .forward(&Tensor::cat(&[&prev.stoch, action], -1));
-        let deter = self.gru_step(&u, &prev.deter);
-        let b = deter.size()[0];
-        let _prior_draws = noise.uniform(&[b, self.cfg.z_num]);
-        let logits = self.post_logits(&deter, embed);
-        let stoch = self
-            .dist(&logits)
-            .sample_with(&noise.uniform(&[b, self.cfg.z_num]))
-            .flatten(-2, -1);
-        RssmState {
-            deter,
-            stoch,
-            logits,
-        }
+        let deter = self.deter_step(prev, action);
+        let _prior_draws = noise.uniform(&[deter.size()[0], self.cfg.z_num]);
+        self.posterior(deter, embed, noise)
     }
 
     /// The posterior pass over a sequence, starting from the initial state (every chunk has

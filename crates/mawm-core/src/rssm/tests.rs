@@ -36,18 +36,23 @@ fn gru_keeps_zero_state_on_zero_input() {
     assert!(got.allclose(&want, 1e-6, 1e-6, false));
 }
 
-/// `observe` hoists work out of the loop; it must compute what calling `obs_step` step by
-/// step computes (the original formulation), values and gradients, up to float rounding.
-#[test]
-fn observe_equals_the_step_by_step_filter() {
-    let vs = nn::VarStore::new(Device::Cpu);
-    let cfg = RssmConfig {
+/// The small RSSM the filtering tests compare formulations on.
+fn filter_cfg() -> RssmConfig {
+    RssmConfig {
         deter: 16,
         hidden: 12,
         z_num: 4,
         z_class: 5,
         unimix: 0.01,
-    };
+    }
+}
+
+/// `observe` hoists work out of the loop; it must compute what calling `obs_step` step by
+/// step computes (the original formulation), values and gradients, up to float rounding.
+#[test]
+fn observe_equals_the_step_by_step_filter() {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg = filter_cfg();
     let r = Rssm::new(&vs.root(), &cfg, 3, 10);
     // Give the learned initial state a non-zero value so that resets matter.
     tch::no_grad(|| {
@@ -187,13 +192,7 @@ fn is_first_resets_to_the_initial_state() {
 #[test]
 fn posterior_step_equals_the_filter_steps_posterior() {
     let vs = nn::VarStore::new(Device::Cpu);
-    let cfg = RssmConfig {
-        deter: 16,
-        hidden: 12,
-        z_num: 4,
-        z_class: 5,
-        unimix: 0.01,
-    };
+    let cfg = filter_cfg();
     let r = Rssm::new(&vs.root(), &cfg, 3, 10);
     let b = 3;
     let cpu = (Kind::Float, Device::Cpu);
