@@ -15,6 +15,8 @@ fn main() {
         "cbam_gate_kernels.cpp",
         "deconv_out.cpp",
         "conv_in.cpp",
+        "conv_s2.cpp",
+        "conv_s2_kernels.cpp",
         "deconv_out_kernels.cpp",
         "video_loss.cpp",
         "video_loss_kernels.cpp",
@@ -68,6 +70,7 @@ fn main() {
     k.file("csrc/channel_norm_silu_kernels.cpp")
         .file("csrc/cbam_gate_kernels.cpp")
         .file("csrc/deconv_out_kernels.cpp")
+        .file("csrc/conv_s2_kernels.cpp")
         .file("csrc/video_loss_kernels.cpp")
         .compile("mawm_kernels_simd");
 }

@@ -9,6 +9,7 @@
 #include "channel_norm_silu.cpp"
 #include "deconv_out.cpp"
 #include "conv_in.cpp"
+#include "conv_s2.cpp"
 #include "video_loss.cpp"
 
 extern "C" void mawm_free_error(char* e) { free(e); }

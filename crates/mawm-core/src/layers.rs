@@ -255,6 +255,8 @@ pub struct Conv {
     stride: i64,
     padding: i64,
     transposed: bool,
+    /// The weight packed for inference ([`crate::fused::PackedWeight`]).
+    packed: crate::fused::PackedWeight,
 }
 
 impl Conv {
@@ -291,6 +293,7 @@ impl Conv {
             stride,
             padding,
             transposed,
+            packed: Default::default(),
         }
     }
 
@@ -300,7 +303,8 @@ impl Conv {
     /// bias, ≤ 4 outputs) on a CPU, which runs as a fused kernel with a planar output
     /// ([`crate::fused::deconv_out`]). The encoder's first layer (4×4, stride 2, no bias, ≤ 4
     /// inputs that need a gradient) takes its input gradient from the same kernel
-    /// ([`crate::fused::conv_in`]).
+    /// ([`crate::fused::conv_in`]). Without autograd and on a few frames (acting, evaluation),
+    /// the stride-2 convolutions run as [`crate::fused::PackedWeight::conv`].
     pub fn forward(&self, x: &Tensor) -> Tensor {
         match (self.transposed, self.stride, self.padding, &self.bias) {
             (true, 2, 1, Some(b)) => {
@@ -311,6 +315,11 @@ impl Conv {
             (false, 2, 1, None) => {
                 if let Some(y) = crate::fused::conv_in(x, &self.weight) {
                     return y;
+                }
+                if self.weight.size()[2] == 4 {
+                    if let Some(y) = self.packed.conv(x, &self.weight) {
+                        return y;
+                    }
                 }
             }
             _ => {}

@@ -10,6 +10,8 @@
 //! - [`deconv_out`]: the decoders' last transposed convolution, to 1–4 channels at full size.
 //! - [`conv_in`]: the encoder's first convolution, whose input gradient is that same transposed
 //!   convolution (forward and weight gradient stay ATen's).
+//! - [`PackedWeight::conv`]: the encoder's stride-2 convolutions when acting and evaluating (no
+//!   gradient, a few frames), without ATen's per-call overhead.
 //! - [`video_loss`]: the motion-aware video loss of eq. 8 against the u8 frames.
 
 #[cfg(mawm_kernels)]
@@ -23,12 +25,14 @@ use torch_sys::C_tensor;
 mod cbam_gate;
 mod channel_norm;
 mod conv_in;
+mod conv_s2;
 mod deconv_out;
 mod video_loss;
 
 pub use cbam_gate::cbam_gate;
 pub use channel_norm::channel_norm_silu;
 pub use conv_in::conv_in;
+pub use conv_s2::PackedWeight;
 pub use deconv_out::deconv_out;
 pub use video_loss::video_loss;
 
