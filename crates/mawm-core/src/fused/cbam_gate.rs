@@ -106,10 +106,7 @@ mod tests {
 
     #[test]
     fn fused_cbam_gate_equals_the_composition_with_gradients() {
-        if !cpu_supported() {
-            eprintln!(
-                "no fused kernels on this build or CPU (needs AVX2 + FMA): nothing to compare"
-            );
+        if crate::fused::kernels_missing() {
             return;
         }
         let cases = [

@@ -74,10 +74,7 @@ mod tests {
 
     #[test]
     fn fused_norm_silu_equals_the_composition_with_gradients() {
-        if !cpu_supported() {
-            eprintln!(
-                "no fused kernels on this build or CPU (needs AVX2 + FMA): nothing to compare"
-            );
+        if crate::fused::kernels_missing() {
             return;
         }
         for (n, c, side) in [(3, 8, 5), (2, 16, 7), (4, 3, 4), (2, 64, 3), (5, 32, 16)] {

@@ -71,10 +71,7 @@ mod tests {
     /// gradient up to float rounding.
     #[test]
     fn fused_conv_in_equals_conv2d_with_gradients() {
-        if !cpu_supported() {
-            eprintln!(
-                "no fused kernels on this build or CPU (needs AVX2 + FMA): nothing to compare"
-            );
+        if crate::fused::kernels_missing() {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);

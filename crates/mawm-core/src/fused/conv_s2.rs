@@ -113,7 +113,10 @@ impl PackedWeight {
                     packed,
                 });
             }
-            let packed = &cache.as_ref()?.packed;
+            // A handle of its own, so that other threads acting with the same weights need
+            // not wait for this call.
+            let packed = cache.as_ref()?.packed.shallow_clone();
+            drop(cache);
             // SAFETY: both handles are live tch tensors for the whole call; the kernel only
             // reads them and hands over a new handle or an error message.
             unsafe {
@@ -161,10 +164,7 @@ mod tests {
     /// same values as the plain convolution up to float rounding, in channels-last order.
     #[test]
     fn conv_s2_equals_conv2d() {
-        if !cpu_supported() {
-            eprintln!(
-                "no fused kernels on this build or CPU (needs AVX2 + FMA): nothing to compare"
-            );
+        if crate::fused::kernels_missing() {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);
@@ -207,8 +207,7 @@ mod tests {
     /// repacked before the next call.
     #[test]
     fn conv_s2_repacks_a_changed_weight() {
-        if !cpu_supported() {
-            eprintln!("no fused kernels on this build or CPU: nothing to compare");
+        if crate::fused::kernels_missing() {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);

@@ -74,10 +74,7 @@ mod tests {
 
     #[test]
     fn fused_deconv_equals_conv_transpose2d_with_gradients() {
-        if !cpu_supported() {
-            eprintln!(
-                "no fused kernels on this build or CPU (needs AVX2 + FMA): nothing to compare"
-            );
+        if crate::fused::kernels_missing() {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);

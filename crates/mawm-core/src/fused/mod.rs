@@ -54,6 +54,17 @@ pub fn cpu_supported() -> bool {
     }
 }
 
+/// For the kernels' tests: true (after saying so) where this build or CPU has no kernels, so
+/// there is nothing to compare.
+#[cfg(test)]
+fn kernels_missing() -> bool {
+    let missing = !cpu_supported();
+    if missing {
+        eprintln!("no fused kernels on this build or CPU (needs AVX2 + FMA): nothing to compare");
+    }
+    missing
+}
+
 /// Calls a kernel's C entry point through `entry` (given where to write the new tensor handle)
 /// and takes ownership of its result: the new tensor, or `None` for an error message (freed
 /// here; debug builds stop on it, since the `*_applies` checks should have kept it out).
