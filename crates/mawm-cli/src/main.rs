@@ -37,7 +37,7 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Train an agent. With no arguments: the synthetic `dot` environment, `tiny` preset, 5,000 steps (≈10–13 min on 2 CPU cores; seeds 0–4 each end 45–49 above a random policy).
+    /// Train an agent. With no arguments: the synthetic `dot` environment, `tiny` preset, 5,000 steps (≈10–13 min on 2 CPU cores; seeds 0–4 each ended 30–49 above a random policy in the runs README lists).
     Train(train::TrainArgs),
     /// Evaluate a trained agent (or a random policy) for some episodes.
     Eval(eval::EvalArgs),
