@@ -316,10 +316,8 @@ impl Conv {
                 if let Some(y) = crate::fused::conv_in(x, &self.weight) {
                     return y;
                 }
-                if self.weight.size()[2] == 4 {
-                    if let Some(y) = self.packed.conv(x, &self.weight) {
-                        return y;
-                    }
+                if let Some(y) = self.packed.conv(x, &self.weight) {
+                    return y;
                 }
             }
             _ => {}

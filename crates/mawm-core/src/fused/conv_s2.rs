@@ -57,7 +57,9 @@ fn grad_enabled() -> bool {
 pub fn conv_s2_applies(x: &Tensor, w: &Tensor) -> bool {
     let (xs, ws) = (x.size(), w.size());
     let cpu_float = |t: &Tensor| t.device() == Device::Cpu && t.kind() == Kind::Float;
-    cpu_supported()
+    // Autograd first: the training forward (grad on) passes here on every stride-2 convolution.
+    !grad_enabled()
+        && cpu_supported()
         && cpu_float(x)
         && cpu_float(w)
         && xs.len() == 4
@@ -71,7 +73,6 @@ pub fn conv_s2_applies(x: &Tensor, w: &Tensor) -> bool {
         && ws[1] == xs[1]
         && ws[2..] == [4, 4]
         && ws[0] % 8 == 0
-        && !grad_enabled()
 }
 
 /// A weight's packed copy for the kernel, with the version of the weight it was made from.
@@ -82,8 +83,8 @@ struct Packed {
     packed: Tensor,
 }
 
-/// The packed (ky, kx, C_in, C_out) copy of one convolution's weight, made on first use and
-/// again whenever the weight has changed since.
+/// The packed copy of one convolution's weight (blocks of 16 output channels, see `pack`),
+/// made on first use and again whenever the weight has changed since.
 #[derive(Debug, Default)]
 pub struct PackedWeight {
     cache: Mutex<Option<Packed>>,
