@@ -56,26 +56,37 @@ impl TwoHot {
         &self.bins
     }
 
-    /// Two-hot target of raw scalars `y` (any shape S) → (S, n): the mass of symlog(y) split
-    /// between its two neighbouring bins in proportion to closeness; all on the edge bin outside
-    /// the range.
-    pub fn encode(&self, y: &Tensor) -> Tensor {
-        let y = symlog(&y.to_kind(Kind::Float)).unsqueeze(-1);
+    /// The two bins around symlog(y) and their weights, for raw scalars `y` (any shape S):
+    /// (below, above) indices (S) and (w_below, w_above) (S), w_below + w_above = 1, with the
+    /// mass split in proportion to closeness; outside the range (or exactly on the last bin)
+    /// both indices are the edge bin and w_below = 1.
+    fn neighbours(&self, y: &Tensor) -> (Tensor, Tensor, Tensor, Tensor) {
+        let y = symlog(&y.to_kind(Kind::Float));
         let bins = self.bins.to_device(y.device());
-        let below = bins.le_tensor(&y).sum_dim_intlist(-1, false, Kind::Int64) - 1;
-        let above = -bins.gt_tensor(&y).sum_dim_intlist(-1, false, Kind::Int64) + self.n;
-        let below = below.clamp(0, self.n - 1);
-        let above = above.clamp(0, self.n - 1);
-        let y = y.squeeze_dim(-1);
+        // #{i : b_i ≤ y} by binary search over the sorted centres (the count of a comparison
+        // against every bin, without the (S, n) comparison): below = count − 1, above = count.
+        // A NaN compares false with every bin: count 0 below (→ bin 0), n above (→ bin n − 1),
+        // so its weights are NaN and so is its loss (caught as a non-finite update).
+        let count = y.searchsorted(&bins, false, true, "right", None::<Tensor>);
+        let nan = y.isnan();
+        let below = (&count - 1).clamp(0, self.n - 1).masked_fill(&nan, 0);
+        let above = count.clamp(0, self.n - 1).masked_fill(&nan, self.n - 1);
         let d_below = (bins.index_select(0, &below.flatten(0, -1)).view_as(&y) - &y).abs();
         let d_above = (bins.index_select(0, &above.flatten(0, -1)).view_as(&y) - &y).abs();
         let same = below.eq_tensor(&above);
         let total = &d_below + &d_above;
-        // Where both neighbours coincide (outside the range or exactly on the last bin) all the
-        // mass goes there; guard the 0/0 of the formula.
+        // Where both neighbours coincide all the mass goes there; guard the 0/0 of the formula.
         let w_below = d_above.where_self(&same.logical_not(), &Tensor::ones_like(&d_above))
             / total.where_self(&same.logical_not(), &Tensor::ones_like(&total));
         let w_above = Tensor::ones_like(&w_below) - &w_below;
+        (below, above, w_below, w_above)
+    }
+
+    /// Two-hot target of raw scalars `y` (any shape S) → (S, n): the mass of symlog(y) split
+    /// between its two neighbouring bins in proportion to closeness; all on the edge bin outside
+    /// the range.
+    pub fn encode(&self, y: &Tensor) -> Tensor {
+        let (below, above, w_below, w_above) = self.neighbours(y);
         below.one_hot(self.n).to_kind(Kind::Float) * w_below.unsqueeze(-1)
             + above.one_hot(self.n).to_kind(Kind::Float) * w_above.unsqueeze(-1)
     }
@@ -89,9 +100,19 @@ impl TwoHot {
 
     /// Negative log-likelihood of raw scalar targets: −Σ_i twohot(y)_i·log_softmax(logits)_i,
     /// logits (S, n), targets (S) → (S). Targets carry no gradient.
+    ///
+    /// Only the two bins around each target carry mass, so the sum is read at those two bins
+    /// (a gather) instead of over an (S, n) two-hot target: the same two products and one
+    /// addition, so the same values and gradients bit for bit (test), without building the
+    /// (S, n) target and its product in the forward and backward passes.
     pub fn nll(&self, logits: &Tensor, target: &Tensor) -> Tensor {
-        let t = self.encode(&target.detach());
-        -(t * logits.log_softmax(-1, Kind::Float)).sum_dim_intlist(-1, false, Kind::Float)
+        let (below, above, w_below, w_above) = self.neighbours(&target.detach());
+        let index = Tensor::stack(&[below, above], -1);
+        let weight = Tensor::stack(&[w_below, w_above], -1);
+        let logp = logits
+            .log_softmax(-1, Kind::Float)
+            .gather(-1, &index, false);
+        -(logp * weight).sum_dim_intlist(-1, false, Kind::Float)
     }
 }
 
@@ -150,6 +171,89 @@ mod tests {
         assert_eq!(t[1][0], 1.0);
         close(t[2][254] as f64, 1.0, 1e-5);
         assert!(t[2].iter().all(|v| v.is_finite()));
+    }
+
+    /// Targets that exercise every branch: random raw scalars over many magnitudes, values that
+    /// symlog onto a bin centre exactly, zero, both edges, beyond them and infinities.
+    fn awkward_targets(th: &TwoHot) -> Tensor {
+        let random = Tensor::randn([4000], (Kind::Float, Device::Cpu))
+            * Tensor::randn([4000], (Kind::Float, Device::Cpu)).exp2()
+            * 4.0;
+        let on_bins = symexp(th.bins());
+        let special = Tensor::from_slice(&[
+            0.0f32,
+            -0.0,
+            1e30,
+            -1e30,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::exp(20.0) - 1.0,
+            -(f32::exp(20.0) - 1.0),
+        ]);
+        Tensor::cat(&[random, on_bins, special], 0)
+    }
+
+    /// The bins `neighbours` finds by binary search are those of counting comparisons against
+    /// every bin (the formula it replaced): below = #{b ≤ y} − 1, above = n − #{b > y}, clamped.
+    #[test]
+    fn neighbours_equal_the_counting_formula() {
+        tch::manual_seed(3);
+        let th = TwoHot::new(TwoHotConfig::default(), Device::Cpu);
+        let y = awkward_targets(&th);
+        let y = Tensor::cat(&[y, Tensor::from_slice(&[f32::NAN, -f32::NAN])], 0);
+        let (below, above, _, _) = th.neighbours(&y);
+        let s = symlog(&y).unsqueeze(-1);
+        let n = th.n;
+        let want_below = (th
+            .bins
+            .le_tensor(&s)
+            .sum_dim_intlist(-1, false, Kind::Int64)
+            - 1)
+        .clamp(0, n - 1);
+        let want_above = (-th
+            .bins
+            .gt_tensor(&s)
+            .sum_dim_intlist(-1, false, Kind::Int64)
+            + n)
+            .clamp(0, n - 1);
+        assert!(below.equal(&want_below));
+        assert!(above.equal(&want_above));
+    }
+
+    /// `nll` (two gathered bins) equals the formula over the whole two-hot target,
+    /// −Σ twohot(y)·log_softmax(logits), bit for bit in value and in the logits' gradient.
+    #[test]
+    fn nll_equals_the_full_two_hot_cross_entropy_with_gradients() {
+        tch::manual_seed(4);
+        let th = TwoHot::new(TwoHotConfig::default(), Device::Cpu);
+        let y = awkward_targets(&th);
+        let s = y.size()[0];
+        let logits =
+            (Tensor::randn([s, 255], (Kind::Float, Device::Cpu)) * 3.0).set_requires_grad(true);
+        let up = Tensor::rand([s], (Kind::Float, Device::Cpu));
+        let run = |loss: Tensor| {
+            let g =
+                Tensor::run_backward(&[(&loss * &up).sum(Kind::Float)], &[&logits], false, false);
+            (loss.detach(), g[0].shallow_clone())
+        };
+        let (new, g_new) = run(th.nll(&logits, &y));
+        let full = -(th.encode(&y) * logits.log_softmax(-1, Kind::Float)).sum_dim_intlist(
+            -1,
+            false,
+            Kind::Float,
+        );
+        let (old, g_old) = run(full);
+        assert!(new.isfinite().all().int64_value(&[]) == 1);
+        assert!(
+            new.equal(&old),
+            "values differ by {}",
+            (&new - &old).abs().max()
+        );
+        assert!(
+            g_new.equal(&g_old),
+            "gradients differ by {}",
+            (&g_new - &g_old).abs().max()
+        );
     }
 
     #[test]
