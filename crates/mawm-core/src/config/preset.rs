@@ -130,7 +130,9 @@ impl Config {
                 // +48.1, +49.0, +45.9 (1 thread each, two at a time). Re-run after the fused
                 // first-layer input gradient and acting's convolution kernel (float rounding
                 // only; 1 thread each, several runs at a time): seeds 0–2 +41.1, +48.6, +29.7
-                // (seed 2: 40.8 at 4,000 steps, 34.1 at 5,000); seeds 3–4 not re-run.
+                // (seed 2: 40.8 at 4,000 steps, 34.1 at 5,000), seeds 3–4 +50.3, +42.7; seed 0
+                // with 2 threads alone (as `make train`) +47.0 in 1,041 s on a day the machine ran
+                // ~1.6× slow (626 s above was a normal day).
                 // 8-step windows (`train.batch_length = 8`) halve an update (84 vs 147 ms) but
                 // learn later: seeds 0–4 +47.1, +45.3, +44.3, +49.8, +36.6 at 5,000 steps, all
                 // below +6 at 3,000 (same machine, 1 thread each, with the fused first-layer
