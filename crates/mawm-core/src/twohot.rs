@@ -73,11 +73,11 @@ impl TwoHot {
         let above = count.clamp(0, self.n - 1).masked_fill(&nan, self.n - 1);
         let d_below = (bins.index_select(0, &below.flatten(0, -1)).view_as(&y) - &y).abs();
         let d_above = (bins.index_select(0, &above.flatten(0, -1)).view_as(&y) - &y).abs();
-        let same = below.eq_tensor(&above);
+        let differ = below.ne_tensor(&above);
         let total = &d_below + &d_above;
         // Where both neighbours coincide all the mass goes there; guard the 0/0 of the formula.
-        let w_below = d_above.where_self(&same.logical_not(), &Tensor::ones_like(&d_above))
-            / total.where_self(&same.logical_not(), &Tensor::ones_like(&total));
+        let w_below =
+            d_above.where_scalarother(&differ, 1.0) / total.where_scalarother(&differ, 1.0);
         let w_above = Tensor::ones_like(&w_below) - &w_below;
         (below, above, w_below, w_above)
     }
