@@ -13,14 +13,15 @@ cp -r "$root/examples/embed/." "$tmp/"
 sed "s|@MAWM@|$root|g" "$tmp/Cargo.toml.in" > "$tmp/Cargo.toml"
 rm "$tmp/Cargo.toml.in"
 # Feature pins (as in crates/mawm-cli/Cargo.toml): the workspace's other members ask for more
-# features of these crates than mawm-core does (mcap's and prost's derive macros, numpy), and
-# each feature set is its own artifact, so without them this build would compile the proc
-# macros' syn stack, serde and everything built on them a second time. They add nothing to what
-# mawm-core compiles to, and the example (examples/embed/Cargo.toml.in) stays without them.
-# (tch and mawm-core are still compiled again here: their artifacts differ from the
-# workspace's for a reason these pins do not reach.)
-sed -i '/^mawm-core = /a num-complex = "0.4"\nnum-integer = "0.1"\nnum-traits = { version = "0.2", features = ["i128"] }\nserde_core = "1"' "$tmp/Cargo.toml"
-sed -i '/^mawm-build = /a proc-macro2 = { version = "1", features = ["span-locations"] }\nsyn2 = { package = "syn", version = "2", features = ["extra-traits", "fold", "full", "visit"] }\nsyn3 = { package = "syn", version = "3", features = ["extra-traits", "full", "visit-mut"] }' "$tmp/Cargo.toml"
+# features of these crates than mawm-core does (mcap's and prost's derive macros, numpy, mcap's
+# zstdmt and png's flate2 settings, which tch's zip reaches too), and each feature set is its
+# own artifact, so without them this build would compile the proc macros' syn stack, serde, zip
+# and tch, and everything built on them, a second time. They add nothing to what mawm-core
+# compiles to, and the example (examples/embed/Cargo.toml.in) stays without them. (mawm-core
+# and mawm-build are still compiled again here: outside the workspace cargo gives these path
+# dependencies other artifact names.)
+sed -i '/^mawm-core = /a num-complex = "0.4"\nnum-integer = "0.1"\nnum-traits = { version = "0.2", features = ["i128"] }\nserde_core = "1"\nflate2 = { version = "1", features = ["runtime_detection"] }\nsimd-adler32 = "0.3"\nzstd-sys = { version = "2", default-features = false, features = ["zstdmt"] }' "$tmp/Cargo.toml"
+sed -i '/^mawm-build = /a proc-macro2 = { version = "1", features = ["span-locations"] }\nsyn2 = { package = "syn", version = "2", features = ["extra-traits", "fold", "full", "visit"] }\nsyn3 = { package = "syn", version = "3", features = ["extra-traits", "full", "visit-mut"] }\nzstd-sys = { version = "2", default-features = false, features = ["zstdmt"] }' "$tmp/Cargo.toml"
 cp "$root/Cargo.lock" "$tmp/Cargo.lock"
 cd "$tmp"
 # Only the documented setting; everything else from a clean environment of cargo variables.

@@ -40,7 +40,10 @@ fn main() {
     let abi = std::env::var("LIBTORCH_CXX11_ABI").unwrap_or_else(|_| "1".into());
 
     // The autograd glue: plain flags, like torch-sys's own C++. One translation unit that
-    // includes each kernel's glue file, so the libtorch headers (~12 s) compile once.
+    // includes each kernel's glue file, so the libtorch headers (~13 s) compile once. -O1: the
+    // glue only checks inputs, allocates and hands blocks to the loops below (its one arithmetic
+    // loop, the per-thread sums' ordered double additions, rounds the same at any level), and
+    // -O3 took 28 s of compiler time instead of 18 on every build that runs this script.
     cc::Build::new()
         .cpp(true)
         .pic(true)
@@ -51,7 +54,7 @@ fn main() {
         .flag("-fopenmp")
         .flag(format!("-D_GLIBCXX_USE_CXX11_ABI={abi}"))
         .flag("-DGLOG_USE_GLOG_EXPORT")
-        .opt_level(3)
+        .opt_level(1)
         .file("csrc/kernels_glue.cpp")
         .compile("mawm_kernels_glue");
 
