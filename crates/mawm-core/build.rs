@@ -20,6 +20,7 @@ fn main() {
         "deconv_out_kernels.cpp",
         "video_loss.cpp",
         "video_loss_kernels.cpp",
+        "inference_mode.cpp",
         "cephes_exp.h",
     ] {
         println!("cargo:rerun-if-changed=csrc/{f}");

@@ -11,5 +11,6 @@
 #include "conv_in.cpp"
 #include "conv_s2.cpp"
 #include "video_loss.cpp"
+#include "inference_mode.cpp"
 
 extern "C" void mawm_free_error(char* e) { free(e); }

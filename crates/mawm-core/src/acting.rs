@@ -3,13 +3,15 @@
 //! carried state (reset where `is_first`), then sample the actor (`explore`) or take its mode.
 //! `is_first` is read on the host, so a step where no environment starts an episode skips the
 //! reset arithmetic (its result is the carried state exactly) and never copies the flags to the
-//! device.
+//! device. It runs in libtorch's inference mode ([`crate::inference`]): no graph, and less
+//! dispatcher work per op than `no_grad`.
 
 use tch::{Kind, Tensor};
 
 use crate::actor::Actor;
 use crate::agent::ActCarry;
 use crate::encoder::Encoder;
+use crate::inference::inference_mode;
 use crate::rng::{Noise, Rng};
 use crate::rssm::{Rssm, RssmState};
 use crate::world_model::WorldModel;
@@ -34,7 +36,7 @@ pub fn act(
     explore: bool,
     rng: &mut Rng,
 ) -> (Tensor, ActCarry) {
-    tch::no_grad(|| {
+    inference_mode(|| {
         let dev = frames.device();
         let e = frames.size()[0];
         debug_assert_eq!(is_first.len() as i64, e, "one is_first flag per frame");

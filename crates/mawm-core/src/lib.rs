@@ -64,6 +64,7 @@ pub(crate) mod fused;
 pub(crate) mod harmonizer;
 pub(crate) mod heads;
 pub mod images;
+pub(crate) mod inference;
 pub(crate) mod layers;
 pub mod losses;
 pub mod metrics;
