@@ -20,8 +20,10 @@ rm "$tmp/Cargo.toml.in"
 # compiles to, and the example (examples/embed/Cargo.toml.in) stays without them. (mawm-core
 # and mawm-build are still compiled again here: outside the workspace cargo gives these path
 # dependencies other artifact names.)
-sed -i '/^mawm-core = /a num-complex = "0.4"\nnum-integer = "0.1"\nnum-traits = { version = "0.2", features = ["i128"] }\nserde_core = "1"\nflate2 = { version = "1", features = ["runtime_detection"] }\nsimd-adler32 = "0.3"\nzstd-sys = { version = "2", default-features = false, features = ["zstdmt"] }' "$tmp/Cargo.toml"
-sed -i '/^mawm-build = /a proc-macro2 = { version = "1", features = ["span-locations"] }\nsyn2 = { package = "syn", version = "2", features = ["extra-traits", "fold", "full", "visit"] }\nsyn3 = { package = "syn", version = "3", features = ["extra-traits", "full", "visit-mut"] }\nzstd-sys = { version = "2", default-features = false, features = ["zstdmt"] }' "$tmp/Cargo.toml"
+# zstd-sys on both sides of the host/target split (crates/mawm-cli/Cargo.toml says why).
+zstd_pin='zstd-sys = { version = "2", default-features = false, features = ["zstdmt"] }'
+sed -i '/^mawm-core = /a num-complex = "0.4"\nnum-integer = "0.1"\nnum-traits = { version = "0.2", features = ["i128"] }\nserde_core = "1"\nflate2 = { version = "1", features = ["runtime_detection"] }\nsimd-adler32 = "0.3"\n'"$zstd_pin" "$tmp/Cargo.toml"
+sed -i '/^mawm-build = /a proc-macro2 = { version = "1", features = ["span-locations"] }\nsyn2 = { package = "syn", version = "2", features = ["extra-traits", "fold", "full", "visit"] }\nsyn3 = { package = "syn", version = "3", features = ["extra-traits", "full", "visit-mut"] }\n'"$zstd_pin" "$tmp/Cargo.toml"
 cp "$root/Cargo.lock" "$tmp/Cargo.lock"
 cd "$tmp"
 # Only the documented setting; everything else from a clean environment of cargo variables.

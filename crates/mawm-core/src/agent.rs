@@ -236,7 +236,9 @@ impl Agent {
         }
     }
 
-    /// One acting step for E environments (spec §5.8).
+    /// One acting step for E environments (spec §5.8), in libtorch's inference mode: the
+    /// actions and the carry are read-only inference tensors (use them in any op; `copy` them
+    /// before changing them in place or feeding them to a gradient).
     /// # Shapes
     /// frames (E, 3, 64, 64) u8, is_first: E flags → actions (E, A) and the new carry.
     pub fn act(

@@ -50,16 +50,13 @@ mod tests {
     fn records_no_graph_gives_the_same_values_and_restores_grad_mode() {
         let w = Tensor::randn([16, 8], (Kind::Float, Device::Cpu)).set_requires_grad(true);
         let x = Tensor::randn([3, 8], (Kind::Float, Device::Cpu));
-        let plain = tch::no_grad(|| {
+        let step = || {
             x.matmul(&w.tr())
                 .layer_norm([16], None::<Tensor>, None::<Tensor>, 1e-3, false)
                 .silu()
-        });
-        let fast = inference_mode(|| {
-            x.matmul(&w.tr())
-                .layer_norm([16], None::<Tensor>, None::<Tensor>, 1e-3, false)
-                .silu()
-        });
+        };
+        let plain = tch::no_grad(step);
+        let fast = inference_mode(step);
         assert!(!fast.requires_grad());
         assert!(
             fast.equal(&plain),
