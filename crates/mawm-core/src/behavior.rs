@@ -312,12 +312,15 @@ impl ActorCritic {
         // (its logits of states 0…H−2 train it, their decoded values are the baselines).
         // Dynamics backpropagation differentiates the returns through the world model.
         if self.reinforce {
-            let (feats, actions, reward, cont) = tch::no_grad(|| {
+            let (feats, actions, reward, cont) = crate::inference::inference_mode(|| {
                 let (feats, actions) = self.imagine(wm, starts, rng);
                 let reward = wm.reward.predict(&feats);
                 let cont = wm.cont.prob(&feats);
                 (feats, actions, reward, cont)
             });
+            // Inference tensors cannot be saved for a gradient: the critic's and the actor's
+            // graphs read normal copies (one copy each, the same values).
+            let (feats, actions) = (feats.copy(), actions.copy());
             let logits = self.critic.logits(&feats);
             let value = self.critic.two_hot.decode(&logits.detach());
             let train_logits = logits.narrow(0, 0, h - 1);

@@ -1,9 +1,11 @@
-//! libtorch's inference mode (`c10::InferenceMode`) for the acting step: like `tch::no_grad`
-//! no graph is recorded, and the dispatcher also skips its autograd and in-place/view-tracking
-//! layers, which at one frame are a measurable share of each of the ~100 small ops. The same
-//! kernels compute the same values. Tensors made inside are "inference tensors": they can be
-//! read and used by any op afterwards, but not changed in place or saved for a gradient outside
-//! inference mode — the acting outputs (actions, the carried state) never are.
+//! libtorch's inference mode (`c10::InferenceMode`) for the acting step and the actor-critic's
+//! REINFORCE imagination: like `tch::no_grad` no graph is recorded, and the dispatcher also skips
+//! its autograd and in-place/view-tracking layers, which at one frame (and in the imagination's
+//! small per-step ops) are a measurable share of each op. The same kernels compute the same
+//! values. Tensors made inside are "inference tensors": they can be read and used by any op
+//! afterwards, but not changed in place or saved for a gradient outside inference mode — the
+//! acting outputs (actions, the carried state) never are; the imagined states and actions are
+//! copied before a graph reads them.
 //! Builds without the C++ glue (see `build.rs`) fall back to `tch::no_grad`.
 
 #[cfg(mawm_kernels)]
