@@ -6,10 +6,9 @@
 # These machines drift by up to 2x from one day (or hour) to the next, so absolute times
 # taken at different moments mean nothing: every speed claim is a ratio of two binaries run
 # alternately on the same machine. This script
-#   1. checks BASE_REV out into a git worktree (target/bench-base/src) and builds its release
-#      `mawm` there (own target directory, sharing the project's .venv);
-#   2. builds the working tree's release `mawm`;
-#   3. runs `mawm bench update --json BENCH_ARGS` with each binary N times (default 3),
+#   1. builds BASE_REV's release `mawm` in a git worktree and the working tree's
+#      (scripts/build-base.sh);
+#   2. runs `mawm bench update --json BENCH_ARGS` with each binary N times (default 3),
 #      alternating base, new, base, new, ..., and prints the medians and the ratio base/new for
 #      every step kind.
 # BASE_REV must have `mawm bench update` (any commit from the one that added it on).
@@ -27,24 +26,8 @@ if [ "${1:-}" = "--pairs" ]; then
     shift 2
 fi
 [ "${1:-}" = "--" ] && shift
-[ -x .venv/bin/python ] || { echo "run 'make setup' first" >&2; exit 2; }
-
-work="$root/target/bench-base"
-src="$work/src"
+base_bin=$(bash scripts/build-base.sh "$base_rev")
 sha=$(git rev-parse --verify "$base_rev^{commit}")
-mkdir -p "$work"
-if [ -d "$src" ]; then
-    git -C "$src" checkout --quiet --detach "$sha"
-else
-    git worktree add --quiet --detach "$src" "$sha"
-fi
-ln -sfn "$root/.venv" "$src/.venv"
-echo "bench-compare: building base $(git log -1 --format='%h %s' "$sha" | cut -c1-70)" >&2
-(cd "$src" && CARGO_TARGET_DIR="$work/target" cargo build --release --quiet -p mawm-cli)
-echo "bench-compare: building the working tree" >&2
-cargo build --release --quiet -p mawm-cli
-
-base_bin="$work/target/release/mawm"
 new_bin="$root/target/release/mawm"
 out=$(mktemp -d)
 for i in $(seq 1 "$pairs"); do
