@@ -33,7 +33,10 @@ fn alone() -> MutexGuard<'static, ()> {
 /// began to use the dot 1,000 steps later would be at the line. The test runs seed 0
 /// (`MAWM_DOT_SEED` another). A policy that has only begun to use the dot (+10 to +20) fails.
 /// (The preset's own 16-step windows learn earlier: +46.7, +46.5, +48.1, +49.0, +45.9 on the
-/// same machine before that change, README.)
+/// same machine before that change, README.) On this project's AMD EPYC machine the same code
+/// learns later on 8-step windows: seeds 0–4 ended +25.3, +49.0, +15.2, +47.9, +27.2 (4,000
+/// steps: +4.1, +47.7, +22.8, +19.3, +15.1), so there seed 0 clears this with 5 of room and
+/// seed 2 does not clear it: the test is not yet seed-robust on every CPU (open work).
 const MARGIN: f64 = 20.0;
 
 /// Reward 1 for action 2, else 0; constant frames; 16-step episodes. Random return 16/3 ≈ 5.3.
