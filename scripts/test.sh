@@ -55,6 +55,10 @@ export MAWM_THREADS="${MAWM_THREADS:-1}" OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 elapsed "the dot learning test built; it runs in the background (its log at the end)"
 "$learning" --exact learns_the_dot_task --nocapture >"$logs/dot" 2>&1 &
 dot=$!
+# The dot test is the critical path: everything started from here on (cargo's two compiler jobs,
+# the suite's test threads) runs at a lower priority, so that they share the other core instead
+# of taking turns with the dot test on both. Raising one's own nice value needs no privilege.
+renice -n 10 -p $$ >/dev/null 2>&1 || true
 
 bash scripts/lint.sh
 elapsed "lints passed"

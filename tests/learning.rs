@@ -24,19 +24,17 @@ fn alone() -> MutexGuard<'static, ()> {
 }
 
 /// How far above a random policy the `dot` agent must score (mean return over 50 episodes).
-/// This test trains the `tiny` preset's default budget (5,000 steps, 4,551 updates) on 8-step
-/// windows instead of its 16, which halves an update (84 vs 147 ms); on this project's Intel Xeon
-/// machine (one thread per run, two runs at a time) seeds 0–4 ended +47.1, +45.3, +44.3, +49.8,
-/// +36.6 (evaluations at 4,000 steps +21.1, +20.5, +30.7, +48.2, +14.8; all seeds were below
-/// +6 at 3,000), measured with the fused first-layer input gradient (before it, with other float
-/// rounding: +35.4 to +47.8). So every seed clears this with 16 of room at the end; one that
-/// began to use the dot 1,000 steps later would be at the line. The test runs seed 0
-/// (`MAWM_DOT_SEED` another). A policy that has only begun to use the dot (+10 to +20) fails.
-/// (The preset's own 16-step windows learn earlier: +46.7, +46.5, +48.1, +49.0, +45.9 on the
-/// same machine before that change, README.) On this project's AMD EPYC machine the same code
-/// learns later on 8-step windows: seeds 0–4 ended +25.3, +49.0, +15.2, +47.9, +27.2 (4,000
-/// steps: +4.1, +47.7, +22.8, +19.3, +15.1), so there seed 0 clears this with 5 of room and
-/// seed 2 does not clear it: the test is not yet seed-robust on every CPU (open work).
+/// This test is the default demo: the `tiny` preset as `mawm train` runs it (5,000 steps,
+/// 4,551 updates on 16-step windows), seed 0 (`MAWM_DOT_SEED` another), one libtorch thread in
+/// `make test` — it logs the same evaluations as `mawm train --seed S --threads 1`, value for
+/// value (seed 1 on the AMD machine below). Seeds 0–4, one thread per run, two runs at a time,
+/// with the current float rounding: on this project's 2-core AMD EPYC machine they ended +45.3,
+/// +48.9, +50.2, +48.3, +43.8 (at 4,000 steps: +48.2, +47.3, +49.3, +47.0, +30.5); on its Intel
+/// Xeon machine +41.1, +48.6, +29.7, +50.3, +42.7 (README). So every seed on both CPUs clears
+/// this with ≥ 9 of room, most with > 20; a policy that has only begun to use the dot (+10 to
+/// +20) fails. Until 2026-12-18 the test ran 8-step windows (an update in 57 % of the time):
+/// on the AMD machine they learned later, seeds 0–4 ended +25.3, +49.0, +15.2, +47.9, +27.2, and
+/// seed 2 failed this margin — which CPU a landing ran on decided whether it passed.
 const MARGIN: f64 = 20.0;
 
 /// Reward 1 for action 2, else 0; constant frames; 16-step episodes. Random return 16/3 ≈ 5.3.
@@ -115,7 +113,7 @@ fn learns_the_rewarded_action_of_a_bandit() {
 fn learns_the_dot_task() {
     // The learning check: synthetic environment (1) — a 3×3 dot on a fixed texture,
     // reward inside the central zone — with the default `tiny` preset (its CPU recipe and its
-    // whole default budget) on 8-step windows (see `MARGIN`) and a fixed seed. The trained agent
+    // whole default budget, as the default demo; see `MARGIN`) and a fixed seed. The trained agent
     // (actor mode) must beat a random policy by a clear margin, both evaluated on the same
     // evaluation seed the CLI uses. `make test` runs it in the background on one libtorch
     // thread (scripts/test.sh).
@@ -134,7 +132,6 @@ fn learns_the_dot_task() {
     cfg.train.eval_episodes = episodes;
     cfg.train.checkpoint_every = 0;
     cfg.train.image_clip = 0;
-    cfg.train.batch_length = 8;
     let mut t = Trainer::new(
         cfg.clone(),
         Box::new(DotEnv::new(DotKind::Dot, cfg.train.seed)),
