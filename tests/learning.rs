@@ -26,7 +26,7 @@ fn alone() -> MutexGuard<'static, ()> {
 /// How far above a random policy the `dot` agent must score (mean return over 50 episodes).
 /// This test is the default demo: the `tiny` preset as `mawm train` runs it (5,000 steps,
 /// 4,551 updates on 16-step windows), seed 0 (`MAWM_DOT_SEED` another), one libtorch thread in
-/// `make test` — it logs the same evaluations as `mawm train --seed S --threads 1`, value for
+/// `make test` — it logs the same evaluations as `MAWM_THREADS=1 mawm train --seed S`, value for
 /// value (seed 1 on the AMD machine below). Seeds 0–4, one thread per run, two runs at a time,
 /// with the current float rounding: on this project's 2-core AMD EPYC machine they ended +45.3,
 /// +48.9, +50.2, +48.3, +43.8 (at 4,000 steps: +48.2, +47.3, +49.3, +47.0, +30.5); on its Intel
