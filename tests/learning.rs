@@ -32,7 +32,9 @@ fn alone() -> MutexGuard<'static, ()> {
 /// +48.9, +50.2, +48.3, +43.8 (at 4,000 steps: +48.2, +47.3, +49.3, +47.0, +30.5); on its Intel
 /// Xeon machine +41.1, +48.6, +29.7, +50.3, +42.7 (README). So every seed on both CPUs clears
 /// this with ≥ 9 of room, most with > 20; a policy that has only begun to use the dot (+10 to
-/// +20) fails. Until 2026-12-18 the test ran 8-step windows (an update in 57 % of the time):
+/// +20) fails. Seeds 5 and 6 on the AMD machine: +49.0 and +49.0, but seed 5 was at +3.7 at
+/// 4,000 steps: the room is smaller in time than in margin (a seed that began to use the dot
+/// ~1,000 steps later still would fail). Until 2026-12-18 the test ran 8-step windows (an update in 57 % of the time):
 /// on the AMD machine they learned later, seeds 0–4 ended +25.3, +49.0, +15.2, +47.9, +27.2, and
 /// seed 2 failed this margin — which CPU a landing ran on decided whether it passed.
 const MARGIN: f64 = 20.0;
