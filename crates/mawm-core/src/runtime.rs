@@ -4,8 +4,13 @@
 //! - [`tune_allocator`]: glibc returns every freed block above 32 MiB (its default mmap
 //!   threshold grows only up to that) and trims the heap top, so each update's large activation
 //!   tensors are fresh mappings whose pages fault in again on first touch — 10–15 % of a `tiny`
-//!   update was kernel page-fault time. Raising the mmap and trim thresholds keeps that memory
-//!   in the process for reuse.
+//!   update was kernel page-fault time. Raising the mmap threshold keeps that memory in the
+//!   process for reuse. Trimming is off altogether: a `paper` update's heap rises and falls by
+//!   more than a GiB, so a 1 GiB trim threshold still gave 6 GiB back to the OS in a two-round
+//!   `bench update` (about a GiB per world-model step), each faulted in again (kernel page
+//!   clearing and faults were ~5 % of the CPU time); the heap now stays at the update's
+//!   high-water mark, which the peak RSS already counts. `tiny` and `small` never reached the
+//!   old threshold: unchanged there.
 //! - [`cpu_threads`]: libtorch's intra-op threads for a preset's sizes.
 //!
 //! [`crate::Trainer::new`] applies the allocator setting; the `mawm` binary applies both
@@ -17,8 +22,9 @@ use tch::Device;
 
 /// Blocks up to this size come from the heap, not from their own mapping.
 pub const MMAP_THRESHOLD: usize = 256 << 20;
-/// Free memory at the top of the heap is returned to the OS only above this.
-pub const TRIM_THRESHOLD: usize = 1 << 30;
+/// glibc's value for "never return free memory at the top of the heap to the OS" (`mallopt`
+/// documents −1 as disabling trimming).
+pub const TRIM_NEVER: libc::c_int = -1;
 
 /// Raises glibc's mmap and trim thresholds once per process (no-op elsewhere). Returns
 /// whether the allocator accepted the settings.
@@ -32,7 +38,7 @@ pub fn tune_allocator() -> bool {
             let (a, b) = unsafe {
                 (
                     libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD as libc::c_int),
-                    libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD as libc::c_int),
+                    libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_NEVER),
                 )
             };
             a == 1 && b == 1
