@@ -34,9 +34,10 @@ fn alone() -> MutexGuard<'static, ()> {
 /// this with ≥ 9 of room, most with > 20; a policy that has only begun to use the dot (+10 to
 /// +20) fails. Seeds 5 and 6 on the AMD machine: +49.0 and +49.0, but seed 5 was at +3.7 at
 /// 4,000 steps: the room is smaller in time than in margin (a seed that began to use the dot
-/// ~1,000 steps later still would fail). Until 2026-12-18 the test ran 8-step windows (an update in 57 % of the time):
-/// on the AMD machine they learned later, seeds 0–4 ended +25.3, +49.0, +15.2, +47.9, +27.2, and
-/// seed 2 failed this margin — which CPU a landing ran on decided whether it passed.
+/// ~1,000 steps later still would fail). Until 2026-12-18 the test ran 8-step windows (an
+/// update in 57 % of the time): on the AMD machine they learned later, seeds 0–4 ended +25.3,
+/// +49.0, +15.2, +47.9, +27.2, and seed 2 failed this margin — which CPU a landing ran on
+/// decided whether it passed.
 const MARGIN: f64 = 20.0;
 
 /// Reward 1 for action 2, else 0; constant frames; 16-step episodes. Random return 16/3 ≈ 5.3.

@@ -22,12 +22,12 @@ use tch::Device;
 
 /// Blocks up to this size come from the heap, not from their own mapping.
 pub const MMAP_THRESHOLD: usize = 256 << 20;
-/// glibc's value for "never return free memory at the top of the heap to the OS" (`mallopt`
-/// documents −1 as disabling trimming).
-pub const TRIM_NEVER: libc::c_int = -1;
+/// `M_TRIM_THRESHOLD` value that glibc's `mallopt` documents as "never trim the heap top".
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+const TRIM_NEVER: libc::c_int = -1;
 
-/// Raises glibc's mmap and trim thresholds once per process (no-op elsewhere). Returns
-/// whether the allocator accepted the settings.
+/// Raises glibc's mmap threshold and turns its heap trimming off, once per process (no-op
+/// elsewhere). Returns whether the allocator accepted the settings.
 pub fn tune_allocator() -> bool {
     static OK: OnceLock<bool> = OnceLock::new();
     *OK.get_or_init(|| {
