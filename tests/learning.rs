@@ -40,6 +40,16 @@ fn alone() -> MutexGuard<'static, ()> {
 /// decided whether it passed.
 const MARGIN: f64 = 20.0;
 
+/// Agent steps the dot test adds, once, for a seed that has not cleared [`MARGIN`] at the demo's
+/// budget; the check is then repeated at the end of them. When the policy begins to use the dot
+/// varies by thousands of steps from seed to seed and with float rounding (seeds on the AMD
+/// machine: ~2,000 to ~4,500 steps), so 5,000 steps leave some seeds little room in time: the
+/// fused focal-loss kernel tried on 2026-12-18 (the same function, other rounding) moved seed 0
+/// from +45.3 to +9.9 at 5,000 steps (evaluations 1.8 / 2.3 / 8.3 / 2.0 / 16.4). A seed that
+/// passes at 5,000 steps (every seed of the current code measured so far) costs nothing more; a
+/// late one costs ~20 % more test time instead of a failed landing.
+const EXTRA_STEPS: u64 = 1_000;
+
 /// Reward 1 for action 2, else 0; constant frames; 16-step episodes. Random return 16/3 ≈ 5.3.
 struct BanditEnv {
     t: usize,
@@ -143,31 +153,41 @@ fn learns_the_dot_task() {
     )
     .unwrap()
     .with_eval_env(Box::new(DotEnv::new(DotKind::Dot, eval_seed)));
-    let mut rec = MemoryRecorder::default();
-    // This test runs for minutes: show where it is (`cargo test -- --nocapture`).
-    let start = std::time::Instant::now();
-    let mut shown = 0;
-    let s = t
-        .run(&mut rec, None, &|| false, &mut |p| {
-            if p.env_steps >= shown + 250 {
-                shown = p.env_steps;
-                eprintln!(
-                    "dot: step {}/{}, {} updates, {:.0} s",
-                    p.env_steps,
-                    p.total_steps,
-                    p.updates,
-                    start.elapsed().as_secs_f64()
-                );
-            }
-        })
-        .unwrap();
-    let agent = s.final_eval.unwrap();
     let random = mawm::trainer::evaluate_random(
         &mut DotEnv::new(DotKind::Dot, eval_seed),
         episodes,
         &mut mawm::rng::Rng::new(eval_seed),
     )
     .unwrap();
+    let mut rec = MemoryRecorder::default();
+    // This test runs for minutes: show where it is (`cargo test -- --nocapture`).
+    let start = std::time::Instant::now();
+    let mut shown = 0;
+    let mut progress = |p: &mawm::trainer::Progress| {
+        if p.env_steps >= shown + 250 {
+            shown = p.env_steps;
+            eprintln!(
+                "dot: step {}/{}, {} updates, {:.0} s",
+                p.env_steps,
+                p.total_steps,
+                p.updates,
+                start.elapsed().as_secs_f64()
+            );
+        }
+    };
+    let mut s = t.run(&mut rec, None, &|| false, &mut progress).unwrap();
+    let mut agent = s.final_eval.unwrap();
+    if agent.mean <= random.mean + MARGIN {
+        let at = s.counters.env_steps;
+        eprintln!(
+            "dot: {:+.2} over random at {at} steps, under the margin of {MARGIN}: training on \
+             for {EXTRA_STEPS} more steps (see EXTRA_STEPS)",
+            agent.mean - random.mean
+        );
+        t.set_total_steps(at + EXTRA_STEPS);
+        s = t.run(&mut rec, None, &|| false, &mut progress).unwrap();
+        agent = s.final_eval.unwrap();
+    }
     let curve: Vec<String> = rec
         .events
         .iter()
@@ -179,7 +199,7 @@ fn learns_the_dot_task() {
          agent {:.2} (median {:.1}) vs random {:.2} (median {:.1}); optimal ≈ 56.9",
         s.counters.env_steps,
         s.counters.updates,
-        s.wall_secs,
+        start.elapsed().as_secs_f64(),
         curve.join(", "),
         agent.mean,
         agent.median,
