@@ -187,6 +187,55 @@ fn resume_continues_exactly() {
     );
 }
 
+/// The dot learning test's `EXTRA_STEPS`: a finished run given a larger budget
+/// (`set_total_steps`) and run again in the same process goes on as one run with that budget
+/// would — the same losses, and its evaluations (the first run's final one included) the same.
+#[test]
+fn a_larger_budget_run_again_in_process_continues_exactly() {
+    one_thread();
+    let make = |steps: u64| {
+        let mut cfg = tiny(steps);
+        cfg.train.eval_every = 10;
+        cfg.train.eval_episodes = 1;
+        Trainer::new(
+            cfg,
+            Box::new(DotEnv::new(DotKind::Dot, 5)),
+            Box::new(Mog2::new(Mog2Config::default())),
+            Device::Cpu,
+        )
+        .unwrap()
+        .with_eval_env(Box::new(DotEnv::new(DotKind::Dot, 6)))
+    };
+    let mut straight = MemoryRecorder::default();
+    let s = make(40).run(&mut straight, None, &|| false, &mut |_| {});
+    let straight_final = s.unwrap().final_eval.unwrap();
+    let mut split = MemoryRecorder::default();
+    let mut t = make(30);
+    let first = t.run(&mut split, None, &|| false, &mut |_| {}).unwrap();
+    assert!(first.final_eval.is_some());
+    t.set_total_steps(40);
+    let second = t.run(&mut split, None, &|| false, &mut |_| {}).unwrap();
+    assert_eq!(second.counters.env_steps, 40);
+    assert_eq!(second.final_eval.unwrap(), straight_final);
+    let series = |r: &MemoryRecorder| {
+        let mut v = r.series("train/world_model", "loss");
+        v.dedup_by_key(|(s, _)| *s);
+        v
+    };
+    let (a, b) = (series(&straight), series(&split));
+    assert!(a.len() >= 15, "{}", a.len());
+    assert_eq!(a, b);
+    let evals = |r: &MemoryRecorder| -> Vec<(u64, String)> {
+        r.events
+            .iter()
+            .filter(|(c, _, _)| c == "eval")
+            .map(|(_, step, v)| (*step, v.to_string()))
+            .collect()
+    };
+    assert_eq!(evals(&straight).len(), 4);
+    assert_eq!(evals(&straight), evals(&split));
+}
+
 /// Issue 13: a non-finite update is skipped and counted; `max_nonfinite_updates` in a row stop
 /// the run with an error naming the term, and no checkpoint replaces the last good one.
 #[test]
