@@ -45,9 +45,9 @@ const MARGIN: f64 = 20.0;
 /// varies by thousands of steps from seed to seed and with float rounding (seeds on the AMD
 /// machine: ~2,000 to ~4,500 steps), so 5,000 steps leave some seeds little room in time: the
 /// fused focal-loss kernel tried on 2026-12-18 (the same function, other rounding) moved seed 0
-/// from +45.3 to +9.9 at 5,000 steps (evaluations 1.8 / 2.3 / 8.3 / 2.0 / 16.4). A seed that
-/// passes at 5,000 steps (every seed of the current code measured so far) costs nothing more; a
-/// late one costs ~20 % more test time instead of a failed landing.
+/// from +45.3 to +9.9 at 5,000 steps (evaluations 1.8 / 2.3 / 8.3 / 2.0 / 16.4), and +47.3 at
+/// 6,000. A seed that passes at 5,000 steps (every seed of the current code measured so far)
+/// costs nothing more; a late one ~20 % more test time instead of a failed landing.
 const EXTRA_STEPS: u64 = 1_000;
 
 /// Reward 1 for action 2, else 0; constant frames; 16-step episodes. Random return 16/3 ≈ 5.3.
@@ -126,10 +126,10 @@ fn learns_the_rewarded_action_of_a_bandit() {
 fn learns_the_dot_task() {
     // The learning check: synthetic environment (1) — a 3×3 dot on a fixed texture,
     // reward inside the central zone — with the default `tiny` preset (its CPU recipe and its
-    // whole default budget, as the default demo; see `MARGIN`) and a fixed seed. The trained agent
-    // (actor mode) must beat a random policy by a clear margin, both evaluated on the same
-    // evaluation seed the CLI uses. `make test` runs it in the background on one libtorch
-    // thread (scripts/test.sh).
+    // whole default budget, as the default demo; see `MARGIN` and `EXTRA_STEPS`) and a fixed
+    // seed. The trained agent (actor mode) must beat a random policy by a clear margin, both
+    // evaluated on the same evaluation seed the CLI uses. `make test` runs it in the background
+    // on one libtorch thread (scripts/test.sh).
     // `MAWM_DOT_SEED=S cargo test --release --test learning learns_the_dot -- --nocapture`
     // repeats the check for another seed; `MAWM_THREADS` sets the libtorch threads.
     let mut cfg = Config::preset(Preset::Tiny);
