@@ -175,9 +175,10 @@ fn learns_the_dot_task() {
             );
         }
     };
+    let clears = |agent: &mawm::trainer::EvalStats| agent.mean > random.mean + MARGIN;
     let mut s = t.run(&mut rec, None, &|| false, &mut progress).unwrap();
     let mut agent = s.final_eval.unwrap();
-    if agent.mean <= random.mean + MARGIN {
+    if !clears(&agent) {
         let at = s.counters.env_steps;
         eprintln!(
             "dot: {:+.2} over random at {at} steps, under the margin of {MARGIN}: training on \
@@ -206,8 +207,5 @@ fn learns_the_dot_task() {
         random.mean,
         random.median
     );
-    assert!(
-        agent.mean > random.mean + MARGIN,
-        "agent {agent:?} vs random {random:?}"
-    );
+    assert!(clears(&agent), "agent {agent:?} vs random {random:?}");
 }

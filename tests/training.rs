@@ -60,6 +60,14 @@ fn tiny(steps: u64) -> Config {
     c
 }
 
+/// The world-model loss per step. A run also logs at its end, so a step can appear twice: one
+/// entry per step.
+fn losses_per_step(rec: &MemoryRecorder) -> Vec<(u64, f64)> {
+    let mut v = rec.series("train/world_model", "loss");
+    v.dedup_by_key(|(s, _)| *s);
+    v
+}
+
 #[test]
 fn counts_steps_updates_and_replay_ratio() {
     one_thread();
@@ -173,11 +181,7 @@ fn resume_continues_exactly() {
         "manifest.json has {} bytes",
         manifest.len()
     );
-    let mut a = straight.series("train/world_model", "loss");
-    let mut b = split.series("train/world_model", "loss");
-    // A run also logs at its end, so a step can appear twice: keep one entry per step.
-    a.dedup_by_key(|(s, _)| *s);
-    b.dedup_by_key(|(s, _)| *s);
+    let (a, b) = (losses_per_step(&straight), losses_per_step(&split));
     let a: Vec<_> = a.into_iter().filter(|(s, _)| *s >= 21).collect();
     let b: Vec<_> = b.into_iter().filter(|(s, _)| *s >= 21).collect();
     assert_eq!(a.len(), 30);
@@ -217,12 +221,7 @@ fn a_larger_budget_run_again_in_process_continues_exactly() {
     let second = t.run(&mut split, None, &|| false, &mut |_| {}).unwrap();
     assert_eq!(second.counters.env_steps, 40);
     assert_eq!(second.final_eval.unwrap(), straight_final);
-    let series = |r: &MemoryRecorder| {
-        let mut v = r.series("train/world_model", "loss");
-        v.dedup_by_key(|(s, _)| *s);
-        v
-    };
-    let (a, b) = (series(&straight), series(&split));
+    let (a, b) = (losses_per_step(&straight), losses_per_step(&split));
     assert!(a.len() >= 15, "{}", a.len());
     assert_eq!(a, b);
     let evals = |r: &MemoryRecorder| -> Vec<(u64, String)> {
