@@ -27,25 +27,24 @@ fn alone() -> MutexGuard<'static, ()> {
 /// This test is the default demo: the `tiny` preset as `mawm train` runs it (5,000 steps,
 /// 4,551 updates on 16-step windows), seed 0 (`MAWM_DOT_SEED` another), one libtorch thread in
 /// `make test` — it logs the same evaluations as `MAWM_THREADS=1 mawm train --seed S`, value for
-/// value (seed 1 on the AMD machine below). Seeds 0–4, one thread per run, two runs at a time,
-/// with the current float rounding: on this project's 2-core AMD EPYC machine they ended +45.3,
-/// +48.9, +50.2, +48.3, +43.8 (at 4,000 steps: +48.2, +47.3, +49.3, +47.0, +30.5); on its Intel
-/// Xeon machine +41.1, +48.6, +29.7, +50.3, +42.7 (README). So every seed on both CPUs clears
-/// this with ≥ 9 of room, most with > 20; a policy that has only begun to use the dot (+10 to
-/// +20) fails. Seeds 5 and 6 on the AMD machine: +49.0 and +49.0, but seed 5 was at +3.7 at
-/// 4,000 steps: the room is smaller in time than in margin (a seed that began to use the dot
-/// ~1,000 steps later still would fail). Until 2026-12-18 the test ran 8-step windows (an
-/// update in 57 % of the time): on the AMD machine they learned later, seeds 0–4 ended +25.3,
-/// +49.0, +15.2, +47.9, +27.2, and seed 2 failed this margin — which CPU a landing ran on
-/// decided whether it passed.
+/// value. Seeds 0–5 with the current code and recipe (one thread per run, two runs at a time, on
+/// this project's 2-core AMD EPYC machine): +45.4, +48.6, +50.9, +49.6, +46.9, +27.3 (seed 5
+/// began to use the dot after 4,000 steps); with the recipe before (entropy bonus 3e-4) seeds
+/// 0–6 ended +45.3 to +50.2 there and seeds 0–4 +29.7 to +50.3 on its Intel Xeon machine
+/// (README). So every seed measured clears this with ≥ 7 of room, most with > 20; a policy that
+/// has only begun to use the dot (+10 to +20) fails. The room is smaller in time than in margin:
+/// a seed that began ~1,000 steps later would fail at 5,000 steps, hence [`EXTRA_STEPS`]. Until
+/// 2026-12-18 the test ran 8-step windows (an update in 57 % of the time): on the AMD machine
+/// they learned later, seeds 0–4 ended +25.3, +49.0, +15.2, +47.9, +27.2, and seed 2 failed this
+/// margin — which CPU a landing ran on decided whether it passed.
 const MARGIN: f64 = 20.0;
 
 /// Agent steps the dot test adds, once, for a seed that has not cleared [`MARGIN`] at the demo's
 /// budget; the check is then repeated at the end of them. When the policy begins to use the dot
 /// varies by thousands of steps from seed to seed and with float rounding (seeds on the AMD
 /// machine: ~2,000 to ~4,500 steps), so 5,000 steps leave some seeds little room in time: the
-/// fused focal-loss kernel tried on 2026-12-18 (the same function, other rounding) moved seed 0
-/// from +45.3 to +9.9 at 5,000 steps (evaluations 1.8 / 2.3 / 8.3 / 2.0 / 16.4), and +47.3 at
+/// fused focal-loss kernel (the same function, other rounding) moved seed 0 from +45.3 to +9.9
+/// at 5,000 steps with the recipe then (evaluations 1.8 / 2.3 / 8.3 / 2.0 / 16.4), and +47.3 at
 /// 6,000. A seed that passes at 5,000 steps (every seed of the current code measured so far)
 /// costs nothing more; a late one ~20 % more test time instead of a failed landing.
 const EXTRA_STEPS: u64 = 1_000;

@@ -20,6 +20,8 @@ fn main() {
         "deconv_out_kernels.cpp",
         "video_loss.cpp",
         "video_loss_kernels.cpp",
+        "focal_loss.cpp",
+        "focal_loss_kernels.cpp",
         "inference_mode.cpp",
         "cephes_exp.h",
     ] {
@@ -76,5 +78,6 @@ fn main() {
         .file("csrc/deconv_out_kernels.cpp")
         .file("csrc/conv_s2_kernels.cpp")
         .file("csrc/video_loss_kernels.cpp")
+        .file("csrc/focal_loss_kernels.cpp")
         .compile("mawm_kernels_simd");
 }

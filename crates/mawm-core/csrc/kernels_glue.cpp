@@ -11,6 +11,7 @@
 #include "conv_in.cpp"
 #include "conv_s2.cpp"
 #include "video_loss.cpp"
+#include "focal_loss.cpp"
 #include "inference_mode.cpp"
 
 extern "C" void mawm_free_error(char* e) { free(e); }

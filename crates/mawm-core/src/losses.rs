@@ -43,6 +43,7 @@ pub fn amas(mask: &Tensor, r_dizzy: f64, rule: AmasRule) -> Tensor {
 }
 
 /// Eq. 6: L_m = AMAS(m_t)·Σ_ij FL_ij. `logits`, `mask` (B, T, H, W), `gate` (B, T) → (B, T).
+/// On a CPU the world model's loss uses `fused::motion_loss`, the same function in one pass.
 pub fn motion_loss(
     logits: &Tensor,
     mask: &Tensor,

@@ -11,7 +11,8 @@ use crate::error::{MawmError, Result};
 
 /// Named configurations. `paper` is Table 8 exactly. [`Preset::world_model`] overrides only sizes,
 /// so every loss weight, switch and optimiser setting there stays the paper's; [`Config::preset`]
-/// for `tiny` adds a CPU training recipe on top (learning rates, Adam β2, video weight; see there).
+/// for `tiny` adds a CPU training recipe on top (learning rates, Adam β2, video weight, the
+/// actor's entropy bonus; see there).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Preset {
@@ -20,7 +21,7 @@ pub enum Preset {
     /// CPU demos: encoder/decoder depth 16, 16×16 latents, 256 deter/hidden/units (≈5M).
     Small,
     /// Tests and the default demo: depth 8, 8×8 latents, 64 deter/hidden/units (≈0.3M);
-    /// [`Config::preset`] adds a CPU training recipe that learns `dot` in 4,000 steps.
+    /// [`Config::preset`] adds a CPU training recipe that learns `dot` within 5,000 steps.
     Tiny,
 }
 
@@ -108,37 +109,34 @@ impl Config {
                 c.wm.loss.scales.video = 0.05;
                 c.behavior.actor_optim.lr = 3e-4;
                 c.behavior.critic_optim.lr = 3e-4;
+                // The actor's entropy bonus at 1e-2 (Table 8: 3e-4). With discrete actions the
+                // REINFORCE advantage is in raw return units (`reinforce_normalize_advantage` is
+                // off, as in [T]), so 3e-4 weighs nothing against it: on `dot` the policy's entropy
+                // fell to ~0.3 nats (of ln 6 ≈ 1.8) by 1,000 steps, its training returns to 0–4
+                // (below random's 6.5), and when it began to use the dot varied from ~2,000 to
+                // beyond 5,000 steps with the seed and the float rounding. Seed 0 with the fused
+                // focal-loss kernel (the late case, 1 thread): evaluations at 1,000–5,000 steps
+                // 1.8 / 2.3 / 8.3 / 2.0 / 16.4 at 3e-4 (+9.9); 4.6 / 3.3 / 24.0 / 38.4 / 51.9
+                // at 1e-2 (+45.4); a 4,000-step run at 3e-3 (evaluated every 500 steps) was at
+                // 5.5 at 3,000 and 55.2 at 4,000. 1e-2 leaves the learned policy's entropy at
+                // ~0.4 nats, and actor-mode evaluation does not sample it.
+                c.behavior.entropy = 1e-2;
                 // Both CBAM spatial gates start at zero weights (σ = ½ everywhere) instead of
                 // spec §3.7's truncated normal: with two weights reading post-SiLU channel
                 // maxima, a normal draw can shut the output gate for good (`dot` seed 4:
                 // w = (−1.65, −0.93), embedding constant from step 1,250, return 8.4 vs random
                 // 7.5). See `encoder.cbam_spatial_init`.
                 c.wm.encoder.cbam_spatial_init = GateInit::Zeros;
-                // 5,000 steps ≈ 4,550 updates. Measured on `dot` with this recipe (one libtorch
-                // thread per run, 2–3 runs at a time on this project's 2-core AMD EPYC machine;
-                // `mawm eval` of each final checkpoint, 50 episodes, random ≈ 6, optimal ≈ 56.9):
-                // seeds 0–4 score 54.2, 53.7, 52.9, 51.1, 53.3 — +47.7, +46.4, +48.5, +44.9,
-                // +45.8 over random (with the truncated-normal gates: seeds 0–3 +43 to +48, seed 4
-                // +0.9). Evaluations at 1k–4k steps: 0–5, 2–20, 15–38, 45–54, so the policy
-                // uses the dot between 2,000 and 4,000 steps; shorter budgets mostly do not learn.
-                // 4,500 steps, tried on a 2-core Intel Xeon machine of this project: +39.2 (seed
-                // 0, 2 threads, 765 s: no faster than 12 min there), +48.2, +44.8, +45.4, +44.8
-                // (seeds 1–4, 1 thread each); seed 0 was at 3.7 at 3,000 steps, so the last
-                // 500 steps are this budget's room for a CPU on which a seed learns late.
-                // With the fused CBAM, deconvolution and video-loss kernels (same Intel
-                // machine, 5,000 steps): seed 0 +46.7 (2 threads, 626 s), seeds 1–4 +46.5,
-                // +48.1, +49.0, +45.9 (1 thread each, two at a time). Re-run after the fused
-                // first-layer input gradient and acting's convolution kernel (float rounding
-                // only; 1 thread each, several runs at a time): seeds 0–2 +41.1, +48.6, +29.7
-                // (seed 2: 40.8 at 4,000 steps, 34.1 at 5,000), seeds 3–4 +50.3, +42.7; seed 0
-                // with 2 threads alone (as `make train`) +47.0 in 1,041 s on a day the machine ran
-                // ~1.6× slow (626 s above was a normal day).
-                // 8-step windows (`train.batch_length = 8`) halve an update (84 vs 147 ms) but
-                // learn later: seeds 0–4 +47.1, +45.3, +44.3, +49.8, +36.6 at 5,000 steps, all
-                // below +6 at 3,000 (same machine, 1 thread each, with the fused first-layer
-                // input gradient; before it +35.4 to +47.8); the dot learning test uses them,
-                // the demo keeps 16 for its room. The 16-step results above predate that
-                // change, which alters only float rounding.
+                // 5,000 steps ≈ 4,550 updates. Measured on `dot` with this recipe and the current
+                // kernels (one libtorch thread per run, two runs at a time, this project's 2-core
+                // AMD EPYC machine; 50 evaluation episodes; random 3.7–7.5 on the seeds' evaluation
+                // streams, optimal ≈ 56.9): seeds 0–5 end +45.4, +48.6, +50.9, +49.6, +46.9, +27.3
+                // over random; at 3,000 steps they were at 24.0, 52.1, 6.2, 49.6, 30.3, 5.2, so the
+                // policy begins to use the dot between ~2,000 and ~4,000 steps (seed 5 later: 20.6
+                // at 4,000, 31.1 at 5,000) and shorter budgets leave a late seed no room. README's
+                // Status lists these and the earlier recipe's runs (entropy 3e-4, both CPUs);
+                // 8-step windows (`train.batch_length = 8`) halve an update but learned later
+                // there.
                 c.train.steps = 5_000;
                 c.train.eval_every = 1_000;
                 // Dot episodes are 64 steps: 50 of them cost seconds and give a usable mean

@@ -13,6 +13,7 @@
 //! - [`PackedWeight::conv`]: the encoder's stride-2 convolutions when acting and evaluating (no
 //!   gradient, a few frames), without ATen's per-call overhead.
 //! - [`video_loss`]: the motion-aware video loss of eq. 8 against the u8 frames.
+//! - [`motion_loss`]: the motion predictor's focal loss (eqs. 4 and 6), per frame.
 
 #[cfg(mawm_kernels)]
 use std::ffi::{c_char, CStr};
@@ -27,6 +28,7 @@ mod channel_norm;
 mod conv_in;
 mod conv_s2;
 mod deconv_out;
+mod focal_loss;
 mod video_loss;
 
 pub use cbam_gate::cbam_gate;
@@ -34,6 +36,7 @@ pub use channel_norm::channel_norm_silu;
 pub use conv_in::conv_in;
 pub use conv_s2::PackedWeight;
 pub use deconv_out::deconv_out;
+pub use focal_loss::motion_loss;
 pub use video_loss::video_loss;
 
 #[cfg(mawm_kernels)]

@@ -163,10 +163,12 @@ impl WorldModel {
             masked_mean(&l_o, valid)
         };
         let m = match &pred.motion_logits {
-            Some(logits) => masked_mean(
-                &motion_loss(logits, masks, gate, lc.focal_alpha, lc.focal_gamma),
-                valid,
-            ),
+            Some(logits) => {
+                let (a, g) = (lc.focal_alpha, lc.focal_gamma);
+                let l_m = crate::fused::motion_loss(logits, masks, gate, a, g)
+                    .unwrap_or_else(|| motion_loss(logits, masks, gate, a, g));
+                masked_mean(&l_m, valid)
+            }
             None => Tensor::zeros([], (Kind::Float, valid.device())),
         };
         (o, m)

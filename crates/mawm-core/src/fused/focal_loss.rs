@@ -1,0 +1,165 @@
+//! The motion predictor's focal loss (eqs. 4 and 6) fused (`csrc/focal_loss*.cpp`): as ATen ops
+//! it is the mask's α_t, the binary cross-entropy, e^{−bce}, 1 − p_t, (1 − p_t)^γ (a `pow` pass
+//! at γ = 4 that alone took 4 ms of a `tiny` update's 10 ms focal loss), two products, the sum
+//! over every frame and the gate, most of them again backward. One pass forward, one backward.
+
+#[cfg(mawm_kernels)]
+use std::ffi::c_char;
+
+use tch::{Device, Kind, Tensor};
+#[cfg(mawm_kernels)]
+use torch_sys::C_tensor;
+
+#[cfg(mawm_kernels)]
+use super::call_kernel;
+use super::cpu_supported;
+
+#[cfg(mawm_kernels)]
+extern "C" {
+    fn mawm_focal_loss(
+        logits: *const C_tensor,
+        mask: *const C_tensor,
+        gate: *const C_tensor,
+        alpha: f64,
+        gamma: f64,
+        out: *mut *mut C_tensor,
+    ) -> *mut c_char;
+}
+
+/// Whether [`motion_loss`] takes its inputs: on a CPU with AVX2 and FMA, float `logits` and
+/// `mask` (B, T, H, W), a float `gate` (B, T), γ ≥ 0, and no gradient needed but the logits'.
+pub fn motion_loss_applies(logits: &Tensor, mask: &Tensor, gate: &Tensor, gamma: f64) -> bool {
+    let s = logits.size();
+    let cpu = |t: &Tensor| t.device() == Device::Cpu && t.kind() == Kind::Float;
+    cpu_supported()
+        && cpu(logits)
+        && cpu(mask)
+        && cpu(gate)
+        && s.len() == 4
+        && mask.size() == s
+        && gate.size() == s[..2]
+        && gamma >= 0.0
+        && !mask.requires_grad()
+        && !gate.requires_grad()
+}
+
+/// [`crate::losses::motion_loss`] per frame (B, T); `None` where it does not apply (see
+/// `motion_loss_applies`).
+pub fn motion_loss(
+    logits: &Tensor,
+    mask: &Tensor,
+    gate: &Tensor,
+    alpha: f64,
+    gamma: f64,
+) -> Option<Tensor> {
+    if !motion_loss_applies(logits, mask, gate, gamma) {
+        return None;
+    }
+    #[cfg(mawm_kernels)]
+    {
+        // SAFETY: the three handles are live tch tensors for the whole call; the kernel only
+        // reads them and hands over a new handle or an error message.
+        unsafe {
+            call_kernel("focal_loss", |out| {
+                let (l, m, g) = (logits.as_ptr(), mask.as_ptr(), gate.as_ptr());
+                mawm_focal_loss(l, m, g, alpha, gamma, out)
+            })
+        }
+    }
+    #[cfg(not(mawm_kernels))]
+    {
+        let _ = alpha;
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fused_motion_loss_equals_the_composition_with_gradients() {
+        if crate::fused::kernels_missing() {
+            return;
+        }
+        let opts = (Kind::Float, Device::Cpu);
+        // The default (α 0.15, γ 4), γ = 0 (plain weighted BCE), γ = 1, a fractional γ, and
+        // logits from near zero to ±30 (where e^{−|x|} underflows 1 + e).
+        for (b, t, h, w, alpha, gamma, spread) in [
+            (2, 3, 8, 8, 0.15, 4.0, 3.0),
+            (1, 2, 5, 7, 0.5, 0.0, 3.0),
+            (2, 2, 6, 6, 0.25, 1.0, 1.0),
+            (2, 1, 9, 4, 0.15, 2.5, 5.0),
+            (3, 1, 64, 64, 0.15, 4.0, 30.0),
+        ] {
+            let logits0 = Tensor::randn([b, t, h, w], opts) * spread;
+            let mask = Tensor::rand([b, t, h, w], opts)
+                .gt(0.7)
+                .to_kind(Kind::Float);
+            let gate = Tensor::rand([b, t], opts).gt(0.3).to_kind(Kind::Float);
+            let up = Tensor::randn([b, t], opts);
+            let run = |op: &dyn Fn(&Tensor) -> Tensor| {
+                let x = logits0.detach().set_requires_grad(true);
+                let l = op(&x);
+                let g = Tensor::run_backward(&[(&l * &up).sum(Kind::Float)], &[&x], false, false);
+                (l.detach(), g[0].shallow_clone())
+            };
+            let (la, ga) = run(&|x| motion_loss(x, &mask, &gate, alpha, gamma).expect("applies"));
+            let (lb, gb) = run(&|x| crate::losses::motion_loss(x, &mask, &gate, alpha, gamma));
+            let what = format!("({b}, {t}, {h}, {w}), α {alpha}, γ {gamma}, spread {spread}");
+            assert!(
+                la.allclose(&lb, 1e-4, 1e-4, false),
+                "loss, {what}: {la:?} vs {lb:?}"
+            );
+            let gdiff = (&ga - &gb).abs().max().double_value(&[]);
+            assert!(
+                ga.allclose(&gb, 1e-4, 1e-6, false),
+                "gradient, {what}: max |diff| {gdiff}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_non_finite_logit_makes_its_frame_non_finite() {
+        if crate::fused::kernels_missing() {
+            return;
+        }
+        let opts = (Kind::Float, Device::Cpu);
+        let mask = Tensor::rand([1, 3, 4, 4], opts)
+            .gt(0.5)
+            .to_kind(Kind::Float);
+        let gate = Tensor::ones([1, 3], opts);
+        let logits = Tensor::randn([1, 3, 4, 4], opts);
+        let _ = logits.get(0).get(0).get(1).get(2).fill_(f64::NAN);
+        let _ = logits.get(0).get(1).get(3).get(0).fill_(f64::INFINITY);
+        let l = motion_loss(&logits, &mask, &gate, 0.15, 4.0).expect("applies");
+        let finite: Vec<bool> = (0..3)
+            .map(|t| l.double_value(&[0, t]).is_finite())
+            .collect();
+        assert_eq!(finite, [false, false, true], "{l:?}");
+    }
+
+    #[test]
+    fn motion_loss_refuses_what_it_does_not_compute() {
+        let opts = (Kind::Float, Device::Cpu);
+        let logits = Tensor::randn([2, 3, 4, 4], opts);
+        let mask = Tensor::zeros([2, 3, 4, 4], opts);
+        let gate = Tensor::ones([2, 3], opts);
+        assert_eq!(
+            motion_loss_applies(&logits, &mask, &gate, 4.0),
+            cpu_supported()
+        );
+        let byte_mask = mask.to_kind(Kind::Uint8);
+        assert!(
+            motion_loss(&logits, &byte_mask, &gate, 0.15, 4.0).is_none(),
+            "u8 mask"
+        );
+        assert!(motion_loss(&logits, &mask.narrow(3, 0, 2), &gate, 0.15, 4.0).is_none());
+        assert!(
+            motion_loss(&logits, &mask, &gate, 0.15, -1.0).is_none(),
+            "γ < 0"
+        );
+        let learnt_gate = gate.set_requires_grad(true);
+        assert!(motion_loss(&logits, &mask, &learnt_gate, 0.15, 4.0).is_none());
+    }
+}
