@@ -38,6 +38,9 @@ pub fn compute(preset: Preset) -> serde_json::Value {
     // The fixtures predate the `tiny` recipe's zero-initialised CBAM spatial gates; they check
     // the code path of an update, so both sides start from spec §3.7's initialisation.
     cfg.wm.encoder.cbam_spatial_init = mawm_core::config::GateInit::TruncNormal;
+    // Nor the `tiny` recipe's actor entropy bonus of 1e-2: Table 8's 3e-4, as when they were
+    // written.
+    cfg.behavior.entropy = 3e-4;
     let a = 5;
     let mut agent = Agent::new(
         &cfg,
