@@ -18,6 +18,8 @@ fn main() {
         "conv_s2.cpp",
         "conv_s2_kernels.cpp",
         "deconv_out_kernels.cpp",
+        "deconv_mid.cpp",
+        "deconv_mid_kernels.cpp",
         "video_loss.cpp",
         "video_loss_kernels.cpp",
         "focal_loss.cpp",
@@ -76,6 +78,7 @@ fn main() {
     k.file("csrc/channel_norm_silu_kernels.cpp")
         .file("csrc/cbam_gate_kernels.cpp")
         .file("csrc/deconv_out_kernels.cpp")
+        .file("csrc/deconv_mid_kernels.cpp")
         .file("csrc/conv_s2_kernels.cpp")
         .file("csrc/video_loss_kernels.cpp")
         .file("csrc/focal_loss_kernels.cpp")

@@ -1,8 +1,9 @@
 // The arithmetic of channel_norm_silu.cpp over plain float rows, in a translation unit of its
 // own compiled with AVX2 and FMA (the Rust side calls it only where the CPU has both). Rows
-// whose length is a multiple of 8 (every preset's channel counts) run on 8-float vectors; other
-// lengths take the scalar loop. e^x is the Cephes single-precision polynomial (≈1 ulp), so
-// results agree with the unfused ATen composition to float rounding (tested).
+// whose length is a multiple of 8 (every preset's channel counts) run on 8-float vectors, rows of
+// 8 and 16 eight pixels at a time; other lengths take the scalar loop. e^x is the Cephes
+// single-precision polynomial (≈1 ulp), so results agree with the unfused ATen composition to
+// float rounding (tested).
 
 #include <cstdint>
 #include <cstring>
@@ -46,6 +47,70 @@ inline float hsum8(__m256 v) {
   return _mm_cvtss_f32(_mm_add_ss(t, _mm_shuffle_ps(t, t, 1)));
 }
 
+// Lane p of the result: the sum of the 8 lanes of s[p] (eight horizontal sums at once).
+inline __m256 hsum8x8(const __m256* s) {
+  const __m256 ab = _mm256_hadd_ps(_mm256_hadd_ps(s[0], s[1]), _mm256_hadd_ps(s[2], s[3]));
+  const __m256 cd = _mm256_hadd_ps(_mm256_hadd_ps(s[4], s[5]), _mm256_hadd_ps(s[6], s[7]));
+  return _mm256_add_ps(_mm256_permute2f128_ps(ab, cd, 0x20), _mm256_permute2f128_ps(ab, cd, 0x31));
+}
+
+// Lane p of v in every lane.
+inline __m256 lane(__m256 v, int p) { return _mm256_permutevar8x32_ps(v, _mm256_set1_epi32(p)); }
+
+// Rows of 8·V ≤ 16 floats are short: one row at a time, the horizontal sums, the square root and
+// the division form one long dependency chain per pixel. These take 8 pixels at a time, with the
+// per-pixel statistics as the lanes of one vector.
+
+// The forward of pixels p0 … p0 + 7.
+template <int V>
+inline void forward8(const float* x, const float* w, const float* b, float* y, float* mean,
+                     float* rstd, int64_t p0, float eps) {
+  constexpr int64_t c = 8 * V;
+  const __m256 inv_c = _mm256_set1_ps(1.f / static_cast<float>(c));
+  const float* rows = x + p0 * c;
+  __m256 part[8];
+#pragma GCC unroll 8
+  for (int p = 0; p < 8; ++p) {
+    part[p] = _mm256_loadu_ps(rows + p * c);
+#pragma GCC unroll 2
+    for (int j = 1; j < V; ++j)
+      part[p] = _mm256_add_ps(part[p], _mm256_loadu_ps(rows + p * c + 8 * j));
+  }
+  const __m256 mv = _mm256_mul_ps(hsum8x8(part), inv_c);
+#pragma GCC unroll 8
+  for (int p = 0; p < 8; ++p) {
+    const __m256 m = lane(mv, p);
+    const __m256 d0 = _mm256_sub_ps(_mm256_loadu_ps(rows + p * c), m);
+    part[p] = _mm256_mul_ps(d0, d0);
+#pragma GCC unroll 2
+    for (int j = 1; j < V; ++j) {
+      const __m256 d = _mm256_sub_ps(_mm256_loadu_ps(rows + p * c + 8 * j), m);
+      part[p] = _mm256_fmadd_ps(d, d, part[p]);
+    }
+  }
+  const __m256 rv = _mm256_div_ps(
+      _mm256_set1_ps(1.f),
+      _mm256_sqrt_ps(_mm256_fmadd_ps(hsum8x8(part), inv_c, _mm256_set1_ps(eps))));
+  _mm256_storeu_ps(mean + p0, mv);
+  _mm256_storeu_ps(rstd + p0, rv);
+  __m256 wv[V], bv[V];
+#pragma GCC unroll 2
+  for (int j = 0; j < V; ++j) {
+    wv[j] = _mm256_loadu_ps(w + 8 * j);
+    bv[j] = _mm256_loadu_ps(b + 8 * j);
+  }
+#pragma GCC unroll 8
+  for (int p = 0; p < 8; ++p) {
+    const __m256 m = lane(mv, p), r = lane(rv, p);
+#pragma GCC unroll 2
+    for (int j = 0; j < V; ++j) {
+      const __m256 xh = _mm256_mul_ps(_mm256_sub_ps(_mm256_loadu_ps(rows + p * c + 8 * j), m), r);
+      const __m256 z = _mm256_fmadd_ps(xh, wv[j], bv[j]);
+      _mm256_storeu_ps(y + (p0 + p) * c + 8 * j, _mm256_mul_ps(z, sigmoid8(z)));
+    }
+  }
+}
+
 // The backward of rows of exactly 8·V floats, with dw and db summed in registers over the
 // whole block of pixels (V ≤ 8 covers 8 … 64 channels).
 template <int V>
@@ -61,7 +126,54 @@ void backward_vec(const float* x, const float* w, const float* b, const float* m
     wv[j] = _mm256_loadu_ps(w + 8 * j);
     bv[j] = _mm256_loadu_ps(b + 8 * j);
   }
-  for (int64_t p = begin; p < end; ++p) {
+  int64_t p = begin;
+  if (V <= 2) {
+    // 8 pixels at a time (see forward8): dz·w kept in `dx` between the two passes.
+    const __m256 inv_cv = _mm256_set1_ps(inv_c);
+    for (; p + 8 <= end; p += 8) {
+      const __m256 mv8 = _mm256_loadu_ps(mean + p), rv8 = _mm256_loadu_ps(rstd + p);
+      __m256 gs[8], gxs[8];
+#pragma GCC unroll 8
+      for (int q = 0; q < 8; ++q) {
+        const float* row = x + (p + q) * c;
+        const float* drow = dy + (p + q) * c;
+        float* out = dx + (p + q) * c;
+        const __m256 m = lane(mv8, q), r = lane(rv8, q);
+        gs[q] = gxs[q] = _mm256_setzero_ps();
+#pragma GCC unroll 2
+        for (int j = 0; j < V; ++j) {
+          const __m256 xh = _mm256_mul_ps(_mm256_sub_ps(_mm256_loadu_ps(row + 8 * j), m), r);
+          const __m256 z = _mm256_fmadd_ps(xh, wv[j], bv[j]);
+          const __m256 s = sigmoid8(z);
+          const __m256 dz = _mm256_mul_ps(_mm256_mul_ps(_mm256_loadu_ps(drow + 8 * j), s),
+                                          _mm256_fmadd_ps(z, _mm256_sub_ps(one, s), one));
+          dwv[j] = _mm256_fmadd_ps(dz, xh, dwv[j]);
+          dbv[j] = _mm256_add_ps(dz, dbv[j]);
+          const __m256 g = _mm256_mul_ps(dz, wv[j]);
+          gs[q] = _mm256_add_ps(gs[q], g);
+          gxs[q] = _mm256_fmadd_ps(g, xh, gxs[q]);
+          _mm256_storeu_ps(out + 8 * j, g);
+        }
+      }
+      const __m256 gm8 = _mm256_mul_ps(hsum8x8(gs), inv_cv);
+      const __m256 gxm8 = _mm256_mul_ps(hsum8x8(gxs), inv_cv);
+#pragma GCC unroll 8
+      for (int q = 0; q < 8; ++q) {
+        const float* row = x + (p + q) * c;
+        float* out = dx + (p + q) * c;
+        const __m256 m = lane(mv8, q), r = lane(rv8, q);
+        const __m256 gm = lane(gm8, q), gxm = lane(gxm8, q);
+#pragma GCC unroll 2
+        for (int j = 0; j < V; ++j) {
+          const __m256 xh = _mm256_mul_ps(_mm256_sub_ps(_mm256_loadu_ps(row + 8 * j), m), r);
+          const __m256 g = _mm256_loadu_ps(out + 8 * j);
+          _mm256_storeu_ps(out + 8 * j,
+                           _mm256_mul_ps(r, _mm256_fnmadd_ps(xh, gxm, _mm256_sub_ps(g, gm))));
+        }
+      }
+    }
+  }
+  for (; p < end; ++p) {
     const float* row = x + p * c;
     const float* drow = dy + p * c;
     float* out = dx + p * c;
@@ -102,7 +214,15 @@ extern "C" void mawm_cns_forward(const float* x, const float* w, const float* b,
                                  float* mean, float* rstd, int64_t begin, int64_t end, int64_t c,
                                  float eps) {
   const float inv_c = 1.f / static_cast<float>(c);
-  for (int64_t p = begin; p < end; ++p) {
+  int64_t p = begin;
+#ifdef MAWM_AVX2
+  if (c == 8) {
+    for (; p + 8 <= end; p += 8) forward8<1>(x, w, b, y, mean, rstd, p, eps);
+  } else if (c == 16) {
+    for (; p + 8 <= end; p += 8) forward8<2>(x, w, b, y, mean, rstd, p, eps);
+  }
+#endif
+  for (; p < end; ++p) {
     const float* row = x + p * c;
     float* out = y + p * c;
 #ifdef MAWM_AVX2

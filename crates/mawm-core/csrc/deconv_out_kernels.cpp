@@ -1,7 +1,8 @@
 // The arithmetic of deconv_out.cpp per image, compiled with AVX2 and FMA (called only where the
 // CPU has both). Plain loops, vectorised by the compiler; rows of the input width are
 // accumulated in local arrays, which for the 32-pixel rows of every preset (64×64 images) have a
-// compile-time length and stay in vector registers.
+// compile-time length and stay in vector registers. The backward for 8 or 16 input channels (the
+// CPU presets' decoders) instead keeps the channels in vector lanes (see backward_image_vec).
 //
 // A 4×4 transposed convolution with stride 2 and padding 1, x (H, W, Cin) channels-last →
 // y (Cout, 2H, 2W) planar: y[co, 2m + a, 2l + b] = bias[co] + Σ_ci Σ_taps x[ci, i, j]·w[ci, co,
@@ -13,6 +14,11 @@
 #include <algorithm>
 #include <cstdint>
 #include <vector>
+
+#if defined(__AVX2__) && defined(__FMA__)
+#include <immintrin.h>
+#define MAWM_AVX2 1
+#endif
 
 namespace {
 
@@ -168,6 +174,119 @@ void backward_weight(const float* planes, const float* phases, const Shape& s, i
   }
 }
 
+
+#ifdef MAWM_AVX2
+// The backward for C_in = 8·V (V = 1, 2: the tiny and small decoders), channels in vector lanes
+// and the upstream gradient in zero-padded planes, dyp[co] (2H + 2) × (2W + 2): output pixel
+// (2i − 1 + ky, 2j − 1 + kx) sits at padded (2i + ky, 2j + kx).
+//
+// dx[i, j, ·] = Σ_co Σ_{ky, kx} w[·, co, ky, kx]·dy[co, 2i − 1 + ky, 2j − 1 + kx]: P pixels of a
+// row in P·V accumulators, each weight vector loaded once per P pixels, each dy value broadcast.
+template <int V, int P>
+inline void dx_block(const float* dyp, const float* wpk, const Shape& s, int64_t i, int64_t j0,
+                     float* dx) {
+  const int64_t pw2 = 2 * s.w + 2, plane2 = (2 * s.h + 2) * pw2;
+  __m256 acc[P][V];
+#pragma GCC unroll 8
+  for (int p = 0; p < P; ++p)
+#pragma GCC unroll 2
+    for (int v = 0; v < V; ++v) acc[p][v] = _mm256_setzero_ps();
+  for (int64_t co = 0; co < s.cout; ++co) {
+    for (int64_t ky = 0; ky < 4; ++ky) {
+      const float* row = dyp + co * plane2 + (2 * i + ky) * pw2 + 2 * j0;
+#pragma GCC unroll 4
+      for (int64_t kx = 0; kx < 4; ++kx) {
+        const float* wq = wpk + ((co * 4 + ky) * 4 + kx) * s.cin;
+        __m256 wv[V];
+#pragma GCC unroll 2
+        for (int v = 0; v < V; ++v) wv[v] = _mm256_loadu_ps(wq + 8 * v);
+#pragma GCC unroll 8
+        for (int p = 0; p < P; ++p) {
+          const __m256 d = _mm256_broadcast_ss(row + 2 * p + kx);
+#pragma GCC unroll 2
+          for (int v = 0; v < V; ++v) acc[p][v] = _mm256_fmadd_ps(d, wv[v], acc[p][v]);
+        }
+      }
+    }
+  }
+#pragma GCC unroll 8
+  for (int p = 0; p < P; ++p)
+#pragma GCC unroll 2
+    for (int v = 0; v < V; ++v)
+      _mm256_storeu_ps(dx + (i * s.w + j0 + p) * s.cin + 8 * v, acc[p][v]);
+}
+
+// dw[·, co, ky, kx] += Σ_{i, j} x[i, j, ·]·dy[co, 2i − 1 + ky, 2j − 1 + kx] for KY consecutive
+// kernel rows from ky0 and all four kx: 4·KY·V accumulators over the image, x loaded once per
+// pixel and pass, each dy value broadcast.
+template <int V, int KY>
+inline void dw_pass(const float* x, const float* dyp, const Shape& s, int64_t co, int64_t ky0,
+                    double* dw) {
+  const int64_t pw2 = 2 * s.w + 2, plane2 = (2 * s.h + 2) * pw2;
+  __m256 acc[KY][4][V];
+#pragma GCC unroll 4
+  for (int a = 0; a < KY; ++a)
+#pragma GCC unroll 4
+    for (int kx = 0; kx < 4; ++kx)
+#pragma GCC unroll 2
+      for (int v = 0; v < V; ++v) acc[a][kx][v] = _mm256_setzero_ps();
+  for (int64_t i = 0; i < s.h; ++i) {
+    for (int64_t j = 0; j < s.w; ++j) {
+      const float* xp = x + (i * s.w + j) * s.cin;
+      __m256 xv[V];
+#pragma GCC unroll 2
+      for (int v = 0; v < V; ++v) xv[v] = _mm256_loadu_ps(xp + 8 * v);
+#pragma GCC unroll 4
+      for (int a = 0; a < KY; ++a) {
+        const float* row = dyp + co * plane2 + (2 * i + ky0 + a) * pw2 + 2 * j;
+#pragma GCC unroll 4
+        for (int kx = 0; kx < 4; ++kx) {
+          const __m256 d = _mm256_broadcast_ss(row + kx);
+#pragma GCC unroll 2
+          for (int v = 0; v < V; ++v) acc[a][kx][v] = _mm256_fmadd_ps(d, xv[v], acc[a][kx][v]);
+        }
+      }
+    }
+  }
+  for (int a = 0; a < KY; ++a)
+    for (int kx = 0; kx < 4; ++kx)
+      for (int v = 0; v < V; ++v) {
+        alignas(32) float lanes[8];
+        _mm256_store_ps(lanes, acc[a][kx][v]);
+        for (int l = 0; l < 8; ++l) {
+          const int64_t ci = 8 * v + l;
+          dw[((ci * s.cout + co) * 4 + ky0 + a) * 4 + kx] += lanes[l];
+        }
+      }
+}
+
+template <int V>
+void backward_image_vec(const float* xn, const float* wpk, const float* dyn, float* dxn,
+                        const Shape& s, float* dyp, double* dw) {
+  // dy (Cout, 2H, 2W) → zero-padded planes.
+  const int64_t pw2 = 2 * s.w + 2, plane2 = (2 * s.h + 2) * pw2;
+  std::fill(dyp, dyp + s.cout * plane2, 0.f);
+  for (int64_t co = 0; co < s.cout; ++co)
+    for (int64_t r = 0; r < 2 * s.h; ++r)
+      std::copy(dyn + (co * 2 * s.h + r) * 2 * s.w, dyn + (co * 2 * s.h + r + 1) * 2 * s.w,
+                dyp + co * plane2 + (r + 1) * pw2 + 1);
+  constexpr int P = V == 1 ? 8 : 4;
+  for (int64_t i = 0; i < s.h; ++i) {
+    int64_t j = 0;
+    for (; j + P <= s.w; j += P) dx_block<V, P>(dyp, wpk, s, i, j, dxn);
+    for (; j < s.w; ++j) dx_block<V, 1>(dyp, wpk, s, i, j, dxn);
+  }
+  for (int64_t co = 0; co < s.cout; ++co) {
+    if (V == 1) {
+      dw_pass<V, 2>(xn, dyp, s, co, 0, dw);
+      dw_pass<V, 2>(xn, dyp, s, co, 2, dw);
+    } else {
+      for (int64_t ky = 0; ky < 4; ++ky) dw_pass<V, 1>(xn, dyp, s, co, ky, dw);
+    }
+  }
+}
+#endif
+
 }  // namespace
 
 // Images [begin, end): x (N, H, W, Cin) channels-last, wt (Cin, Cout, 4, 4), bias (Cout) →
@@ -201,9 +320,37 @@ extern "C" void mawm_deconv_out_backward(const float* x, const float* wt, const 
                                          float* dx, double* acc, int64_t begin, int64_t end,
                                          int64_t cin, int64_t cout, int64_t h, int64_t w) {
   const Shape s(cin, cout, h, w);
-  std::vector<float> planes(cin * s.plane), phases(cout * 4 * s.plane);
   double* dw = acc;
   double* db = acc + cin * cout * 16;
+#ifdef MAWM_AVX2
+  if (cin == 8 || cin == 16) {
+    // w (Cin, Cout, 4, 4) → wpk[co][ky][kx][ci].
+    std::vector<float> wpk(cin * cout * 16), dyp(cout * (2 * h + 2) * (2 * w + 2));
+    for (int64_t ci = 0; ci < cin; ++ci)
+      for (int64_t co = 0; co < cout; ++co)
+        for (int64_t k = 0; k < 16; ++k)
+          wpk[(co * 16 + k) * cin + ci] = wt[(ci * cout + co) * 16 + k];
+    for (int64_t n = begin; n < end; ++n) {
+      const float* dyn = dy + n * cout * 4 * h * w;
+      for (int64_t co = 0; co < cout; ++co) {
+        float sum = 0.f;
+        const float* d = dyn + co * 4 * h * w;
+#pragma omp simd reduction(+ : sum)
+        for (int64_t p = 0; p < 4 * h * w; ++p) sum += d[p];
+        db[co] += sum;
+      }
+      const float* xn = x + n * h * w * cin;
+      float* dxn = dx + n * h * w * cin;
+      if (cin == 8) {
+        backward_image_vec<1>(xn, wpk.data(), dyn, dxn, s, dyp.data(), dw);
+      } else {
+        backward_image_vec<2>(xn, wpk.data(), dyn, dxn, s, dyp.data(), dw);
+      }
+    }
+    return;
+  }
+#endif
+  std::vector<float> planes(cin * s.plane), phases(cout * 4 * s.plane);
   for (int64_t n = begin; n < end; ++n) {
     pad_planes(x + n * h * w * cin, s, planes.data());
     const float* dyn = dy + n * cout * 4 * h * w;

@@ -8,6 +8,7 @@
 #include "cbam_gate.cpp"
 #include "channel_norm_silu.cpp"
 #include "deconv_out.cpp"
+#include "deconv_mid.cpp"
 #include "conv_in.cpp"
 #include "conv_s2.cpp"
 #include "video_loss.cpp"

@@ -303,8 +303,11 @@ impl Conv {
     /// bias, ≤ 4 outputs) on a CPU, which runs as a fused kernel with a planar output
     /// ([`crate::fused::deconv_out`]). The encoder's first layer (4×4, stride 2, no bias, ≤ 4
     /// inputs that need a gradient) takes its input gradient from the same kernel
-    /// ([`crate::fused::conv_in`]). Without autograd and on a few frames (acting, evaluation),
-    /// the stride-2 convolutions run as [`crate::fused::PackedWeight::conv`].
+    /// ([`crate::fused::conv_in`]). The middle layers' transposed convolutions to 8 or 16
+    /// channels — the decoders' and the encoder's input gradients — are another kernel
+    /// ([`crate::fused::deconv_mid`], [`crate::fused::conv_mid`]). Without autograd and on a few
+    /// frames (acting, evaluation), the stride-2 convolutions run as
+    /// [`crate::fused::PackedWeight::conv`].
     pub fn forward(&self, x: &Tensor) -> Tensor {
         match (self.transposed, self.stride, self.padding, &self.bias) {
             (true, 2, 1, Some(b)) => {
@@ -312,8 +315,16 @@ impl Conv {
                     return y;
                 }
             }
+            (true, 2, 1, None) => {
+                if let Some(y) = crate::fused::deconv_mid(x, &self.weight) {
+                    return y;
+                }
+            }
             (false, 2, 1, None) => {
                 if let Some(y) = crate::fused::conv_in(x, &self.weight) {
+                    return y;
+                }
+                if let Some(y) = crate::fused::conv_mid(x, &self.weight) {
                     return y;
                 }
                 if let Some(y) = self.packed.conv(x, &self.weight) {

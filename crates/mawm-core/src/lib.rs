@@ -109,7 +109,7 @@ pub use world_model::{Batch, WorldModel};
 pub mod internals {
     pub use crate::encoder::Encoder;
     pub use crate::fused::cpu_supported as fused_norm_supported;
-    pub use crate::fused::{cbam_gate, deconv_out};
+    pub use crate::fused::{cbam_gate, conv_mid, deconv_mid, deconv_out};
     pub use crate::layers::{channels_last, Norm};
 }
 

@@ -79,11 +79,15 @@ mod tests {
         }
         let opts = (Kind::Float, Device::Cpu);
         // (N, C_in, C_out, H, W): the tiny and small decoders' last layers (32-pixel rows, the
-        // specialised loops), other sizes (the general loops), one image.
+        // specialised loops; the backward's vector loops for 8 and 16 input channels), those
+        // channel counts at widths that leave a remainder, other sizes (the general loops), one
+        // image.
         let cases = [
             (3, 8, 3, 32, 32),
             (2, 8, 1, 32, 32),
             (2, 16, 3, 8, 32),
+            (2, 8, 2, 5, 7),
+            (1, 16, 4, 3, 5),
             (1, 3, 2, 5, 7),
             (4, 5, 4, 3, 1),
         ];

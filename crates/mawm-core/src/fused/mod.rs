@@ -10,6 +10,8 @@
 //! - [`deconv_out`]: the decoders' last transposed convolution, to 1–4 channels at full size.
 //! - [`conv_in`]: the encoder's first convolution, whose input gradient is that same transposed
 //!   convolution (forward and weight gradient stay ATen's).
+//! - [`deconv_mid`]: the decoders' middle transposed convolutions (to a multiple of 8 channels),
+//!   and [`conv_mid`], the encoder's middle convolutions, whose input gradient is that kernel.
 //! - [`PackedWeight::conv`]: the encoder's stride-2 convolutions when acting and evaluating (no
 //!   gradient, a few frames), without ATen's per-call overhead.
 //! - [`video_loss`]: the motion-aware video loss of eq. 8 against the u8 frames.
@@ -27,6 +29,7 @@ mod cbam_gate;
 mod channel_norm;
 mod conv_in;
 mod conv_s2;
+mod deconv_mid;
 mod deconv_out;
 mod focal_loss;
 mod video_loss;
@@ -35,6 +38,7 @@ pub use cbam_gate::cbam_gate;
 pub use channel_norm::channel_norm_silu;
 pub use conv_in::conv_in;
 pub use conv_s2::PackedWeight;
+pub use deconv_mid::{conv_mid, deconv_mid};
 pub use deconv_out::deconv_out;
 pub use focal_loss::motion_loss;
 pub use video_loss::video_loss;

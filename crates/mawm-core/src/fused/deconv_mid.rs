@@ -1,0 +1,243 @@
+//! The conv stacks' middle resampling layers (`csrc/deconv_mid*.cpp`): a 4×4 stride-2
+//! transposed convolution without bias to 8 or 16 channels, register-blocked over output pixels
+//! and channels. oneDNN ran the `tiny` decoders' 16 → 8-channel layer at ~27 GFLOP/s
+//! and its 32 → 16 one at ~46 (one thread; 70–90 for the encoder's convolutions), and the same
+//! shape is the input gradient of the encoder's convolutions:
+//! - [`deconv_mid`]: a decoder stage; the backward is ATen's.
+//! - [`conv_mid`]: an encoder stage (forward and weight gradient ATen's, bit for bit), whose input
+//!   gradient `conv_transpose2d(dy, w)` is the kernel.
+
+#[cfg(mawm_kernels)]
+use std::ffi::c_char;
+
+use tch::{Device, Kind, Tensor};
+#[cfg(mawm_kernels)]
+use torch_sys::C_tensor;
+
+#[cfg(mawm_kernels)]
+use super::call_kernel;
+use super::cpu_supported;
+
+#[cfg(mawm_kernels)]
+extern "C" {
+    fn mawm_deconv_mid(
+        x: *const C_tensor,
+        w: *const C_tensor,
+        out: *mut *mut C_tensor,
+    ) -> *mut c_char;
+    fn mawm_conv_mid(
+        x: *const C_tensor,
+        w: *const C_tensor,
+        out: *mut *mut C_tensor,
+    ) -> *mut c_char;
+}
+
+/// The most output channels of the transposed convolution the kernel takes: with 32 or more
+/// oneDNN was as fast (measured at the `tiny` and `small` shapes).
+pub const MAX_OUT_CHANNELS: i64 = 16;
+
+/// Float CPU tensors on a CPU with AVX2 and FMA, `x` a non-empty (N, C, H, W), `w` 4×4 with
+/// `w_in` input channels (the size `x` must have), and 8 or 16 (`out`) output channels of the
+/// transposed convolution.
+fn applies(x: &Tensor, w: &Tensor, w_in: usize, out: i64) -> bool {
+    let (xs, ws) = (x.size(), w.size());
+    let cpu_float = |t: &Tensor| t.device() == Device::Cpu && t.kind() == Kind::Float;
+    cpu_supported()
+        && cpu_float(x)
+        && cpu_float(w)
+        && xs.len() == 4
+        && xs[1..].iter().all(|&d| d > 0)
+        && xs[0] > 0
+        && ws.len() == 4
+        && ws[w_in] == xs[1]
+        && ws[2..] == [4, 4]
+        && out > 0
+        && out % 8 == 0
+        && out <= MAX_OUT_CHANNELS
+}
+
+/// Whether [`deconv_mid`] takes its inputs: `x` (N, C_in, H, W), `w` (C_in, C_out, 4, 4) with
+/// C_out 8 or 16.
+pub fn deconv_mid_applies(x: &Tensor, w: &Tensor) -> bool {
+    w.dim() == 4 && applies(x, w, 0, w.size()[1])
+}
+
+/// Whether [`conv_mid`] takes its inputs: `x` (N, C_in, H, W) with C_in 8 or 16 and H, W even,
+/// that needs a gradient; `w` (C_out, C_in, 4, 4).
+pub fn conv_mid_applies(x: &Tensor, w: &Tensor) -> bool {
+    let xs = x.size();
+    x.requires_grad()
+        && w.dim() == 4
+        && xs.len() == 4
+        && xs[2] % 2 == 0
+        && xs[3] % 2 == 0
+        && applies(x, w, 1, xs[1])
+}
+
+/// `x.conv_transpose2d(w, None, stride 2, padding 1)` (see `deconv_mid_applies`); `None`
+/// where it does not apply. Output channels-last; gradients flow to `x` and `w`.
+pub fn deconv_mid(x: &Tensor, w: &Tensor) -> Option<Tensor> {
+    if !deconv_mid_applies(x, w) {
+        return None;
+    }
+    #[cfg(mawm_kernels)]
+    {
+        // SAFETY: both handles are live tch tensors for the whole call; the kernel only reads
+        // them and hands over a new handle or an error message.
+        unsafe {
+            call_kernel("deconv_mid", |out| {
+                mawm_deconv_mid(x.as_ptr(), w.as_ptr(), out)
+            })
+        }
+    }
+    #[cfg(not(mawm_kernels))]
+    {
+        None
+    }
+}
+
+/// `x.conv2d(w, None, stride 2, padding 1)` (see `conv_mid_applies`); `None` where it does not
+/// apply. Output channels-last; gradients flow to `x` and `w`.
+pub fn conv_mid(x: &Tensor, w: &Tensor) -> Option<Tensor> {
+    if !conv_mid_applies(x, w) {
+        return None;
+    }
+    #[cfg(mawm_kernels)]
+    {
+        // SAFETY: as in `deconv_mid`.
+        unsafe { call_kernel("conv_mid", |out| mawm_conv_mid(x.as_ptr(), w.as_ptr(), out)) }
+    }
+    #[cfg(not(mawm_kernels))]
+    {
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::layers::channels_last;
+
+    fn check_close(a: &Tensor, b: &Tensor, tol: f64, what: &str) {
+        let err = (a - b).abs().max().double_value(&[]);
+        let scale = b.abs().max().double_value(&[]);
+        assert!(
+            err <= tol * (1.0 + scale),
+            "{what}: off by {err} (scale {scale})"
+        );
+    }
+
+    /// (N, C_in, C_out, H, W): the tiny and small decoders' stages (8 and 16 output channels:
+    /// both register blockings), widths that leave a remainder, one image.
+    const CASES: [(i64, i64, i64, i64, i64); 6] = [
+        (3, 16, 8, 16, 16),
+        (2, 32, 16, 8, 8),
+        (2, 32, 16, 16, 16),
+        (2, 64, 16, 4, 6),
+        (1, 5, 8, 3, 7),
+        (2, 8, 16, 5, 1),
+    ];
+
+    #[test]
+    fn fused_deconv_equals_conv_transpose2d_with_gradients() {
+        if crate::fused::kernels_missing() {
+            return;
+        }
+        let opts = (Kind::Float, Device::Cpu);
+        for (n, cin, cout, h, w) in CASES {
+            let x0 = channels_last(&Tensor::randn([n, cin, h, w], opts));
+            let w0 = Tensor::randn([cin, cout, 4, 4], opts) * 0.3;
+            let up = channels_last(&Tensor::randn([n, cout, 2 * h, 2 * w], opts));
+            let run = |op: &dyn Fn(&Tensor, &Tensor) -> Tensor| {
+                let (x, wt) = (
+                    x0.detach().set_requires_grad(true),
+                    w0.detach().set_requires_grad(true),
+                );
+                let y = op(&x, &wt);
+                let g =
+                    Tensor::run_backward(&[(&y * &up).sum(Kind::Float)], &[&x, &wt], false, false);
+                (y.detach(), g)
+            };
+            let (ya, ga) = run(&|x, w| deconv_mid(x, w).expect("kernel applies"));
+            let (yb, gb) = run(&|x, w| {
+                x.conv_transpose2d::<&Tensor>(w, None, [2, 2], [1, 1], [0, 0], 1, [1, 1])
+            });
+            let what = format!("N {n}, {cin} → {cout}, {h}×{w}");
+            assert_eq!(ya.size(), yb.size(), "{what}");
+            check_close(&ya, &yb, 1e-5, &format!("value, {what}"));
+            check_close(&ga[0], &gb[0], 1e-5, &format!("input gradient, {what}"));
+            check_close(&ga[1], &gb[1], 1e-5, &format!("weight gradient, {what}"));
+        }
+    }
+
+    /// Values and the weight gradient equal the plain convolution's bit for bit; the input
+    /// gradient up to float rounding.
+    #[test]
+    fn fused_conv_equals_conv2d_with_gradients() {
+        if crate::fused::kernels_missing() {
+            return;
+        }
+        let opts = (Kind::Float, Device::Cpu);
+        // The transposed shapes of CASES: (N, C_in, C_out, H, W) of the convolution.
+        for (n, cout, cin, h, w) in CASES {
+            let (h, w) = (2 * h, 2 * w);
+            let x0 = channels_last(&Tensor::randn([n, cin, h, w], opts));
+            let w0 = Tensor::randn([cout, cin, 4, 4], opts) * 0.3;
+            let up = channels_last(&Tensor::randn([n, cout, h / 2, w / 2], opts));
+            let run = |op: &dyn Fn(&Tensor, &Tensor) -> Tensor| {
+                let (x, wt) = (
+                    x0.detach().set_requires_grad(true),
+                    w0.detach().set_requires_grad(true),
+                );
+                let y = op(&x, &wt);
+                let g =
+                    Tensor::run_backward(&[(&y * &up).sum(Kind::Float)], &[&x, &wt], false, false);
+                (y.detach(), g)
+            };
+            let (ya, ga) = run(&|x, w| conv_mid(x, w).expect("kernel applies"));
+            let (yb, gb) = run(&|x, w| x.conv2d::<&Tensor>(w, None, [2, 2], [1, 1], [1, 1], 1));
+            let what = format!("N {n}, {cin} → {cout}, {h}×{w}");
+            assert_eq!(ya.size(), yb.size(), "{what}");
+            assert!(ya.equal(&yb), "value, {what}");
+            assert!(ga[1].equal(&gb[1]), "weight gradient, {what}");
+            check_close(&ga[0], &gb[0], 1e-5, &format!("input gradient, {what}"));
+        }
+    }
+
+    #[test]
+    fn they_refuse_what_they_do_not_compute() {
+        let opts = (Kind::Float, Device::Cpu);
+        let x = Tensor::randn([2, 16, 4, 4], opts);
+        let w = Tensor::randn([16, 8, 4, 4], opts);
+        assert_eq!(deconv_mid_applies(&x, &w), cpu_supported());
+        assert!(
+            deconv_mid(&x, &Tensor::randn([16, 12, 4, 4], opts)).is_none(),
+            "12 outputs"
+        );
+        assert!(
+            deconv_mid(&x, &Tensor::randn([16, 32, 4, 4], opts)).is_none(),
+            "32 outputs"
+        );
+        assert!(
+            deconv_mid(&x, &w.narrow(2, 0, 3).narrow(3, 0, 3)).is_none(),
+            "3×3"
+        );
+        assert!(
+            deconv_mid(&x.narrow(1, 0, 8), &w).is_none(),
+            "channel mismatch"
+        );
+        assert!(deconv_mid(&x.to_kind(Kind::Double), &w).is_none(), "double");
+
+        let xg = Tensor::randn([2, 8, 8, 8], opts).set_requires_grad(true);
+        let wc = Tensor::randn([16, 8, 4, 4], opts);
+        assert_eq!(conv_mid_applies(&xg, &wc), cpu_supported());
+        assert!(conv_mid(&xg.detach(), &wc).is_none(), "no input gradient");
+        let x12 = Tensor::randn([2, 12, 8, 8], opts).set_requires_grad(true);
+        assert!(
+            conv_mid(&x12, &Tensor::randn([16, 12, 4, 4], opts)).is_none(),
+            "12 inputs"
+        );
+        let odd = Tensor::randn([2, 8, 7, 8], opts).set_requires_grad(true);
+        assert!(conv_mid(&odd, &wc).is_none(), "odd height");
+    }
+}
