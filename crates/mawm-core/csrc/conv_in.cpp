@@ -1,10 +1,12 @@
-// The encoder's first convolution — 4×4, stride 2, padding 1, no bias, from the 1–4 image
-// channels — as one autograd function for float CPU tensors (see src/fused/conv_in.rs). Its
-// forward and weight gradient are ATen's own calls (oneDNN runs those well, and they stay bit
-// for bit what the plain convolution computes); only the input gradient, a transposed
-// convolution back to the few image channels at full size, which oneDNN runs at a fraction of
-// its speed elsewhere, comes from the decoders' deconv_out forward loops (the same arithmetic:
-// dx = conv_transpose2d(dy, w)). Compiled as part of kernels_glue.cpp.
+// The encoder's stride-2 convolutions with a fused input gradient — 4×4, stride 2, padding 1,
+// no bias — as one autograd function for float CPU tensors (see src/fused/conv_in.rs and
+// deconv_mid.rs). Their forward and weight gradient are ATen's own calls (oneDNN runs those
+// well, and they stay bit for bit what the plain convolution computes); only the input
+// gradient, a transposed convolution (dx = conv_transpose2d(dy, w)) to a shape oneDNN runs at a
+// fraction of its speed elsewhere, is a kernel: for the first layer, back to the 1–4 image
+// channels at full size, the decoders' deconv_out forward loops; between hidden maps of 8 or 16
+// channels, deconv_mid's. Compiled as part of kernels_glue.cpp, after deconv_out.cpp and
+// deconv_mid.cpp.
 
 #include "glue.h"
 
@@ -13,7 +15,28 @@ namespace {
 using mawm_glue::AutogradContext;
 using mawm_glue::variable_list;
 
-struct ConvIn : public torch::autograd::Function<ConvIn> {
+// The encoder's first layer: dx (N, C_img, 2H, 2W) of dy (N, C_enc, H, W) — deconv_out's
+// forward with x := dy channels-last and weight (C_enc, C_img, 4, 4), the conv weight's own
+// layout, and a zero bias.
+at::Tensor image_dx(const at::Tensor& dy, const at::Tensor& w) {
+  const at::Tensor wc = w.contiguous();
+  const int64_t n = dy.size(0), cenc = dy.size(1), h = dy.size(2), wd = dy.size(3);
+  const int64_t cimg = w.size(1);
+  const at::Tensor zero = at::zeros({cimg}, w.options());
+  at::Tensor dx = at::empty({n, cimg, 2 * h, 2 * wd}, dy.options());
+  const float* dyp = dy.const_data_ptr<float>();
+  const float* wp = wc.const_data_ptr<float>();
+  const float* zp = zero.const_data_ptr<float>();
+  float* dxp = dx.data_ptr<float>();
+  at::parallel_for(0, n, 1, [&](int64_t begin, int64_t end) {
+    mawm_deconv_out_forward(dyp, wp, zp, dxp, begin, end, cenc, cimg, h, wd);
+  });
+  return dx;
+}
+
+// conv2d(x, w, stride 2, padding 1) whose input gradient dx = conv_transpose2d(dy, w) is `Dx`.
+template <at::Tensor (*Dx)(const at::Tensor& dy, const at::Tensor& w)>
+struct ConvFusedDx : public torch::autograd::Function<ConvFusedDx<Dx>> {
   static at::Tensor forward(AutogradContext* ctx, const at::Tensor& x_in, const at::Tensor& w) {
     const at::Tensor x = x_in.contiguous(at::MemoryFormat::ChannelsLast);
     ctx->save_for_backward({x, w});
@@ -26,22 +49,7 @@ struct ConvIn : public torch::autograd::Function<ConvIn> {
     const at::Tensor& w = saved[1];
     const at::Tensor dy = grads[0].contiguous(at::MemoryFormat::ChannelsLast);
     at::Tensor dx, dw;
-    if (ctx->needs_input_grad(0)) {
-      // deconv_out's forward with x := dy (N, C_enc, H, W) channels-last and weight
-      // (C_enc, C_img, 4, 4) — the conv weight's own layout — and a zero bias.
-      const at::Tensor wc = w.contiguous();
-      const int64_t n = dy.size(0), cenc = dy.size(1), h = dy.size(2), wd = dy.size(3);
-      const int64_t cimg = w.size(1);
-      const at::Tensor zero = at::zeros({cimg}, w.options());
-      dx = at::empty({n, cimg, 2 * h, 2 * wd}, dy.options());
-      const float* dyp = dy.const_data_ptr<float>();
-      const float* wp = wc.const_data_ptr<float>();
-      const float* zp = zero.const_data_ptr<float>();
-      float* dxp = dx.data_ptr<float>();
-      at::parallel_for(0, n, 1, [&](int64_t begin, int64_t end) {
-        mawm_deconv_out_forward(dyp, wp, zp, dxp, begin, end, cenc, cimg, h, wd);
-      });
-    }
+    if (ctx->needs_input_grad(0)) dx = Dx(dy, w);
     if (ctx->needs_input_grad(1)) {
       dw = std::get<1>(at::convolution_backward(dy, x, w, c10::nullopt, {2, 2}, {1, 1}, {1, 1},
                                                 false, {0, 0}, 1, {false, true, false}));
@@ -52,7 +60,7 @@ struct ConvIn : public torch::autograd::Function<ConvIn> {
 
 }  // namespace
 
-// C entry point for Rust (tensor handles are tch's `at::Tensor*`; see mawm_glue::guarded).
+// C entry points for Rust (tensor handles are tch's `at::Tensor*`; see mawm_glue::guarded).
 extern "C" char* mawm_conv_in(const at::Tensor* x, const at::Tensor* w, at::Tensor** out) {
   return mawm_glue::guarded(out, [&] {
     TORCH_CHECK(x->dim() == 4 && x->size(0) > 0 && x->size(2) % 2 == 0 && x->size(3) % 2 == 0,
@@ -62,6 +70,16 @@ extern "C" char* mawm_conv_in(const at::Tensor* x, const at::Tensor* w, at::Tens
                 "conv_in: float CPU tensors only");
     TORCH_CHECK(w->dim() == 4 && w->size(1) == x->size(1) && w->size(2) == 4 && w->size(3) == 4,
                 "conv_in: w must be (C_out, C_in, 4, 4)");
-    return ConvIn::apply(*x, *w);
+    return ConvFusedDx<image_dx>::apply(*x, *w);
+  });
+}
+
+extern "C" char* mawm_conv_mid(const at::Tensor* x, const at::Tensor* w,
+                               at::Tensor** out) {
+  return mawm_glue::guarded(out, [&] {
+    check_mid(*x, *w, x->size(1), "conv_mid");
+    TORCH_CHECK(w->size(1) == x->size(1) && x->size(2) % 2 == 0 && x->size(3) % 2 == 0,
+                "conv_mid: w must be (C_out, C_in, 4, 4) and H, W even");
+    return ConvFusedDx<deconv_mid_forward>::apply(*x, *w);
   });
 }

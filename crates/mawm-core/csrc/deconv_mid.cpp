@@ -1,10 +1,9 @@
-// The conv stacks' middle resampling layers on float CPU tensors (see src/fused/deconv_mid.rs):
+// The decoders' middle resampling layers on float CPU tensors (see src/fused/deconv_mid.rs):
 // - DeconvMid, a decoder's 4×4 stride-2 transposed convolution without bias to 8 or 16 channels:
 //   the forward is deconv_mid_kernels.cpp's loop, the backward ATen's
 //   (convolution_backward: oneDNN runs those shapes well).
-// - ConvMid, an encoder's 4×4 stride-2 convolution without bias from 8 or 16 channels:
-//   the forward and the weight gradient are ATen's, the input gradient — dx =
-//   conv_transpose2d(dy, w), the same shape of transposed convolution — is the loop.
+// - deconv_mid_forward, that loop on its own: also the input gradient of the encoder's
+//   convolutions from 8 or 16 channels (conv_in.cpp's mawm_conv_mid).
 // Channels-last in and out. Compiled as part of kernels_glue.cpp.
 
 #include "glue.h"
@@ -56,30 +55,9 @@ struct DeconvMid : public torch::autograd::Function<DeconvMid> {
   }
 };
 
-struct ConvMid : public torch::autograd::Function<ConvMid> {
-  static at::Tensor forward(AutogradContext* ctx, const at::Tensor& x_in, const at::Tensor& w) {
-    const at::Tensor x = x_in.contiguous(at::MemoryFormat::ChannelsLast);
-    ctx->save_for_backward({x, w});
-    return at::conv2d(x, w, {}, {2, 2}, {1, 1});
-  }
-
-  static variable_list backward(AutogradContext* ctx, variable_list grads) {
-    const auto saved = ctx->get_saved_variables();
-    const at::Tensor& x = saved[0];
-    const at::Tensor& w = saved[1];
-    const at::Tensor dy = grads[0].contiguous(at::MemoryFormat::ChannelsLast);
-    at::Tensor dx, dw;
-    // The conv weight (C_out, C_in, 4, 4) is the transposed convolution's (C_in', C_out', 4, 4).
-    if (ctx->needs_input_grad(0)) dx = deconv_mid_forward(dy, w);
-    if (ctx->needs_input_grad(1)) {
-      dw = std::get<1>(at::convolution_backward(dy, x, w, c10::nullopt, {2, 2}, {1, 1}, {1, 1},
-                                                false, {0, 0}, 1, {false, true, false}));
-    }
-    return {dx, dw};
-  }
-};
-
-void check(const at::Tensor& x, const at::Tensor& w, int64_t out_channels, const char* what) {
+// The checks deconv_mid and conv_mid share (`out_channels`: the transposed convolution's).
+void check_mid(const at::Tensor& x, const at::Tensor& w, int64_t out_channels,
+               const char* what) {
   TORCH_CHECK(x.dim() == 4 && x.size(0) > 0 && x.size(2) > 0 && x.size(3) > 0, what,
               ": x must be a non-empty (N, C, H, W)");
   TORCH_CHECK(x.scalar_type() == at::kFloat && x.device().is_cpu() &&
@@ -92,20 +70,12 @@ void check(const at::Tensor& x, const at::Tensor& w, int64_t out_channels, const
 
 }  // namespace
 
-// C entry points for Rust (tensor handles are tch's `at::Tensor*`; see mawm_glue::guarded).
+// C entry point for Rust (tensor handles are tch's `at::Tensor*`; see mawm_glue::guarded); the
+// encoder's mawm_conv_mid is in conv_in.cpp.
 extern "C" char* mawm_deconv_mid(const at::Tensor* x, const at::Tensor* w, at::Tensor** out) {
   return mawm_glue::guarded(out, [&] {
-    check(*x, *w, w->size(1), "deconv_mid");
+    check_mid(*x, *w, w->size(1), "deconv_mid");
     TORCH_CHECK(w->size(0) == x->size(1), "deconv_mid: w must be (C_in, C_out, 4, 4)");
     return DeconvMid::apply(*x, *w);
-  });
-}
-
-extern "C" char* mawm_conv_mid(const at::Tensor* x, const at::Tensor* w, at::Tensor** out) {
-  return mawm_glue::guarded(out, [&] {
-    check(*x, *w, x->size(1), "conv_mid");
-    TORCH_CHECK(w->size(1) == x->size(1) && x->size(2) % 2 == 0 && x->size(3) % 2 == 0,
-                "conv_mid: w must be (C_out, C_in, 4, 4) and H, W even");
-    return ConvMid::apply(*x, *w);
   });
 }

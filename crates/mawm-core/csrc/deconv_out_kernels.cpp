@@ -63,6 +63,17 @@ void phase_planes(const float* dy, const Shape& s, float* phases) {
   }
 }
 
+// db[co] += Σ dy[co, ·, ·] of one image, dy (Cout, 2H, 2W) planar.
+void add_bias_grad(const float* dy, const Shape& s, double* db) {
+  for (int64_t co = 0; co < s.cout; ++co) {
+    float sum = 0.f;
+    const float* d = dy + co * 4 * s.h * s.w;
+#pragma omp simd reduction(+ : sum)
+    for (int64_t p = 0; p < 4 * s.h * s.w; ++p) sum += d[p];
+    db[co] += sum;
+  }
+}
+
 // Output rows 2m + a of channel co, both column phases, interleaved into `out` (2W floats).
 // kW is the input width when known at compile time (0: use s.w).
 template <int64_t kW>
@@ -332,13 +343,7 @@ extern "C" void mawm_deconv_out_backward(const float* x, const float* wt, const 
           wpk[(co * 16 + k) * cin + ci] = wt[(ci * cout + co) * 16 + k];
     for (int64_t n = begin; n < end; ++n) {
       const float* dyn = dy + n * cout * 4 * h * w;
-      for (int64_t co = 0; co < cout; ++co) {
-        float sum = 0.f;
-        const float* d = dyn + co * 4 * h * w;
-#pragma omp simd reduction(+ : sum)
-        for (int64_t p = 0; p < 4 * h * w; ++p) sum += d[p];
-        db[co] += sum;
-      }
+      add_bias_grad(dyn, s, db);
       const float* xn = x + n * h * w * cin;
       float* dxn = dx + n * h * w * cin;
       if (cin == 8) {
@@ -355,13 +360,7 @@ extern "C" void mawm_deconv_out_backward(const float* x, const float* wt, const 
     pad_planes(x + n * h * w * cin, s, planes.data());
     const float* dyn = dy + n * cout * 4 * h * w;
     phase_planes(dyn, s, phases.data());
-    for (int64_t co = 0; co < cout; ++co) {
-      float sum = 0.f;
-      const float* d = dyn + co * 4 * h * w;
-#pragma omp simd reduction(+ : sum)
-      for (int64_t p = 0; p < 4 * h * w; ++p) sum += d[p];
-      db[co] += sum;
-    }
+    add_bias_grad(dyn, s, db);
     float* dxn = dx + n * h * w * cin;
     for (int64_t ci = 0; ci < cin; ++ci) {
       for (int64_t i = 0; i < h; ++i) {

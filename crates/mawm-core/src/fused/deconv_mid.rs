@@ -5,7 +5,8 @@
 //! shape is the input gradient of the encoder's convolutions:
 //! - [`deconv_mid`]: a decoder stage; the backward is ATen's.
 //! - [`conv_mid`]: an encoder stage (forward and weight gradient ATen's, bit for bit), whose input
-//!   gradient `conv_transpose2d(dy, w)` is the kernel.
+//!   gradient `conv_transpose2d(dy, w)` is the kernel (`csrc/conv_in.cpp`'s autograd function,
+//!   which [`super::conv_in`] uses with the image-channel kernel).
 
 #[cfg(mawm_kernels)]
 use std::ffi::c_char;
@@ -127,6 +128,22 @@ mod tests {
         );
     }
 
+    /// `op`'s value on fresh leaves copied from `x0`, `w0` and its gradients for the upstream `up`.
+    fn value_and_grads(
+        op: &dyn Fn(&Tensor, &Tensor) -> Tensor,
+        x0: &Tensor,
+        w0: &Tensor,
+        up: &Tensor,
+    ) -> (Tensor, Vec<Tensor>) {
+        let (x, w) = (
+            x0.detach().set_requires_grad(true),
+            w0.detach().set_requires_grad(true),
+        );
+        let y = op(&x, &w);
+        let g = Tensor::run_backward(&[(&y * up).sum(Kind::Float)], &[&x, &w], false, false);
+        (y.detach(), g)
+    }
+
     /// (N, C_in, C_out, H, W): the tiny and small decoders' stages (8 and 16 output channels:
     /// both register blockings), widths that leave a remainder, one image.
     const CASES: [(i64, i64, i64, i64, i64); 6] = [
@@ -148,16 +165,7 @@ mod tests {
             let x0 = channels_last(&Tensor::randn([n, cin, h, w], opts));
             let w0 = Tensor::randn([cin, cout, 4, 4], opts) * 0.3;
             let up = channels_last(&Tensor::randn([n, cout, 2 * h, 2 * w], opts));
-            let run = |op: &dyn Fn(&Tensor, &Tensor) -> Tensor| {
-                let (x, wt) = (
-                    x0.detach().set_requires_grad(true),
-                    w0.detach().set_requires_grad(true),
-                );
-                let y = op(&x, &wt);
-                let g =
-                    Tensor::run_backward(&[(&y * &up).sum(Kind::Float)], &[&x, &wt], false, false);
-                (y.detach(), g)
-            };
+            let run = |op: &dyn Fn(&Tensor, &Tensor) -> Tensor| value_and_grads(op, &x0, &w0, &up);
             let (ya, ga) = run(&|x, w| deconv_mid(x, w).expect("kernel applies"));
             let (yb, gb) = run(&|x, w| {
                 x.conv_transpose2d::<&Tensor>(w, None, [2, 2], [1, 1], [0, 0], 1, [1, 1])
@@ -184,16 +192,7 @@ mod tests {
             let x0 = channels_last(&Tensor::randn([n, cin, h, w], opts));
             let w0 = Tensor::randn([cout, cin, 4, 4], opts) * 0.3;
             let up = channels_last(&Tensor::randn([n, cout, h / 2, w / 2], opts));
-            let run = |op: &dyn Fn(&Tensor, &Tensor) -> Tensor| {
-                let (x, wt) = (
-                    x0.detach().set_requires_grad(true),
-                    w0.detach().set_requires_grad(true),
-                );
-                let y = op(&x, &wt);
-                let g =
-                    Tensor::run_backward(&[(&y * &up).sum(Kind::Float)], &[&x, &wt], false, false);
-                (y.detach(), g)
-            };
+            let run = |op: &dyn Fn(&Tensor, &Tensor) -> Tensor| value_and_grads(op, &x0, &w0, &up);
             let (ya, ga) = run(&|x, w| conv_mid(x, w).expect("kernel applies"));
             let (yb, gb) = run(&|x, w| x.conv2d::<&Tensor>(w, None, [2, 2], [1, 1], [1, 1], 1));
             let what = format!("N {n}, {cin} → {cout}, {h}×{w}");
