@@ -27,17 +27,18 @@ fn alone() -> MutexGuard<'static, ()> {
 /// This test is the default demo: the `tiny` preset as `mawm train` runs it (5,000 steps,
 /// 4,551 updates on 16-step windows), seed 0 (`MAWM_DOT_SEED` another), one libtorch thread in
 /// `make test` — it logs the same evaluations as `MAWM_THREADS=1 mawm train --seed S`, value for
-/// value. Seeds 0–4 with the current code and recipe (one thread per run, two runs at a time, on
-/// this project's 2-core AMD EPYC machine): +43.6, +46.4, +47.6, +48.5, +45.5; the build before
-/// the conv-stack kernels (other float rounding) +45.4, +48.6, +50.9, +49.6, +46.9 and seed 5
-/// +27.3 (it began to use the dot after 4,000 steps); with the recipe before (entropy bonus 3e-4)
-/// seeds 0–6 ended +45.3 to +50.2 there and seeds 0–4 +29.7 to +50.3 on its Intel Xeon machine
-/// (README). So every seed measured clears this with ≥ 7 of room, most with > 20; a policy that
-/// has only begun to use the dot (+10 to +20) fails. The room is smaller in time than in margin:
-/// a seed that began ~1,000 steps later would fail at 5,000 steps, hence [`EXTRA_STEPS`]. Until
-/// 2026-12-18 the test ran 8-step windows (an update in 57 % of the time): on the AMD machine
-/// they learned later, seeds 0–4 ended +25.3, +49.0, +15.2, +47.9, +27.2, and seed 2 failed this
-/// margin — which CPU a landing ran on decided whether it passed.
+/// value. Seeds 0–5 with the current code and recipe (one thread per run, two runs at a time, on
+/// this project's 2-core AMD EPYC machine): +43.0, +48.5, +50.4, +48.2, +44.5, +48.9 (seed 5
+/// began to use the dot after 4,000 steps); the two builds before (other float rounding) +43.6,
+/// +46.4, +47.6, +48.5, +45.5 and +45.4, +48.6, +50.9, +49.6, +46.9 with seed 5 at +27.3; with
+/// the recipe before (entropy bonus 3e-4) seeds 0–6 ended +45.3 to +50.2 there and seeds 0–4
+/// +29.7 to +50.3 on its Intel Xeon machine (README). So every seed measured clears this with ≥ 7
+/// of room, most with > 20; a policy that has only begun to use the dot (+10 to +20) fails. The
+/// room is smaller in time than in margin: a seed that began ~1,000 steps later would fail at
+/// 5,000 steps, hence [`EXTRA_STEPS`]. Until 2026-12-18 the test ran 8-step windows (an update in
+/// 57 % of the time): on the AMD machine they learned later, seeds 0–4 ended +25.3, +49.0, +15.2,
+/// +47.9, +27.2, and seed 2 failed this margin — which CPU a landing ran on decided whether it
+/// passed.
 const MARGIN: f64 = 20.0;
 
 /// Agent steps the dot test adds, once, for a seed that has not cleared [`MARGIN`] at the demo's

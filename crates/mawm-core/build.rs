@@ -25,6 +25,7 @@ fn main() {
         "focal_loss.cpp",
         "focal_loss_kernels.cpp",
         "inference_mode.cpp",
+        "two_cores.cpp",
         "cephes_exp.h",
     ] {
         println!("cargo:rerun-if-changed=csrc/{f}");

@@ -37,7 +37,7 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Train an agent. With no arguments: the synthetic `dot` environment, `tiny` preset, 5,000 steps (≈11–13 min on 2 CPU cores on a normal day, ~1.6× that on a slow one; seeds 0–4 each ended 43–49 above a random policy with the current kernels, in the runs README lists).
+    /// Train an agent. With no arguments: the synthetic `dot` environment, `tiny` preset, 5,000 steps (≈9–13 min on 2 CPU cores on a normal day, ~1.6× that on a slow one; seeds 0–5 each ended 43–50 above a random policy with the current code, in the runs README lists).
     Train(train::TrainArgs),
     /// Evaluate a trained agent (or a random policy) for some episodes.
     Eval(eval::EvalArgs),

@@ -14,5 +14,6 @@
 #include "video_loss.cpp"
 #include "focal_loss.cpp"
 #include "inference_mode.cpp"
+#include "two_cores.cpp"
 
 extern "C" void mawm_free_error(char* e) { free(e); }

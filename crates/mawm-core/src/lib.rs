@@ -86,6 +86,7 @@ pub mod stats;
 pub mod synthetic;
 pub(crate) mod train_config;
 pub mod trainer;
+pub(crate) mod two_cores;
 pub mod twohot;
 pub(crate) mod validate;
 pub mod world_model;

@@ -204,11 +204,22 @@ impl AdamW {
         self.slots.iter().map(|s| &s.param).collect()
     }
 
+    /// The parameters with their names, in the optimiser's order.
+    pub(crate) fn named_params(&self) -> impl Iterator<Item = (&str, &Tensor)> {
+        self.slots.iter().map(|s| (s.name.as_str(), &s.param))
+    }
+
     /// Gradients of `loss` for this optimiser's parameters, concatenated, and which
     /// parameters `loss` depends on at all (the others get zeros here and are left untouched
     /// by [`AdamW::step_with`], as PyTorch skips parameters without a gradient).
     pub fn flat_grad(&self, loss: &Tensor) -> FlatGrad {
         let grads = Tensor::run_backward(&[loss], &self.params(), false, false);
+        self.flat_from(&grads)
+    }
+
+    /// [`AdamW::flat_grad`] from one gradient per parameter in the optimiser's order
+    /// (undefined where the loss does not depend on it).
+    pub(crate) fn flat_from(&self, grads: &[Tensor]) -> FlatGrad {
         let used: Vec<bool> = grads.iter().map(|g| g.defined()).collect();
         let flat: Vec<Tensor> = grads
             .iter()

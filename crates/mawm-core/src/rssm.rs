@@ -345,37 +345,43 @@ impl Rssm {
         // Actions are zeroed at resets, as in `obs_step`.
         let action_part = (actions * &keep_all).linear::<&Tensor>(&w_img_action, None);
         let embed_part = embed.linear::<&Tensor>(&w_post_embed, None);
+        // One view per step, and one backward node for all of them (T `select`s would each
+        // scatter their gradient into a zero tensor of the whole sequence).
+        let (action_steps, embed_steps) = (action_part.unbind(1), embed_part.unbind(1));
+        let resets = Resets::of(is_first);
         // Every step draws a prior and a posterior sample: one tape for the whole sequence
-        // (on the CPU the same numbers as drawing per step).
+        // (on the CPU the same numbers as drawing per step), laid out step by step, prior
+        // first: (T, 2, B, Z_num).
         let zn = self.cfg.z_num;
-        let mut noise = Noise::draw(rng, t * 2 * b * zn, embed.device());
+        let tape = Noise::draw(rng, t * 2 * b * zn, embed.device()).uniform(&[t, 2, b, zn]);
         let mut state = init.shallow_clone();
-        let (mut deter, mut pl, mut ps, mut ql, mut qs) = (vec![], vec![], vec![], vec![], vec![]);
+        let (mut deter, mut ql, mut qs) = (vec![], vec![], vec![]);
         for i in 0..t {
-            let first = first_all.select(1, i);
-            let keep = keep_all.select(1, i);
-            let prev_deter = &state.deter * &keep + &init.deter * &first;
-            let prev_stoch = &state.stoch * &keep + &init.stoch * &first;
+            let (prev_deter, prev_stoch) = match resets.at(i) {
+                Reset::None => (state.deter.shallow_clone(), state.stoch.shallow_clone()),
+                Reset::All => (init.deter.shallow_clone(), init.stoch.shallow_clone()),
+                Reset::Some => {
+                    let first = first_all.select(1, i);
+                    let keep = keep_all.select(1, i);
+                    (
+                        &state.deter * &keep + &init.deter * &first,
+                        &state.stoch * &keep + &init.stoch * &first,
+                    )
+                }
+            };
             let u = self.img_in.activate(
-                &(prev_stoch.linear::<&Tensor>(&w_img_stoch, None) + action_part.select(1, i)),
+                &(prev_stoch.linear::<&Tensor>(&w_img_stoch, None) + &action_steps[i as usize]),
             );
             let h = self.gru_step(&u, &prev_deter);
-            let prior_logits = self.prior_logits(&h);
-            let prior_stoch = self
-                .dist(&prior_logits)
-                .sample_with(&noise.uniform(&[b, zn]))
-                .flatten(-2, -1);
             let x = self
                 .post_hidden
-                .activate(&(h.linear::<&Tensor>(&w_post_deter, None) + embed_part.select(1, i)));
+                .activate(&(h.linear::<&Tensor>(&w_post_deter, None) + &embed_steps[i as usize]));
             let post_logits = self.reshape_logits(&self.post_logits.forward(&x));
             let post_stoch = self
                 .dist(&post_logits)
-                .sample_with(&noise.uniform(&[b, zn]))
+                .sample_with(&tape.select(0, i).select(0, 1))
                 .flatten(-2, -1);
             deter.push(h.shallow_clone());
-            pl.push(prior_logits);
-            ps.push(prior_stoch);
             ql.push(post_logits.shallow_clone());
             qs.push(post_stoch.shallow_clone());
             state = RssmState {
@@ -384,12 +390,65 @@ impl Rssm {
                 logits: post_logits,
             };
         }
+        // The prior is not on the recurrence (the next step reads the posterior sample): all
+        // steps at once, from the same uniforms. Each row's arithmetic is the per-step one.
+        let deter = Tensor::stack(&deter, 1);
+        let prior_logits = self.prior_logits(&deter);
+        let prior_stoch = self
+            .dist(&prior_logits)
+            .sample_with(&tape.select(1, 0).transpose(0, 1))
+            .flatten(-2, -1);
         Observed {
-            deter: Tensor::stack(&deter, 1),
-            prior_logits: Tensor::stack(&pl, 1),
-            prior_stoch: Tensor::stack(&ps, 1),
+            deter,
+            prior_logits,
+            prior_stoch,
             post_logits: Tensor::stack(&ql, 1),
             post_stoch: Tensor::stack(&qs, 1),
+        }
+    }
+}
+
+/// Which rows of one step start an episode.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Reset {
+    None,
+    All,
+    Some,
+}
+
+/// The resets of each step, read once from `is_first` on the CPU, where reading it costs
+/// nothing: a step without resets then reads the previous state as it is, one where every row
+/// resets the initial state (the masked sum `s·(1 − f) + s₀·f` is exactly that whenever `f` is
+/// all 0 or all 1). Elsewhere `is_first` stays on the device and every step is masked.
+struct Resets(Option<Vec<Reset>>);
+
+impl Resets {
+    fn of(is_first: &Tensor) -> Self {
+        if is_first.device() != tch::Device::Cpu {
+            return Self(None);
+        }
+        let f = is_first.to_kind(Kind::Float);
+        let (any, all) = (f.amax(0, false), f.amin(0, false));
+        let read = |t: &Tensor| Vec::<f32>::try_from(t.contiguous()).ok();
+        let (Some(any), Some(all)) = (read(&any), read(&all)) else {
+            return Self(None);
+        };
+        Self(Some(
+            any.iter()
+                .zip(&all)
+                .map(|(a, l)| match (*a > 0.0, *l > 0.0) {
+                    (false, _) => Reset::None,
+                    (true, true) => Reset::All,
+                    (true, false) => Reset::Some,
+                })
+                .collect(),
+        ))
+    }
+
+    fn at(&self, step: i64) -> Reset {
+        match &self.0 {
+            Some(v) => v.get(step as usize).copied().unwrap_or(Reset::Some),
+            None => Reset::Some,
         }
     }
 }

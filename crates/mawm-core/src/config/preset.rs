@@ -130,12 +130,12 @@ impl Config {
                 // 5,000 steps ≈ 4,550 updates. Measured on `dot` with this recipe and the current
                 // kernels (one libtorch thread per run, two runs at a time, this project's 2-core
                 // AMD EPYC machine; 50 evaluation episodes; random 3.7–7.5 on the seeds' evaluation
-                // streams, optimal ≈ 56.9): seeds 0–4 end +43.6, +46.4, +47.6, +48.5, +45.5 over
-                // random; at 3,000 steps they were at 38.2, 52.9, 20.4, 50.7, 11.5. With the
-                // kernels before (other float rounding) seeds 0–5 ended +45.4 to +50.9 and +27.3,
-                // and were at 24.0, 52.1, 6.2, 49.6, 30.3, 5.2 at 3,000 steps: the policy begins to
-                // use the dot between ~2,000 and ~4,000 steps (seed 5 then later: 20.6 at 4,000,
-                // 31.1 at 5,000), and shorter budgets leave a late seed no room. README's
+                // streams, optimal ≈ 56.9): seeds 0–5 end +43.0, +48.5, +50.4, +48.2, +44.5,
+                // +48.9 over random; at 3,000 steps they were at 31.7, 14.9, 9.2, 43.6, 13.9,
+                // 6.1 (seed 5 still at 17.6 at 4,000). With the builds before (other float
+                // rounding) seeds 0–4 ended +43.6 to +48.5, and +45.4 to +50.9 with seed 5 at
+                // +27.3 (20.6 at 4,000): the policy begins to use the dot between ~2,000 and
+                // past ~4,000 steps, and shorter budgets leave a late seed no room. README's
                 // Status lists these and the earlier recipe's runs (entropy 3e-4, both CPUs);
                 // 8-step windows (`train.batch_length = 8`) halve an update but learned later
                 // there.

@@ -221,3 +221,14 @@ fn posterior_step_equals_the_filter_steps_posterior() {
         );
     }
 }
+
+#[test]
+fn resets_are_read_per_step() {
+    // Steps 0…3 of two rows: both reset, none, one of them, none.
+    let f = Tensor::from_slice(&[1.0f32, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0]).view([2, 4]);
+    let r = Resets::of(&f);
+    let got: Vec<Reset> = (0..4).map(|i| r.at(i)).collect();
+    assert_eq!(got, [Reset::All, Reset::None, Reset::Some, Reset::None]);
+    // Past the end (never asked by observe) it masks.
+    assert_eq!(r.at(9), Reset::Some);
+}

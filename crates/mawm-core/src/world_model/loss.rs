@@ -3,7 +3,7 @@
 
 use tch::{Kind, Tensor};
 
-use super::{Predictions, WmStep, WorldModel};
+use super::{WmStep, WorldModel};
 use crate::batch::Batch;
 use crate::config::VideoTarget;
 use crate::dist::bernoulli_log_prob;
@@ -29,29 +29,55 @@ impl WorldModel {
         rng: &mut Rng,
     ) -> Result<(Tensor, LossReport<Tensor>, Observed)> {
         batch.validate(&self.cfg, self.action_space.dim())?;
-        let lc = &self.cfg.loss;
         let obs = self.observe(&batch.frames, &batch.actions, &batch.is_first, rng);
         let pred = self.predict(&obs);
+        let w = self.weights(batch);
+        let o = self.video_term(&pred.video, batch, &w);
+        let m = self.motion_term(pred.motion_logits.as_ref(), &w);
+        let (r, c) = self.head_terms(batch, &pred.reward_logits, &pred.cont_logit);
+        let (total, report) = self.harmonized(&obs, &w, [o, m, r, c]);
+        Ok((total, report, obs))
+    }
+
+    /// The valid-frame weights and the AMAS gate of a batch.
+    pub(super) fn weights(&self, batch: &Batch) -> Weights {
+        let lc = &self.cfg.loss;
         let is_first = batch.is_first.to_kind(Kind::Float);
         let valid = -&is_first + 1.0;
         let all = valid.ones_like();
         let masks = batch.masks.to_kind(Kind::Float);
-
         // AMAS gate (eq. 5); ≡ 1 in the "No AMAS" ablation.
         let gate = if lc.amas {
             amas(&masks, lc.r_dizzy, lc.amas_rule)
         } else {
             valid.ones_like()
         };
+        Weights {
+            valid,
+            all,
+            masks,
+            gate,
+        }
+    }
 
-        let (o, m) = self.frame_terms(batch, &pred, &masks, &gate, &valid);
-        let (r, c) = self.head_terms(batch, &pred);
-
+    /// Eq. 2's total from the video, motion, reward and continue terms and the balanced KL
+    /// (eq. 3) of `obs`, with the report of every term.
+    pub(super) fn harmonized(
+        &self,
+        obs: &Observed,
+        w: &Weights,
+        [o, m, r, c]: [Tensor; 4],
+    ) -> (Tensor, LossReport<Tensor>) {
+        let lc = &self.cfg.loss;
         // KL balancing with free bits (eq. 3).
         let post = self.rssm.dist(&obs.post_logits);
         let prior = self.rssm.dist(&obs.prior_logits);
         let kl = kl_balance(&post, &prior, lc.free_bits);
-        let w_kl = if lc.kl_on_first_step { &all } else { &valid };
+        let w_kl = if lc.kl_on_first_step {
+            &w.all
+        } else {
+            &w.valid
+        };
         let terms = Terms {
             video: o,
             motion: m,
@@ -62,7 +88,7 @@ impl WorldModel {
         };
         // The fraction of valid frames AMAS left the motion term on, and whether there was any
         // (device-side, no sync).
-        let amas_on = masked_mean(&gate, &valid);
+        let amas_on = masked_mean(&w.gate, &w.valid);
         let motion_present = amas_on.gt(0.0).to_kind(Kind::Float);
         let total = self.harmonizers.total(&terms, &lc.scales, &motion_present);
 
@@ -81,7 +107,7 @@ impl WorldModel {
             post_entropy: ent(&post),
             amas_on,
         };
-        Ok((total, report, obs))
+        (total, report)
     }
 
     /// One world-model update: loss, backward, clipped AdamW step (Algorithm 1, "update θ"),
@@ -122,6 +148,9 @@ impl WorldModel {
         opt: &mut AdamW,
         rng: &mut Rng,
     ) -> Result<WmStep<Tensor>> {
+        if self.splits(batch) {
+            return self.train_step_split(batch, opt, rng);
+        }
         let (total, report, obs) = self.loss_on_device(batch, rng)?;
         let stats = opt.backward_step(&total);
         Ok(WmStep {
@@ -132,59 +161,68 @@ impl WorldModel {
         })
     }
 
-    /// Video (eq. 8) and motion (eqs. 4–6) losses, both gated by AMAS. First frames are
-    /// excluded from the video term unless asked for or when reconstructing, and always from
-    /// the motion term (m_0 carries no motion).
-    fn frame_terms(
-        &self,
-        batch: &Batch,
-        pred: &Predictions,
-        masks: &Tensor,
-        gate: &Tensor,
-        valid: &Tensor,
-    ) -> (Tensor, Tensor) {
+    /// The video loss (eq. 8), gated by AMAS. First frames are excluded unless asked for or
+    /// when reconstructing.
+    pub(super) fn video_term(&self, video: &Tensor, batch: &Batch, w: &Weights) -> Tensor {
         let lc = &self.cfg.loss;
         let omega = lc.motion_weight;
-        let l_o = crate::fused::video_loss(&pred.video, &batch.frames, masks, gate, omega)
+        let (masks, gate) = (&w.masks, &w.gate);
+        let l_o = crate::fused::video_loss(video, &batch.frames, masks, gate, omega)
             .unwrap_or_else(|| {
-                video_loss(
-                    &pred.video,
-                    &Self::preprocess(&batch.frames),
-                    masks,
-                    gate,
-                    omega,
-                )
+                video_loss(video, &Self::preprocess(&batch.frames), masks, gate, omega)
             });
         let all_frames =
             lc.first_frame_prediction || self.cfg.video_target == VideoTarget::Reconstruction;
-        let o = if all_frames {
-            masked_mean(&l_o, &valid.ones_like())
+        if all_frames {
+            masked_mean(&l_o, &w.all)
         } else {
-            masked_mean(&l_o, valid)
-        };
-        let m = match &pred.motion_logits {
+            masked_mean(&l_o, &w.valid)
+        }
+    }
+
+    /// The motion loss (eqs. 4–6), gated by AMAS; first frames are always excluded (m_0
+    /// carries no motion). Zero without the motion predictor.
+    pub(super) fn motion_term(&self, logits: Option<&Tensor>, w: &Weights) -> Tensor {
+        let lc = &self.cfg.loss;
+        match logits {
             Some(logits) => {
                 let (a, g) = (lc.focal_alpha, lc.focal_gamma);
-                let l_m = crate::fused::motion_loss(logits, masks, gate, a, g)
-                    .unwrap_or_else(|| motion_loss(logits, masks, gate, a, g));
-                masked_mean(&l_m, valid)
+                let l_m = crate::fused::motion_loss(logits, &w.masks, &w.gate, a, g)
+                    .unwrap_or_else(|| motion_loss(logits, &w.masks, &w.gate, a, g));
+                masked_mean(&l_m, &w.valid)
             }
-            None => Tensor::zeros([], (Kind::Float, valid.device())),
-        };
-        (o, m)
+            None => Tensor::zeros([], (Kind::Float, w.valid.device())),
+        }
     }
 
     /// Reward and continue NLLs, at every step.
-    fn head_terms(&self, batch: &Batch, pred: &Predictions) -> (Tensor, Tensor) {
+    pub(super) fn head_terms(
+        &self,
+        batch: &Batch,
+        reward_logits: &Tensor,
+        cont_logit: &Tensor,
+    ) -> (Tensor, Tensor) {
         let r = self
             .reward
             .two_hot
-            .nll(&pred.reward_logits, &batch.rewards.to_kind(Kind::Float))
+            .nll(reward_logits, &batch.rewards.to_kind(Kind::Float))
             .mean(Kind::Float);
         let cont_target = -batch.is_terminal.to_kind(Kind::Float) + 1.0;
-        let c = -bernoulli_log_prob(&pred.cont_logit, &cont_target).mean(Kind::Float);
+        let c = -bernoulli_log_prob(cont_logit, &cont_target).mean(Kind::Float);
         (r, c)
     }
+}
+
+/// The per-frame weights of a batch's loss terms, (B, T) each.
+pub(super) struct Weights {
+    /// 1 except on first frames.
+    valid: Tensor,
+    /// All ones.
+    all: Tensor,
+    /// The motion masks m_t as floats, (B, T, H, W).
+    masks: Tensor,
+    /// The AMAS gate (eq. 5).
+    gate: Tensor,
 }
 
 /// Reads a device report back to the host.

@@ -19,6 +19,7 @@ pub use crate::rssm::{Observed, RssmState};
 use crate::space::ActionSpace;
 
 mod loss;
+mod split;
 
 pub use crate::batch::Batch;
 pub use loss::resolve_report;
@@ -224,27 +225,29 @@ impl WorldModel {
         // RSSM filtering step.
         let (st, d, h) = (c.rssm.stoch_dim(), c.rssm.deter, c.rssm.hidden);
         macs += (st + a) * h + (h + d) * 3 * d + d * h + h * st + (d + e) * h + h * st;
-        // Decoders: fc, then deconvs (C_in·H_in·W_in·C_out·16 each).
-        let decoder = |inp: i64, out_ch: i64| {
-            let dd = c.decoder.depth;
-            let s0 = img / 16;
-            let mut m = inp * 8 * dd * s0 * s0;
-            let (mut cin, mut s) = (8 * dd, s0);
-            for _ in 0..3 {
-                m += cin * s * s * (cin / 2) * 16;
-                cin /= 2;
-                s *= 2;
-            }
-            m + cin * s * s * out_ch * 16
-        };
         let feat = c.rssm.feat_dim();
-        macs += decoder(feat, c.image_channels);
+        macs += self.decoder_macs(feat, c.image_channels);
         if c.motion_predictor {
-            macs += decoder(feat + st, 1);
+            macs += self.decoder_macs(feat + st, 1);
         }
         let u = c.heads.units;
         let mlp = |out: i64| feat * u + (c.heads.layers - 1) * u * u + u * out;
         macs + mlp(c.heads.two_hot.bins) + mlp(1)
+    }
+
+    /// Multiply–accumulates of one predictor's forward pass per image: the fc layer, then the
+    /// transposed convolutions (C_in·H_in·W_in·C_out·16 each).
+    fn decoder_macs(&self, inp: i64, out_ch: i64) -> i64 {
+        let (dd, img) = (self.cfg.decoder.depth, self.cfg.image_size);
+        let s0 = img / 16;
+        let mut m = inp * 8 * dd * s0 * s0;
+        let (mut cin, mut s) = (8 * dd, s0);
+        for _ in 0..3 {
+            m += cin * s * s * (cin / 2) * 16;
+            cin /= 2;
+            s *= 2;
+        }
+        m + cin * s * s * out_ch * 16
     }
 
     /// u8 frames → floats in [0, 1]. (…, C, H, W) → same.
@@ -300,16 +303,32 @@ impl WorldModel {
         }
     }
 
+    /// The motion predictor's input [z_t ; ẑ_t ; h_t] (spec §3.4), flattened to (B·T, feat + stoch).
+    fn motion_input(obs: &Observed) -> Tensor {
+        Tensor::cat(&[&obs.post_stoch, &obs.prior_stoch, &obs.deter], -1).flatten(0, 1)
+    }
+
+    /// The video predictor on its flattened input (B·T, feat) → ô, (B, T, C, H, W).
+    fn video_prediction(&self, x: &Tensor, b: i64, t: i64) -> Tensor {
+        let img = self.cfg.image_size;
+        let video = self.video.forward(x) + 0.5;
+        video.view([b, t, self.cfg.image_channels, img, img])
+    }
+
+    /// The motion predictor on its flattened input → logits (B, T, H, W).
+    fn motion_prediction(motion: &ConvDecoder, x: &Tensor, b: i64, t: i64, img: i64) -> Tensor {
+        motion.forward(x).view([b, t, img, img])
+    }
+
     /// All heads on one posterior pass.
     pub fn predict(&self, obs: &Observed) -> Predictions {
         let (b, t) = (obs.deter.size()[0], obs.deter.size()[1]);
         let img = self.cfg.image_size;
-        let video = self.video.forward(&self.video_input(obs).flatten(0, 1)) + 0.5;
-        let video = video.view([b, t, self.cfg.image_channels, img, img]);
-        let motion_logits = self.motion.as_ref().map(|m| {
-            let x = Tensor::cat(&[&obs.post_stoch, &obs.prior_stoch, &obs.deter], -1).flatten(0, 1);
-            m.forward(&x).view([b, t, img, img])
-        });
+        let video = self.video_prediction(&self.video_input(obs).flatten(0, 1), b, t);
+        let motion_logits = self
+            .motion
+            .as_ref()
+            .map(|m| Self::motion_prediction(m, &Self::motion_input(obs), b, t, img));
         let feat = obs.post_feat();
         Predictions {
             video,
