@@ -9,19 +9,20 @@
 
 #include <omp.h>
 
-extern "C" void mawm_two_cores(void (*run)(void*), void* first, void* second) {
+extern "C" void mawm_two_cores(void (*run_first)(void*), void* first,
+                               void (*run_second)(void*), void* second) {
 #pragma omp parallel
   {
     (void)at::get_num_threads();
     omp_set_num_threads(1);
     const int n = omp_get_num_threads(), id = omp_get_thread_num();
     if (n < 2) {
-      run(first);
-      run(second);
+      run_first(first);
+      run_second(second);
     } else if (id == 0) {
-      run(first);
+      run_first(first);
     } else if (id == 1) {
-      run(second);
+      run_second(second);
     }
   }
 }

@@ -35,8 +35,9 @@ extern "C" fn run_task<F: FnOnce() -> R, R>(data: *mut std::ffi::c_void) {
 #[cfg(mawm_kernels)]
 extern "C" {
     fn mawm_two_cores(
-        run: extern "C" fn(*mut std::ffi::c_void),
+        run_first: extern "C" fn(*mut std::ffi::c_void),
         first: *mut std::ffi::c_void,
+        run_second: extern "C" fn(*mut std::ffi::c_void),
         second: *mut std::ffi::c_void,
     );
 }
@@ -65,31 +66,14 @@ where
     };
     #[cfg(mawm_kernels)]
     if available() {
-        // The C side takes one function for both pieces, which differ in type: each pointer
-        // carries its own trampoline.
-        extern "C" fn run_either(data: *mut std::ffi::c_void) {
-            // SAFETY: `data` is a live `Erased` built below.
-            let e = unsafe { &*(data as *const Erased) };
-            (e.run)(e.task);
-        }
-        struct Erased {
-            run: extern "C" fn(*mut std::ffi::c_void),
-            task: *mut std::ffi::c_void,
-        }
-        let ea = Erased {
-            run: run_task::<A, RA>,
-            task: &mut ta as *mut Task<A, RA> as *mut std::ffi::c_void,
-        };
-        let eb = Erased {
-            run: run_task::<B, RB>,
-            task: &mut tb as *mut Task<B, RB> as *mut std::ffi::c_void,
-        };
-        // SAFETY: `ea` and `eb` outlive the call, which runs each exactly once.
+        // SAFETY: each pointer is a live `Task` of the trampoline given with it; the region
+        // returns only after running each exactly once.
         unsafe {
             mawm_two_cores(
-                run_either,
-                &ea as *const Erased as *mut std::ffi::c_void,
-                &eb as *const Erased as *mut std::ffi::c_void,
+                run_task::<A, RA>,
+                &mut ta as *mut Task<A, RA> as *mut std::ffi::c_void,
+                run_task::<B, RB>,
+                &mut tb as *mut Task<B, RB> as *mut std::ffi::c_void,
             );
         }
     }
