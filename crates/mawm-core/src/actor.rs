@@ -99,6 +99,8 @@ pub struct Actor {
     mlp: Mlp,
     space: ActionSpace,
     cfg: ActorConfig,
+    feat_dim: i64,
+    out_dim: i64,
 }
 
 impl Actor {
@@ -110,7 +112,19 @@ impl Actor {
             mlp: Mlp::new(p, feat_dim, cfg.units, cfg.layers, out, cfg.out_scale),
             space: space.clone(),
             cfg: *cfg,
+            feat_dim,
+            out_dim: out,
         }
+    }
+
+    /// Width of the features it reads.
+    pub fn feat_dim(&self) -> i64 {
+        self.feat_dim
+    }
+
+    /// Width of [`Actor::outputs`]: A logits, or A means and A std pre-activations.
+    pub fn output_dim(&self) -> i64 {
+        self.out_dim
     }
 
     /// Uniforms one sample for `rows` feature rows consumes (see [`Policy::noise_len`]).
@@ -125,9 +139,18 @@ impl Actor {
     /// # Shapes
     /// feat (…, feat_dim) → a distribution over (…, A).
     pub fn policy(&self, feat: &Tensor) -> Policy {
-        let out = self.mlp.forward(feat);
+        self.policy_of(&self.outputs(feat))
+    }
+
+    /// The MLP's raw outputs, (…, A) logits or (…, 2A) for a continuous space.
+    pub fn outputs(&self, feat: &Tensor) -> Tensor {
+        self.mlp.forward(feat)
+    }
+
+    /// The distribution of [`Actor::outputs`]: `policy(f)` is `policy_of(&outputs(f))`.
+    pub fn policy_of(&self, out: &Tensor) -> Policy {
         if self.space.is_discrete() {
-            Policy::Discrete(OneHotCategorical::new(&out, self.cfg.unimix))
+            Policy::Discrete(OneHotCategorical::new(out, self.cfg.unimix))
         } else {
             let parts = out.chunk(2, -1);
             let cfg = BoundedNormalConfig {

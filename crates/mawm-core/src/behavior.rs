@@ -11,11 +11,12 @@ use crate::actor::{Actor, ActorConfig};
 use crate::critic::{ema_update_if, value_net, CriticConfig, ValueNet};
 use crate::optim::{AdamW, OptimConfig};
 use crate::returns::{lambda_returns, ReturnNormConfig, ReturnNormalizer};
-use crate::rng::{Noise, Rng};
+use crate::rng::Rng;
 use crate::rssm::RssmState;
 use crate::space::ActionSpace;
 use crate::twohot::TwoHotConfig;
 use crate::world_model::WorldModel;
+use imagination::{Rollout, REUSE_MIN_MACS};
 
 /// How the actor's gradient is estimated (spec §5.5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -137,6 +138,8 @@ pub struct ActorCritic {
     pub(crate) critic_opt: AdamW,
     pub(crate) return_norm: ReturnNormalizer,
     reinforce: bool,
+    /// [`REUSE_MIN_MACS`]; the tests choose either path.
+    reuse_min_macs: i64,
 }
 
 impl ActorCritic {
@@ -184,14 +187,20 @@ impl ActorCritic {
             slow_vars,
             return_norm: ReturnNormalizer::new(cfg.return_norm),
             reinforce,
+            reuse_min_macs: REUSE_MIN_MACS,
         }
     }
 
     /// Multiply–accumulates of one update from `starts` start states, from the layer shapes:
-    /// (forward-only, trained forward). Forward-only: imagination (H − 1 prior steps and H actor
-    /// draws per start), the reward, continue and value predictions over H states and the slow
-    /// critic over H − 1; trained (forward + backward): the actor over H states and the critic
-    /// over H − 1.
+    /// (forward-only, trained forward), as [`ActorCritic::rollout`] runs them. REINFORCE:
+    /// forward-only are the H − 1 prior steps of imagination, the reward and continue heads over
+    /// H states and the slow critic over H − 1; trained (forward + backward) the critic over all
+    /// H (its values are the baselines; states 0…H−2 train it) and the actor over the H − 1
+    /// states it acts in where [`ActorCritic::trains_the_acting_forward`], else the actor's H
+    /// draws are forward-only and it is trained over H states. Dynamics backpropagation:
+    /// forward-only are imagination (H − 1 prior steps, H actor draws), the heads and the values
+    /// over H states and the slow critic over H − 1, trained the actor over H states and the
+    /// critic over H − 1; the backward through imagination to the actor is not counted.
     pub fn update_macs(&self, wm: &WorldModel, starts: i64) -> (i64, i64) {
         let wc = wm.config();
         let (st, d, hd) = (wc.rssm.stoch_dim(), wc.rssm.deter, wc.rssm.hidden);
@@ -201,7 +210,7 @@ impl ActorCritic {
             feat * units + (layers - 1).max(0) * units * units + units * out
         };
         let prior_step = (st + a) * hd + (hd + d) * 3 * d + d * hd + hd * st;
-        let actor = mlp(self.cfg.actor.units, self.cfg.actor.layers, a * 2);
+        let actor = self.actor_macs_per_row();
         let critic = mlp(
             self.cfg.critic.units,
             self.cfg.critic.layers,
@@ -210,33 +219,20 @@ impl ActorCritic {
         let heads = mlp(wc.heads.units, wc.heads.layers, wc.heads.two_hot.bins)
             + mlp(wc.heads.units, wc.heads.layers, 1);
         let h = self.cfg.horizon;
+        if self.reinforce && self.trains_the_acting_forward(starts) {
+            let forward_only = starts * ((h - 1) * (prior_step + critic) + h * heads);
+            let trained = starts * ((h - 1) * actor + h * critic);
+            return (forward_only, trained);
+        }
+        if self.reinforce {
+            let forward_only = starts * ((h - 1) * (prior_step + critic) + h * (actor + heads));
+            let trained = starts * (h * actor + h * critic);
+            return (forward_only, trained);
+        }
         let forward_only =
             starts * ((h - 1) * prior_step + h * (actor + heads + critic) + (h - 1) * critic);
         let trained = starts * (h * actor + (h - 1) * critic);
         (forward_only, trained)
-    }
-
-    /// Imagines `horizon` states from `starts` with the current actor: features (H, N, F) and
-    /// actions (H, N, A). The last action is never executed.
-    fn imagine(&self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> (Tensor, Tensor) {
-        let mut state = starts.detach();
-        let (mut feats, mut actions) = (Vec::new(), Vec::new());
-        // Every step draws an action, every step but the last a prior sample: one noise tape
-        // for the whole rollout (on the CPU the same numbers as drawing them in turn).
-        let (n, h) = (state.deter.size()[0], self.cfg.horizon);
-        let per_prior = n * wm.config().rssm.z_num;
-        let total = h * self.actor.noise_len(n) + (h - 1) * per_prior;
-        let mut noise = Noise::draw(rng, total, state.deter.device());
-        for k in 0..h {
-            let f = state.feat();
-            let a = self.actor.policy(&f.detach()).sample_from(&mut noise);
-            if k + 1 < h {
-                state = wm.rssm.prior_step(&state, &a, Some(&mut noise));
-            }
-            feats.push(f);
-            actions.push(a);
-        }
-        (Tensor::stack(&feats, 0), Tensor::stack(&actions, 0))
     }
 
     /// One actor-critic update on imagined rollouts from `starts` (spec §5.7 order). The world
@@ -303,52 +299,6 @@ impl ActorCritic {
         self.train_frozen(wm, starts, guard, rng)
     }
 
-    /// Imagines `horizon` steps from `starts` and scores them: rewards, continuation, values
-    /// and the critic's logits over states 0…H−2.
-    fn rollout(&self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> Rollout {
-        let h = self.cfg.horizon;
-        // REINFORCE needs no gradient through imagination, rewards, continuation or values:
-        // all of it runs without a graph, and the critic runs once over every imagined state
-        // (its logits of states 0…H−2 train it, their decoded values are the baselines).
-        // Dynamics backpropagation differentiates the returns through the world model.
-        if self.reinforce {
-            let (feats, actions, reward, cont) = crate::inference::inference_mode(|| {
-                let (feats, actions) = self.imagine(wm, starts, rng);
-                let reward = wm.reward.predict(&feats);
-                let cont = wm.cont.prob(&feats);
-                (feats, actions, reward, cont)
-            });
-            // Inference tensors cannot be saved for a gradient: the critic's and the actor's
-            // graphs read normal copies (one copy each, the same values).
-            let (feats, actions) = (feats.copy(), actions.copy());
-            let logits = self.critic.logits(&feats);
-            let value = self.critic.two_hot.decode(&logits.detach());
-            let train_logits = logits.narrow(0, 0, h - 1);
-            Rollout {
-                feats,
-                actions,
-                reward,
-                cont,
-                value,
-                critic_logits: train_logits,
-            }
-        } else {
-            let (feats, actions) = self.imagine(wm, starts, rng);
-            let reward = wm.reward.predict(&feats);
-            let cont = wm.cont.prob(&feats);
-            let value = self.critic.predict(&feats);
-            let logits = self.critic.logits(&feats.narrow(0, 0, h - 1).detach());
-            Rollout {
-                feats,
-                actions,
-                reward,
-                cont,
-                value,
-                critic_logits: logits,
-            }
-        }
-    }
-
     fn train_frozen(
         &mut self,
         wm: &WorldModel,
@@ -356,58 +306,15 @@ impl ActorCritic {
         guard: &Tensor,
         rng: &mut Rng,
     ) -> AcStep {
-        let c = self.cfg;
-        let h = c.horizon;
-        let Rollout {
-            feats,
-            actions,
+        let Losses {
+            actor_loss,
+            critic_loss,
+            entropy,
+            returns,
             reward,
-            cont,
             value,
-            critic_logits,
-        } = self.rollout(wm, starts, rng);
-        // Rewards, continuation and values of every imagined state (spec §5.2).
-        let discount = cont * c.gamma;
-        let weights = Tensor::cat(
-            &[
-                discount.narrow(0, 0, 1).ones_like(),
-                discount
-                    .narrow(0, 0, h - 1)
-                    .detach()
-                    .cumprod(0, Kind::Float),
-            ],
-            0,
-        )
-        .detach();
-        let returns = lambda_returns(&reward, &value, &discount, c.lambda);
-        let norm = self.return_norm.update_on_device(&returns);
-        let scale = &norm.scale;
-
-        // Actor (spec §5.5), over states 0…H−2.
-        let w = weights.narrow(0, 0, h - 1);
-        let v = value.narrow(0, 0, h - 1);
-        let policy = self.actor.policy(&feats.detach());
-        let entropy = policy.entropy().narrow(0, 0, h - 1);
-        let pg = if self.reinforce {
-            let mut adv = (&returns - &v).detach();
-            if c.reinforce_normalize_advantage {
-                adv /= scale;
-            }
-            -(&w * policy.log_prob(&actions.detach()).narrow(0, 0, h - 1) * adv)
-        } else {
-            -(&w * (&returns - &v) / scale)
-        };
-        let actor_loss = pg.mean(Kind::Float) - entropy.mean(Kind::Float) * c.entropy;
-
-        // Critic (spec §5.6): two-hot NLL of sg(R) plus the slow-critic regulariser, weighted.
-        let f = feats.narrow(0, 0, h - 1).detach();
-        let slow_v = tch::no_grad(|| self.slow.predict(&f));
-        let two_hot = &self.critic.two_hot;
-        let critic_loss = (&w
-            * (two_hot.nll(&critic_logits, &returns.detach())
-                + two_hot.nll(&critic_logits, &slow_v) * c.critic.slow_reg))
-            .mean(Kind::Float);
-
+            norm,
+        } = self.losses(wm, starts, rng);
         let actor_stats = self.actor_opt.backward_step_if(&actor_loss, guard);
         let critic_stats = self.critic_opt.backward_step_if(&critic_loss, guard);
         let finite = actor_stats
@@ -431,18 +338,84 @@ impl ActorCritic {
             norm,
         }
     }
+
+    /// The actor's and the critic's losses on rollouts imagined from `starts` (spec §5.2–5.6).
+    fn losses(&self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> Losses {
+        let c = self.cfg;
+        let h = c.horizon;
+        let Rollout {
+            feats,
+            reward,
+            cont,
+            value,
+            critic_logits,
+            entropy,
+            log_prob,
+        } = self.rollout(wm, starts, rng);
+        // Rewards, continuation and values of every imagined state (spec §5.2).
+        let discount = cont * c.gamma;
+        let weights = Tensor::cat(
+            &[
+                discount.narrow(0, 0, 1).ones_like(),
+                discount
+                    .narrow(0, 0, h - 1)
+                    .detach()
+                    .cumprod(0, Kind::Float),
+            ],
+            0,
+        )
+        .detach();
+        let returns = lambda_returns(&reward, &value, &discount, c.lambda);
+        let norm = self.return_norm.update_on_device(&returns);
+        let scale = &norm.scale;
+
+        // Actor (spec §5.5), over states 0…H−2.
+        let w = weights.narrow(0, 0, h - 1);
+        let v = value.narrow(0, 0, h - 1);
+        let pg = match &log_prob {
+            Some(log_prob) => {
+                let mut adv = (&returns - &v).detach();
+                if c.reinforce_normalize_advantage {
+                    adv /= scale;
+                }
+                -(&w * log_prob * adv)
+            }
+            None => -(&w * (&returns - &v) / scale),
+        };
+        let actor_loss = pg.mean(Kind::Float) - entropy.mean(Kind::Float) * c.entropy;
+
+        // Critic (spec §5.6): two-hot NLL of sg(R) plus the slow-critic regulariser, weighted.
+        let f = feats.narrow(0, 0, h - 1).detach();
+        let slow_v = tch::no_grad(|| self.slow.predict(&f));
+        let two_hot = &self.critic.two_hot;
+        let critic_loss = (&w
+            * (two_hot.nll(&critic_logits, &returns.detach())
+                + two_hot.nll(&critic_logits, &slow_v) * c.critic.slow_reg))
+            .mean(Kind::Float);
+        Losses {
+            actor_loss,
+            critic_loss,
+            entropy,
+            returns,
+            reward,
+            value,
+            norm,
+        }
+    }
 }
 
-/// An imagined rollout of the actor in the world model (time-major, H states).
-struct Rollout {
-    feats: Tensor,
-    actions: Tensor,
+/// What [`ActorCritic::losses`] gives the update: both losses with their graphs, and what the
+/// report reads (entropy over states 0…H−2, λ-returns, imagined rewards and values).
+struct Losses {
+    actor_loss: Tensor,
+    critic_loss: Tensor,
+    entropy: Tensor,
+    returns: Tensor,
     reward: Tensor,
-    cont: Tensor,
     value: Tensor,
-    /// The critic's logits of states 0…H−2, which its loss trains.
-    critic_logits: Tensor,
+    norm: crate::returns::NormStep,
 }
 
+mod imagination;
 #[cfg(test)]
 mod tests;

@@ -58,3 +58,90 @@ fn ac_update_trains_actor_and_critic_but_not_the_world_model() {
         assert!(!vs.variables()["slow_critic.out.weight"].requires_grad());
     }
 }
+
+/// Start states with distinct rows: random h and one-hot z.
+fn random_starts(wm: &WorldModel, n: i64, seed: i64) -> RssmState {
+    tch::manual_seed(seed);
+    let r = wm.config().rssm;
+    let logits = Tensor::randn([n, r.z_num, r.z_class], (Kind::Float, Device::Cpu));
+    let stoch = logits
+        .argmax(-1, false)
+        .one_hot(r.z_class)
+        .to_kind(Kind::Float)
+        .reshape([n, -1]);
+    RssmState {
+        deter: Tensor::randn([n, r.deter], (Kind::Float, Device::Cpu)),
+        stoch,
+        logits,
+    }
+}
+
+#[test]
+fn training_the_acting_forward_computes_the_second_forwards_losses_and_gradients() {
+    let (vs, wm, mut ac) = setup(ActionSpace::Discrete { n: 3 });
+    let starts = random_starts(&wm, 16, 3);
+    let actor: Vec<(String, Tensor)> = vars_under(&vs, "actor");
+    let critic: Vec<(String, Tensor)> = vars_under(&vs, "critic");
+    let mut run = |reuse: bool| {
+        ac.reuse_min_macs = if reuse { 0 } else { i64::MAX };
+        assert_eq!(ac.trains_the_acting_forward(16), reuse);
+        let mut rng = Rng::new(5);
+        let l = ac.losses(&wm, &starts, &mut rng);
+        let grads = |loss: &Tensor, vars: &[(String, Tensor)]| {
+            let v: Vec<&Tensor> = vars.iter().map(|(_, t)| t).collect();
+            Tensor::run_backward(&[loss], &v, true, false)
+        };
+        let ga = grads(&l.actor_loss, &actor);
+        let gc = grads(&l.critic_loss, &critic);
+        (l, ga, gc, rng.state())
+    };
+    let (a, a_actor, a_critic, a_rng) = run(true);
+    let (b, b_actor, b_critic, b_rng) = run(false);
+    assert_eq!(a_rng, b_rng, "both paths draw the same numbers");
+    // The imagined trajectory is the same numbers: actions are drawn from the same logits.
+    for (x, y, what) in [
+        (&a.reward, &b.reward, "reward"),
+        (&a.value, &b.value, "value"),
+        (&a.returns, &b.returns, "returns"),
+    ] {
+        assert!(x.equal(y), "{what} differs");
+    }
+    let close = |x: &Tensor, y: &Tensor, what: &str| {
+        let scale = y.abs().max().double_value(&[]).max(1e-12);
+        let diff = (x - y).abs().max().double_value(&[]);
+        assert!(diff <= 1e-5 * scale, "{what}: {diff} vs scale {scale}");
+    };
+    close(&a.actor_loss, &b.actor_loss, "actor loss");
+    close(&a.critic_loss, &b.critic_loss, "critic loss");
+    close(&a.entropy, &b.entropy, "entropy");
+    for (((n, _), x), y) in actor.iter().zip(&a_actor).zip(&b_actor) {
+        assert!(
+            x.abs().sum(Kind::Float).double_value(&[]) > 0.0,
+            "{n}: no gradient"
+        );
+        close(x, y, n);
+    }
+    for (((n, _), x), y) in critic.iter().zip(&a_critic).zip(&b_critic) {
+        close(x, y, n);
+    }
+}
+
+#[test]
+fn the_acting_forward_is_trained_at_small_sizes_not_at_tiny() {
+    for (preset, rows, expected) in [
+        (Preset::Tiny, 8 * 16, false),
+        (Preset::Small, 16 * 32, true),
+    ] {
+        let cfg = crate::config::Config::preset(preset);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let space = ActionSpace::Discrete { n: 6 };
+        let ac = ActorCritic::new(
+            &vs,
+            cfg.wm.rssm.feat_dim(),
+            &space,
+            &cfg.behavior,
+            cfg.wm.heads.two_hot,
+        );
+        assert_eq!(ac.trains_the_acting_forward(rows), expected, "{preset}");
+    }
+}
