@@ -306,17 +306,9 @@ impl ActorCritic {
         guard: &Tensor,
         rng: &mut Rng,
     ) -> AcStep {
-        let Losses {
-            actor_loss,
-            critic_loss,
-            entropy,
-            returns,
-            reward,
-            value,
-            norm,
-        } = self.losses(wm, starts, rng);
-        let actor_stats = self.actor_opt.backward_step_if(&actor_loss, guard);
-        let critic_stats = self.critic_opt.backward_step_if(&critic_loss, guard);
+        let l = self.losses(wm, starts, rng);
+        let actor_stats = self.actor_opt.backward_step_if(&l.actor_loss, guard);
+        let critic_stats = self.critic_opt.backward_step_if(&l.critic_loss, guard);
         let finite = actor_stats
             .finite
             .logical_and(&critic_stats.finite)
@@ -324,18 +316,18 @@ impl ActorCritic {
         let mean = |t: &Tensor| t.detach().mean(Kind::Float);
         AcStep {
             report: AcReport {
-                actor_loss: actor_loss.detach(),
-                critic_loss: critic_loss.detach(),
-                entropy: mean(&entropy),
-                imag_return: mean(&returns),
-                imag_reward: mean(&reward),
-                value: mean(&value),
-                return_scale: norm.scale.shallow_clone(),
+                actor_loss: l.actor_loss.detach(),
+                critic_loss: l.critic_loss.detach(),
+                entropy: mean(&l.entropy),
+                imag_return: mean(&l.returns),
+                imag_reward: mean(&l.reward),
+                value: mean(&l.value),
+                return_scale: l.norm.scale.shallow_clone(),
                 actor_grad_norm: actor_stats.grad_norm,
                 critic_grad_norm: critic_stats.grad_norm,
             },
             finite,
-            norm,
+            norm: l.norm,
         }
     }
 

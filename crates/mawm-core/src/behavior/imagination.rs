@@ -104,8 +104,10 @@ impl ActorCritic {
     pub(super) fn rollout(&self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> Rollout {
         let h = self.cfg.horizon;
         // REINFORCE needs no gradient through imagination, rewards, continuation or values:
-        // all of it runs without a graph, and the critic runs once over every imagined state
-        // (its logits of states 0…H−2 train it, their decoded values are the baselines).
+        // the world model runs without a graph (the actor's acting forward keeps its own where
+        // it is trained, see `trains_the_acting_forward`), and the critic runs once over every
+        // imagined state (its logits of states 0…H−2 train it, their decoded values are the
+        // baselines).
         // Dynamics backpropagation differentiates the returns through the world model.
         if self.reinforce {
             let (feats, reward, cont, entropy, log_prob) =
