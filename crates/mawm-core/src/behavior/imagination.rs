@@ -39,8 +39,8 @@ impl ActorCritic {
     /// rounding only), but H − 1 separate backward graphs cost per-op overhead where each
     /// step's product is small: measured at two threads, the actor-critic step of `small`
     /// (512 rows × 198k MACs a step) 1.07× faster that way (4 pairs) and of `paper` 1.13×, of
-    /// `tiny` (128 × 12.7k) 10 % slower. So: from [`REUSE_MIN_MACS`] multiply–accumulates per
-    /// imagination step.
+    /// `tiny` (128 × 12.7k) 9 % slower (3 pairs). So: from [`REUSE_MIN_MACS`]
+    /// multiply–accumulates per imagination step.
     pub(super) fn trains_the_acting_forward(&self, rows: i64) -> bool {
         rows * self.actor_macs_per_row() >= self.reuse_min_macs
     }
