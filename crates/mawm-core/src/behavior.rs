@@ -16,7 +16,7 @@ use crate::rssm::RssmState;
 use crate::space::ActionSpace;
 use crate::twohot::TwoHotConfig;
 use crate::world_model::WorldModel;
-use imagination::{Rollout, REUSE_MIN_MACS};
+use imagination::{mlp_macs, Rollout, REUSE_MIN_MACS};
 
 /// How the actor's gradient is estimated (spec §5.5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -206,9 +206,7 @@ impl ActorCritic {
         let (st, d, hd) = (wc.rssm.stoch_dim(), wc.rssm.deter, wc.rssm.hidden);
         let a = wm.action_space().dim();
         let feat = wc.rssm.feat_dim();
-        let mlp = |units: i64, layers: i64, out: i64| {
-            feat * units + (layers - 1).max(0) * units * units + units * out
-        };
+        let mlp = |units: i64, layers: i64, out: i64| mlp_macs(feat, units, layers, out);
         let prior_step = (st + a) * hd + (hd + d) * 3 * d + d * hd + hd * st;
         let actor = self.actor_macs_per_row();
         let critic = mlp(

@@ -14,12 +14,8 @@ impl ActorCritic {
     fn imagine(&self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> (Tensor, Tensor) {
         let mut state = starts.detach();
         let (mut feats, mut actions) = (Vec::new(), Vec::new());
-        // Every step draws an action, every step but the last a prior sample: one noise tape
-        // for the whole rollout (on the CPU the same numbers as drawing them in turn).
         let (n, h) = (state.deter.size()[0], self.cfg.horizon);
-        let per_prior = n * wm.config().rssm.z_num;
-        let total = h * self.actor.noise_len(n) + (h - 1) * per_prior;
-        let mut noise = Noise::draw(rng, total, state.deter.device());
+        let mut noise = self.rollout_noise(wm, n, rng, state.deter.device());
         for k in 0..h {
             let f = state.feat();
             let a = self.actor.policy(&f.detach()).sample_from(&mut noise);
@@ -47,13 +43,21 @@ impl ActorCritic {
 
     /// Multiply–accumulates of one actor forward for one feature row.
     pub(super) fn actor_macs_per_row(&self) -> i64 {
-        let (f, u, l, o) = (
+        mlp_macs(
             self.actor.feat_dim(),
             self.cfg.actor.units,
             self.cfg.actor.layers,
             self.actor.output_dim(),
-        );
-        f * u + (l - 1).max(0) * u * u + u * o
+        )
+    }
+
+    /// One noise tape for a whole rollout from `n` starts: every step draws an action, every
+    /// step but the last a prior sample (on the CPU the same numbers as drawing them in turn).
+    fn rollout_noise(&self, wm: &WorldModel, n: i64, rng: &mut Rng, device: tch::Device) -> Noise {
+        let h = self.cfg.horizon;
+        let per_prior = n * wm.config().rssm.z_num;
+        let total = h * self.actor.noise_len(n) + (h - 1) * per_prior;
+        Noise::draw(rng, total, device)
     }
 
     /// REINFORCE's imagination: `horizon` states from `starts`, the world model in inference
@@ -72,9 +76,7 @@ impl ActorCritic {
         use crate::inference::inference_mode;
         let mut state = starts.detach();
         let (n, h) = (state.deter.size()[0], self.cfg.horizon);
-        let per_prior = n * wm.config().rssm.z_num;
-        let total = h * self.actor.noise_len(n) + (h - 1) * per_prior;
-        let mut noise = inference_mode(|| Noise::draw(rng, total, state.deter.device()));
+        let mut noise = inference_mode(|| self.rollout_noise(wm, n, rng, state.deter.device()));
         let (mut feats, mut actions, mut outputs) = (Vec::new(), Vec::new(), Vec::new());
         for k in 0..h {
             // Outside inference mode: a normal tensor (from the inference-mode state), which
@@ -168,6 +170,12 @@ impl ActorCritic {
             }
         }
     }
+}
+
+/// Multiply–accumulates of an [`crate::layers::Mlp`] (`layers` hidden layers of `units`) for
+/// one row of `inp` features to `out` outputs.
+pub(super) fn mlp_macs(inp: i64, units: i64, layers: i64, out: i64) -> i64 {
+    inp * units + (layers - 1).max(0) * units * units + units * out
 }
 
 /// See [`ActorCritic::trains_the_acting_forward`]: between `tiny`'s 1.6M and `small`'s 101M
