@@ -95,6 +95,14 @@ pub struct StepStats {
     pub(crate) finite: Tensor,
 }
 
+/// How [`AdamW::step_with`] applies a step on the CPU.
+enum InPlace {
+    /// Not finite: nothing changes.
+    Skip,
+    /// Finite; `clipped`: the clipping factor is below 1.
+    Step { clipped: bool },
+}
+
 /// A loss's gradient for one optimiser, flat (see [`AdamW::flat_grad`]).
 pub struct FlatGrad {
     /// All parameters' gradients concatenated in the optimiser's order.
@@ -128,6 +136,9 @@ pub struct AdamW {
     /// [`AdamW::scale_lr`]); `None` while all are 1.
     lr_scale: Option<(Vec<f64>, Tensor)>,
     step: i64,
+    /// Whether a CPU step may run in place ([`AdamW::apply_in_place`]); tests turn it off to
+    /// compare with the guarded path.
+    pub(crate) in_place: bool,
 }
 
 impl AdamW {
@@ -165,6 +176,7 @@ impl AdamW {
             last_grad: None,
             lr_scale: None,
             step: 0,
+            in_place: true,
         }
     }
 
@@ -271,65 +283,28 @@ impl AdamW {
         // Squares summed in f64: a float `norm()` over ~10⁶ entries drifts by ~1e-4 relative.
         let norm = grad.square().sum(Kind::Double).sqrt();
         let ok = finite.logical_and(&norm.isfinite());
-        let g = match self.cfg.clip {
-            // coef = min(1, c / (norm + 1e-6)); g·1 is g exactly when no clipping is due.
-            Some(c) => {
-                &grad
-                    * ((&norm + 1e-6).reciprocal() * c)
-                        .clamp_max(1.0)
-                        .to_kind(Kind::Float)
-            }
-            None => grad.shallow_clone(),
-        };
+        // coef = min(1, c / (norm + 1e-6)); g·1 is g exactly when no clipping is due.
+        let coef = self.cfg.clip.map(|c| {
+            ((&norm + 1e-6).reciprocal() * c)
+                .clamp_max(1.0)
+                .to_kind(Kind::Float)
+        });
         self.step += 1;
-        let OptimConfig {
-            lr,
-            eps,
-            beta1,
-            beta2,
-            weight_decay,
-            ..
-        } = self.cfg;
-        let bc1 = 1.0 - beta1.powi(self.step as i32);
-        let bc2 = 1.0 - beta2.powi(self.step as i32);
-        tch::no_grad(|| {
-            let m = self.m.lerp(&g, 1.0 - beta1);
-            let v = (&self.v * beta2).addcmul(&(&g * (1.0 - beta2)), &g);
-            // Moments of parameters the loss does not touch stay as they were (PyTorch skips
-            // parameters without a gradient); so do all moments of a non-finite step.
-            let keep = self.keep_mask(&used, &ok);
-            self.m.copy_(&m.where_self(&keep, &self.m));
-            self.v.copy_(&v.where_self(&keep, &self.v));
-            // lr·(m/bc1)/(√(v/bc2) + ε), the same quantity PyTorch's AdamW computes.
-            let denom = (&self.v / bc2).sqrt() + eps;
-            let mut update = (&self.m / denom) * (lr / bc1);
-            if let Some((_, scale)) = &self.lr_scale {
-                update *= scale;
+        tch::no_grad(|| match self.in_place_plan(&used, &ok, coef.as_ref()) {
+            Some(InPlace::Skip) => {}
+            Some(InPlace::Step { clipped }) => {
+                let g = match (&coef, clipped) {
+                    (Some(coef), true) => &grad * coef,
+                    _ => grad.shallow_clone(),
+                };
+                self.apply_in_place(&g, &ok);
             }
-            // A non-finite step: decay factor 1 and a zero update (where, not ·0: NaN·0 = NaN).
-            let one = Tensor::ones([], (Kind::Float, self.m.device()));
-            let decay_of = |f: f64| {
-                one.full_like(1.0 - lr * f * weight_decay)
-                    .where_self(&ok, &one)
-            };
-            let decay = decay_of(1.0);
-            let update = update.where_self(&keep, &update.zeros_like());
-            for (i, (s, u)) in self.slots.iter().zip(self.unflatten(&update)).enumerate() {
-                if !used[i] {
-                    continue;
-                }
-                let mut p = s.param.shallow_clone();
-                if weight_decay != 0.0 {
-                    match &self.lr_scale {
-                        Some((per, _)) if per[i] != 1.0 => {
-                            let _ = p.g_mul_(&decay_of(per[i]));
-                        }
-                        _ => {
-                            let _ = p.g_mul_(&decay);
-                        }
-                    }
-                }
-                let _ = p.g_sub_(&u);
+            None => {
+                let g = match &coef {
+                    Some(coef) => &grad * coef,
+                    None => grad.shallow_clone(),
+                };
+                self.apply_guarded(&g, &used, &ok);
             }
         });
         self.last_grad = Some(grad);
@@ -337,6 +312,120 @@ impl AdamW {
             grad_norm: norm,
             finite: ok,
         }
+    }
+
+    /// Whether this step can run in place (see [`AdamW::apply_in_place`]): on the CPU, where
+    /// reading the guard and the clipping factor costs nothing, with every parameter in the
+    /// loss. `None`: take the guarded path (a GPU, where nothing is read back; or some
+    /// parameter without a gradient).
+    fn in_place_plan(&self, used: &[bool], ok: &Tensor, coef: Option<&Tensor>) -> Option<InPlace> {
+        if !self.in_place || self.m.device() != tch::Device::Cpu || !used.iter().all(|u| *u) {
+            return None;
+        }
+        if !bool::try_from(ok).ok()? {
+            // A non-finite step leaves parameters and moments as they were.
+            return Some(InPlace::Skip);
+        }
+        let clipped = match coef {
+            Some(c) => c.f_double_value(&[]).ok()? != 1.0,
+            None => false,
+        };
+        Some(InPlace::Step { clipped })
+    }
+
+    /// The learning rate over bias correction (lr / bc1), bc2, and the decay factor
+    /// 1 − lr·f·wd of a parameter with learning-rate multiplier f, where `ok` (else 1), as a
+    /// float scalar.
+    fn step_factors(&self, ok: &Tensor) -> (f64, f64, impl Fn(f64) -> Tensor) {
+        let OptimConfig {
+            lr,
+            beta1,
+            beta2,
+            weight_decay,
+            ..
+        } = self.cfg;
+        let bc1 = 1.0 - beta1.powi(self.step as i32);
+        let bc2 = 1.0 - beta2.powi(self.step as i32);
+        let one = Tensor::ones([], (Kind::Float, self.m.device()));
+        let ok = ok.shallow_clone();
+        let decay_of = move |f: f64| {
+            one.full_like(1.0 - lr * f * weight_decay)
+                .where_self(&ok, &one)
+        };
+        (lr / bc1, bc2, decay_of)
+    }
+
+    /// Applies the update `u` (flat) to every parameter the loss uses, after its weight decay.
+    fn apply_update(&self, update: &Tensor, used: &[bool], decay_of: impl Fn(f64) -> Tensor) {
+        let decay = decay_of(1.0);
+        for (i, (s, u)) in self.slots.iter().zip(self.unflatten(update)).enumerate() {
+            if !used[i] {
+                continue;
+            }
+            let mut p = s.param.shallow_clone();
+            if self.cfg.weight_decay != 0.0 {
+                match &self.lr_scale {
+                    Some((per, _)) if per[i] != 1.0 => {
+                        let _ = p.g_mul_(&decay_of(per[i]));
+                    }
+                    _ => {
+                        let _ = p.g_mul_(&decay);
+                    }
+                }
+            }
+            let _ = p.g_sub_(&u);
+        }
+    }
+
+    /// One AdamW update with the (clipped) gradient `g` where `ok` holds and only for the
+    /// parameters in `used`, without reading anything back: the moments and the update go
+    /// through `where` against `ok` and the used-parameter mask.
+    fn apply_guarded(&mut self, g: &Tensor, used: &[bool], ok: &Tensor) {
+        let (lr_bc1, bc2, decay_of) = self.step_factors(ok);
+        let OptimConfig {
+            eps, beta1, beta2, ..
+        } = self.cfg;
+        let m = self.m.lerp(g, 1.0 - beta1);
+        let v = (&self.v * beta2).addcmul(&(g * (1.0 - beta2)), g);
+        // Moments of parameters the loss does not touch stay as they were (PyTorch skips
+        // parameters without a gradient); so do all moments of a non-finite step.
+        let keep = self.keep_mask(used, ok);
+        self.m.copy_(&m.where_self(&keep, &self.m));
+        self.v.copy_(&v.where_self(&keep, &self.v));
+        // lr·(m/bc1)/(√(v/bc2) + ε), the same quantity PyTorch's AdamW computes.
+        let denom = (&self.v / bc2).sqrt() + eps;
+        let mut update = (&self.m / denom) * lr_bc1;
+        if let Some((_, scale)) = &self.lr_scale {
+            update *= scale;
+        }
+        // A non-finite step: decay factor 1 and a zero update (where, not ·0: NaN·0 = NaN).
+        let update = update.where_self(&keep, &update.zeros_like());
+        self.apply_update(&update, used, decay_of);
+    }
+
+    /// [`AdamW::apply_guarded`] for a finite step that uses every parameter, with the same
+    /// element-wise operations in the same order, in place: each element gets the same float
+    /// result (the `where`s are identities here) in 27 passes over the flat buffers instead of
+    /// 41 and with fewer temporaries of their size (the `paper` update's peak memory is ~1 GiB
+    /// lower); the clipping product runs only where it clips.
+    fn apply_in_place(&mut self, g: &Tensor, ok: &Tensor) {
+        let (lr_bc1, bc2, decay_of) = self.step_factors(ok);
+        let OptimConfig {
+            eps, beta1, beta2, ..
+        } = self.cfg;
+        let _ = self.m.lerp_(g, 1.0 - beta1);
+        let _ = self.v.g_mul_scalar_(beta2);
+        let _ = self.v.addcmul_(&(g * (1.0 - beta2)), g);
+        let mut update = &self.v / bc2;
+        let _ = update.sqrt_();
+        let _ = update.g_add_scalar_(eps);
+        let mut update = &self.m / &update;
+        let _ = update.g_mul_scalar_(lr_bc1);
+        if let Some((_, scale)) = &self.lr_scale {
+            update *= scale;
+        }
+        let used = vec![true; self.slots.len()];
+        self.apply_update(&update, &used, decay_of);
     }
 
     /// Flat bool mask: true where a parameter received a gradient and the step is finite.

@@ -153,6 +153,81 @@ fn flat_optimiser_matches_the_per_parameter_reference() {
 }
 
 #[test]
+fn the_in_place_step_equals_the_guarded_step_bit_for_bit() {
+    // Parameters large enough that the element-wise kernels split them over threads, with
+    // lengths that leave vector remainders; a learning-rate multiplier on one; steps with and
+    // without clipping, and a non-finite one.
+    let shapes: [&[i64]; 4] = [&[301, 257], &[70_001], &[3, 5, 7], &[1]];
+    let cfg = OptimConfig {
+        lr: 3e-3,
+        weight_decay: 0.01,
+        clip: Some(400.0),
+        ..OptimConfig::default()
+    };
+    let init: Vec<Tensor> = shapes
+        .iter()
+        .map(|s| Tensor::randn(*s, (Kind::Float, Device::Cpu)))
+        .collect();
+    let grads: Vec<Vec<Tensor>> = (0..6)
+        .map(|k| {
+            shapes
+                .iter()
+                .map(|s| {
+                    // Steps 0 and 3 have a norm far above the clip, the rest below it; step 4
+                    // is not finite.
+                    let scale = if k == 0 || k == 3 { 10.0 } else { 0.5 };
+                    let g = Tensor::randn(*s, (Kind::Float, Device::Cpu)) * scale;
+                    if k == 4 {
+                        let _ = g.view([-1]).narrow(0, 0, 1).fill_(f64::NAN);
+                    }
+                    g
+                })
+                .collect()
+        })
+        .collect();
+    let run = |in_place: bool| -> (Vec<Tensor>, Vec<(String, Tensor)>, Vec<f64>) {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let vars: Vec<Tensor> = init
+            .iter()
+            .enumerate()
+            .map(|(i, t)| vs.root().var_copy(&format!("p{i}"), t))
+            .collect();
+        let mut opt = AdamW::new(&vs, cfg);
+        opt.in_place = in_place;
+        assert_eq!(opt.scale_lr("p1", 0.25), 1);
+        let mut norms = Vec::new();
+        for g in &grads {
+            let flat = opt.flat_from(g);
+            let s = opt.step_with(flat, &Tensor::from(true));
+            norms.push(s.grad_norm.double_value(&[]));
+            assert_eq!(
+                bool::try_from(&s.finite).unwrap(),
+                norms.last().unwrap().is_finite()
+            );
+        }
+        (vars, opt.state_tensors(), norms)
+    };
+    let (p_new, st_new, n_new) = run(true);
+    let (p_old, st_old, n_old) = run(false);
+    assert!(
+        n_new[0] > 400.0 && n_new[3] > 400.0 && n_new[1] < 400.0,
+        "{n_new:?}"
+    );
+    assert!(n_new[4].is_nan());
+    assert_eq!(
+        n_new.iter().map(|n| n.to_bits()).collect::<Vec<_>>(),
+        n_old.iter().map(|n| n.to_bits()).collect::<Vec<_>>()
+    );
+    for (i, (a, b)) in p_new.iter().zip(&p_old).enumerate() {
+        assert!(a.equal(b), "parameter {i} differs");
+        assert!(!a.equal(&init[i]), "parameter {i} did not move");
+    }
+    for ((k, a), (_, b)) in st_new.iter().zip(&st_old) {
+        assert!(a.equal(b), "{k} differs");
+    }
+}
+
+#[test]
 fn a_non_finite_step_changes_nothing() {
     let vs = nn::VarStore::new(Device::Cpu);
     let w = vs
