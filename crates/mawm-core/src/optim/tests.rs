@@ -104,6 +104,14 @@ fn reference_steps(
     p
 }
 
+/// Variables `p0`, `p1`, … of `vs`, copies of `init`.
+fn vars_from(vs: &nn::VarStore, init: &[Tensor]) -> Vec<Tensor> {
+    init.iter()
+        .enumerate()
+        .map(|(i, t)| vs.root().var_copy(&format!("p{i}"), t))
+        .collect()
+}
+
 #[test]
 fn flat_optimiser_matches_the_per_parameter_reference() {
     // Three parameters of different shapes, a quadratic loss with random curvature, five
@@ -133,11 +141,7 @@ fn flat_optimiser_matches_the_per_parameter_reference() {
         |p: &[Tensor]| -> Vec<Tensor> { p.iter().zip(&curv).map(|(p, c)| c * p * 2.0).collect() };
     let want = reference_steps(&init, &grads_of, cfg, 5);
     let vs = nn::VarStore::new(Device::Cpu);
-    let vars: Vec<Tensor> = init
-        .iter()
-        .enumerate()
-        .map(|(i, t)| vs.root().var_copy(&format!("p{i}"), t))
-        .collect();
+    let vars = vars_from(&vs, &init);
     let mut opt = AdamW::new(&vs, cfg);
     let mut first_norm = 0.0;
     for k in 0..5 {
@@ -187,11 +191,7 @@ fn the_in_place_step_equals_the_guarded_step_bit_for_bit() {
         .collect();
     let run = |in_place: bool| -> (Vec<Tensor>, Vec<(String, Tensor)>, Vec<f64>) {
         let vs = nn::VarStore::new(Device::Cpu);
-        let vars: Vec<Tensor> = init
-            .iter()
-            .enumerate()
-            .map(|(i, t)| vs.root().var_copy(&format!("p{i}"), t))
-            .collect();
+        let vars = vars_from(&vs, &init);
         let mut opt = AdamW::new(&vs, cfg);
         opt.in_place = in_place;
         assert_eq!(opt.scale_lr("p1", 0.25), 1);
