@@ -290,22 +290,16 @@ impl AdamW {
                 .to_kind(Kind::Float)
         });
         self.step += 1;
-        tch::no_grad(|| match self.in_place_plan(&used, &ok, coef.as_ref()) {
+        let plan = self.in_place_plan(&used, &ok, coef.as_ref());
+        // The clipped gradient; the in-place path leaves out the product where the factor is 1.
+        let clipped = |needed: bool| match &coef {
+            Some(coef) if needed => &grad * coef,
+            _ => grad.shallow_clone(),
+        };
+        tch::no_grad(|| match plan {
             Some(InPlace::Skip) => {}
-            Some(InPlace::Step { clipped }) => {
-                let g = match (&coef, clipped) {
-                    (Some(coef), true) => &grad * coef,
-                    _ => grad.shallow_clone(),
-                };
-                self.apply_in_place(&g, &ok);
-            }
-            None => {
-                let g = match &coef {
-                    Some(coef) => &grad * coef,
-                    None => grad.shallow_clone(),
-                };
-                self.apply_guarded(&g, &used, &ok);
-            }
+            Some(InPlace::Step { clipped: c }) => self.apply_in_place(&clipped(c), &used, &ok),
+            None => self.apply_guarded(&clipped(true), &used, &ok),
         });
         self.last_grad = Some(grad);
         StepStats {
@@ -408,7 +402,7 @@ impl AdamW {
     /// result (the `where`s are identities here) in 27 passes over the flat buffers instead of
     /// 41 and with fewer temporaries of their size (`paper`'s bench: peak RSS 4 % lower after
     /// one round, 13–18 % after two); the clipping product runs only where it clips.
-    fn apply_in_place(&mut self, g: &Tensor, ok: &Tensor) {
+    fn apply_in_place(&mut self, g: &Tensor, used: &[bool], ok: &Tensor) {
         let (lr_bc1, bc2, decay_of) = self.step_factors(ok);
         let OptimConfig {
             eps, beta1, beta2, ..
@@ -424,8 +418,7 @@ impl AdamW {
         if let Some((_, scale)) = &self.lr_scale {
             update *= scale;
         }
-        let used = vec![true; self.slots.len()];
-        self.apply_update(&update, &used, decay_of);
+        self.apply_update(&update, used, decay_of);
     }
 
     /// Flat bool mask: true where a parameter received a gradient and the step is finite.
