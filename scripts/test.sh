@@ -17,18 +17,21 @@ elapsed() { echo "test.sh: $1 ($(( $(date +%s) - start )) s)" >&2; }
 start=$(date +%s)
 
 # On a fresh clone set-up takes minutes (~5 GB of wheels unpacked and installed) and keeps about
-# one core busy; meanwhile the other compiles, at low priority, what does not need the venv: the
-# dot test's build below (`cargo build` of the same target builds the same artifacts) with
-# --keep-going, which compiles every crate but those that need libtorch (the rustc wrapper stops
-# those until set-up has linked it) and, if set-up finishes first, goes on to build the rest, at
-# normal priority again. Its output is only a log: the build below repeats any error. Where
-# set-up has already run there is nothing to overlap.
+# one core busy; meanwhile the other compiles, at low priority, the dot test's build below
+# (`cargo build` of the same target builds the same artifacts). Set-up installs torch first and
+# links its libtorch at once; until then the rustc wrapper holds back the crates that need it
+# (MAWM_SETUP_RUNNING: it waits while this marker exists) and the other crates compile. After
+# set-up the build goes on at normal priority. --keep-going and a log only: the build below
+# repeats any error. Where set-up has already run there is nothing to overlap.
 prebuild=""
 if [ ! -e .venv/libtorch/lib/libtorch_cpu.so ]; then
-  nice -n 10 cargo build --workspace --test learning --keep-going >"$logs/prebuild" 2>&1 &
+  touch "$logs/setup-running"
+  MAWM_SETUP_RUNNING="$logs/setup-running" nice -n 10 \
+    cargo build --workspace --test learning --keep-going >"$logs/prebuild" 2>&1 &
   prebuild=$!
 fi
 bash scripts/setup.sh
+rm -f "$logs/setup-running"
 elapsed "set-up done"
 if [ -n "$prebuild" ]; then
   # Best effort (lowering a nice value needs the privilege to): cargo and its compilers back at
