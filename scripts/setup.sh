@@ -39,13 +39,13 @@ fi
 # torch first, and its libtorch linked as soon as it is installed: the Rust build (which needs
 # only libtorch and the interpreter) can then start while pip installs the rest (scripts/test.sh
 # overlaps them). The constraints pin every version, so two installs give what one would.
-# --no-compile: no .pyc for every module up front (torch alone has thousands, and mawm's Python
-# side never imports torch); Python compiles and caches those it imports, when it imports them.
-# Measured: torch 72 -> 59 s, the rest 33 -> 22 s.
+# pip's byte-compiling stays on (--no-compile saved 24 s here): where PYTHONDONTWRITEBYTECODE
+# is set, as on this project's machines, a module without its .pyc compiles again in every
+# process that imports it (the bridge test took 32 s instead of 14).
 torch_pin=$(grep -E '^torch==' "$req" || true)
 [ -n "$torch_pin" ] || { say "python/requirements.txt pins no torch==VERSION"; exit 1; }
 say "installing $torch_pin (first time: a large download; cached afterwards)"
-"$venv/bin/python" -m pip install --disable-pip-version-check --progress-bar off -q --no-compile "$torch_pin" -c "$cons"
+"$venv/bin/python" -m pip install --disable-pip-version-check --progress-bar off -q "$torch_pin" -c "$cons"
 # Find torch without importing it (importing costs seconds and is not needed).
 torch_dir=$("$venv/bin/python" -c 'import importlib.util, os; print(os.path.dirname(importlib.util.find_spec("torch").origin))')
 torch_version=$("$venv/bin/python" -c 'import importlib.metadata as m; print(m.version("torch"))')
@@ -57,7 +57,7 @@ ln -sfn "$torch_dir" "$venv/libtorch"
 say "libtorch $torch_version linked at .venv/libtorch"
 
 say "installing the other pinned packages from python/requirements.txt"
-"$venv/bin/python" -m pip install --disable-pip-version-check --progress-bar off -q --no-compile -r "$req" -c "$cons"
+"$venv/bin/python" -m pip install --disable-pip-version-check --progress-bar off -q -r "$req" -c "$cons"
 if [ -f "$root/python/pyproject.toml" ]; then
   say "installing the bridge package python/ (editable)"
   "$venv/bin/python" -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e "$root/python"
