@@ -11,6 +11,7 @@ cons="$root/python/constraints.txt"
 stamp="$venv/.mawm-setup-stamp"
 
 say() { printf 'mawm setup: %s\n' "$*" >&2; }
+pip_install() { "$venv/bin/python" -m pip install --disable-pip-version-check --progress-bar off -q "$@"; }
 
 pick_python() {
   for cand in "${MAWM_PYTHON:-}" python3.11 python3.12 python3.10 python3; do
@@ -45,7 +46,7 @@ fi
 torch_pin=$(grep -E '^torch==' "$req" || true)
 [ -n "$torch_pin" ] || { say "python/requirements.txt pins no torch==VERSION"; exit 1; }
 say "installing $torch_pin (first time: a large download; cached afterwards)"
-"$venv/bin/python" -m pip install --disable-pip-version-check --progress-bar off -q "$torch_pin" -c "$cons"
+pip_install "$torch_pin" -c "$cons"
 # Find torch without importing it (importing costs seconds and is not needed).
 torch_dir=$("$venv/bin/python" -c 'import importlib.util, os; print(os.path.dirname(importlib.util.find_spec("torch").origin))')
 torch_version=$("$venv/bin/python" -c 'import importlib.metadata as m; print(m.version("torch"))')
@@ -57,10 +58,10 @@ ln -sfn "$torch_dir" "$venv/libtorch"
 say "libtorch $torch_version linked at .venv/libtorch"
 
 say "installing the other pinned packages from python/requirements.txt"
-"$venv/bin/python" -m pip install --disable-pip-version-check --progress-bar off -q -r "$req" -c "$cons"
+pip_install -r "$req" -c "$cons"
 if [ -f "$root/python/pyproject.toml" ]; then
   say "installing the bridge package python/ (editable)"
-  "$venv/bin/python" -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e "$root/python"
+  pip_install --no-deps --no-build-isolation -e "$root/python"
 fi
 echo "$want" > "$stamp"
 say "done"

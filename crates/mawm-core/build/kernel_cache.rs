@@ -26,7 +26,7 @@ const KEEP: usize = 4;
 /// anything else that changes them (the libtorch headers' identity).
 pub fn compile(build: &cc::Build, name: &str, sources: &[PathBuf], extra: &[u8]) {
     let objects = match entry_dir(build, name, sources, extra) {
-        Some(dir) => cached_or_compiled(build, &dir),
+        Some(dir) => cached_or_compiled(build, name, &dir),
         None => build.compile_intermediates(),
     };
     let library = build.create_archive(name, &objects);
@@ -73,7 +73,7 @@ fn entry_dir(build: &cc::Build, name: &str, sources: &[PathBuf], extra: &[u8]) -
 /// The objects in `dir` if an earlier run stored them there; otherwise compiles them (into
 /// `OUT_DIR`), stores copies in `dir` (written aside, then renamed into place, so a concurrent
 /// build never sees half an entry) and prunes old entries. Storing is best effort.
-fn cached_or_compiled(build: &cc::Build, dir: &Path) -> Vec<PathBuf> {
+fn cached_or_compiled(build: &cc::Build, name: &str, dir: &Path) -> Vec<PathBuf> {
     if let Some(objects) = stored_objects(dir) {
         // Not a cargo directive: kept in the build script's output (`cargo build -vv` shows it).
         println!("mawm-core: fused kernels reused from {}", dir.display());
@@ -81,7 +81,9 @@ fn cached_or_compiled(build: &cc::Build, dir: &Path) -> Vec<PathBuf> {
     }
     let objects = build.compile_intermediates();
     let _ = store(dir, &objects);
-    prune(dir);
+    if let Some(root) = dir.parent() {
+        prune(root, name);
+    }
     objects
 }
 
@@ -113,24 +115,15 @@ fn store(dir: &Path, objects: &[PathBuf]) -> std::io::Result<()> {
     Ok(())
 }
 
-/// Removes all but the [`KEEP`] newest entries of this library.
-fn prune(dir: &Path) {
-    let (Some(parent), Some(entry)) = (dir.parent(), dir.file_name()) else {
-        return;
-    };
-    let entry = entry.to_string_lossy();
-    let Some((name, _)) = entry.rsplit_once('-') else {
-        return;
-    };
-    let Ok(read) = std::fs::read_dir(parent) else {
+/// Removes all but the [`KEEP`] newest entries of library `name` from the cache folder `root`.
+fn prune(root: &Path, name: &str) {
+    let prefix = format!("{name}-");
+    let Ok(read) = std::fs::read_dir(root) else {
         return;
     };
     let mut entries: Vec<(std::time::SystemTime, PathBuf)> = read
         .flatten()
-        .filter(|e| {
-            let n = e.file_name().to_string_lossy().into_owned();
-            n.rsplit_once('-').is_some_and(|(lib, _)| lib == name)
-        })
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
         .filter_map(|e| Some((e.metadata().ok()?.modified().ok()?, e.path())))
         .collect();
     entries.sort_by_key(|e| std::cmp::Reverse(e.0));
