@@ -2,7 +2,7 @@
 # Same seed, same values: trains with an earlier commit's `mawm` and the working tree's, side by
 # side, and compares everything the two runs logged.
 #
-#   scripts/same-run.sh BASE_REV [--steps N] [-- TRAIN_ARGS...]
+#   scripts/same-run.sh BASE_REV [--steps N] [--threads N] [-- TRAIN_ARGS...]
 #
 # A speed-up that claims to compute the same function (the same kernels in another order of
 # work, less dispatcher overhead, fewer copies) must leave a seeded training unchanged bit for
@@ -12,36 +12,51 @@
 # and compares every value of `mawm inspect --csv` but the throughput columns, and the final
 # summary but its wall time. Exit 0 when all are equal, 1 (and the first differences) when not.
 # Default: 1,500 steps of `dot` at `tiny` (~5 min on 2 cores), the last speed-ups' check.
+# `--threads 2` checks the paths that only two intra-op threads take (the predictors and the
+# acting step's large layers on two cores); the two runs then go one after the other.
 # A change that alters float rounding (a new kernel, another summation order) fails here by
 # design: show its equivalence with a tolerance test and re-measure the learning seeds instead.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
 
-[ $# -ge 1 ] || { echo "usage: $0 BASE_REV [--steps N] [-- TRAIN_ARGS...]" >&2; exit 2; }
+[ $# -ge 1 ] || { echo "usage: $0 BASE_REV [--steps N] [--threads N] [-- TRAIN_ARGS...]" >&2; exit 2; }
 base_rev=$1
 shift
 steps=1500
-if [ "${1:-}" = "--steps" ]; then
-    steps=$2
+threads=1
+while [ $# -ge 2 ] && { [ "$1" = "--steps" ] || [ "$1" = "--threads" ]; }; do
+    case $1 in
+        --steps) steps=$2 ;;
+        --threads) threads=$2 ;;
+    esac
     shift 2
-fi
+done
 [ "${1:-}" = "--" ] && shift
 base_bin=$(bash scripts/build-base.sh "$base_rev")
 new_bin="$root/target/release/mawm"
 out=$(mktemp -d)
 every=$(( steps / 3 > 0 ? steps / 3 : 1 ))
 declare -A pid
+# Waits for run $1 and keeps its exit status in $out/$1.status.
+reap() {
+    local status=0
+    wait "${pid[$1]}" || status=$?
+    echo "$status" >"$out/$1.status"
+}
 for k in base new; do
     bin_var="${k}_bin"
-    echo "same-run: training with the $k binary ($steps steps, one thread)" >&2
-    MAWM_THREADS=1 OMP_NUM_THREADS=1 "${!bin_var}" train --seed 0 --steps "$steps" --device cpu \
+    echo "same-run: training with the $k binary ($steps steps, $threads thread(s))" >&2
+    MAWM_THREADS=$threads OMP_NUM_THREADS=$threads "${!bin_var}" train --seed 0 --steps "$steps" --device cpu \
         --set "train.eval_every=$every" --out "$out/$k" "$@" >"$out/$k.log" 2>&1 &
     pid[$k]=$!
+    # With several threads each, one run at a time (two would spin on each other's cores).
+    if [ "$threads" -gt 1 ]; then reap "$k"; fi
 done
 fail=0
 for k in base new; do
-    wait "${pid[$k]}" || { echo "same-run: the $k run failed (log: $out/$k.log)" >&2; fail=1; }
+    [ -f "$out/$k.status" ] || reap "$k"
+    [ "$(cat "$out/$k.status")" = 0 ] || { echo "same-run: the $k run failed (log: $out/$k.log)" >&2; fail=1; }
 done
 [ $fail -eq 0 ] || exit 2
 "$base_bin" inspect "$out/base/log.mcap" --csv "$out/base.csv" >/dev/null

@@ -14,3 +14,6 @@ extern "C" void* mawm_inference_mode_enter() { return new c10::InferenceMode(tru
 extern "C" void mawm_inference_mode_exit(void* guard) {
   delete static_cast<c10::InferenceMode*>(guard);
 }
+
+// Whether this thread is in inference mode (src/inference.rs: `is_enabled`).
+extern "C" bool mawm_inference_mode_enabled() { return c10::InferenceMode::is_enabled(); }

@@ -4,7 +4,8 @@
 //! `is_first` is read on the host, so a step where no environment starts an episode skips the
 //! reset arithmetic (its result is the carried state exactly) and never copies the flags to the
 //! device. It runs in libtorch's inference mode ([`crate::inference`]): no graph, and less
-//! dispatcher work per op than `no_grad`.
+//! dispatcher work per op than `no_grad`; there its large layers at a few frames split their
+//! output features over two cores ([`crate::split_linear`], the same values).
 
 use tch::{Kind, Tensor};
 

@@ -15,6 +15,21 @@ use std::ffi::c_void;
 extern "C" {
     fn mawm_inference_mode_enter() -> *mut c_void;
     fn mawm_inference_mode_exit(guard: *mut c_void);
+    fn mawm_inference_mode_enabled() -> bool;
+}
+
+/// Whether the calling thread is in libtorch's inference mode (always `false` in builds
+/// without the C++ glue, which have no inference mode).
+pub fn is_enabled() -> bool {
+    #[cfg(mawm_kernels)]
+    {
+        // SAFETY: reads a thread-local flag of libtorch; no other effect.
+        unsafe { mawm_inference_mode_enabled() }
+    }
+    #[cfg(not(mawm_kernels))]
+    {
+        false
+    }
 }
 
 /// Runs `f` in inference mode on this thread and restores the previous mode afterwards (also

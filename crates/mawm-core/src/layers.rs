@@ -79,9 +79,11 @@ impl Linear {
         Self { weight, bias }
     }
 
-    /// (…, in) → (…, out).
+    /// (…, in) → (…, out); a large layer at one frame in inference on two cores
+    /// ([`crate::split_linear`]: the same values).
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        x.linear(&self.weight, self.bias.as_ref())
+        crate::split_linear::linear(x, &self.weight, self.bias.as_ref())
+            .unwrap_or_else(|| x.linear(&self.weight, self.bias.as_ref()))
     }
 }
 

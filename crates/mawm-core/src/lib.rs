@@ -82,6 +82,7 @@ pub mod runtime;
 pub mod schedule;
 pub mod scores;
 pub mod space;
+pub(crate) mod split_linear;
 pub mod stats;
 pub mod synthetic;
 pub(crate) mod train_config;
