@@ -24,13 +24,15 @@ const ALIGN: i64 = 16;
 /// at most [`MAX_ROWS`] rows, a weight of at least [`MIN_WEIGHT`] entries, two intra-op
 /// threads and this thread in inference mode. `None` elsewhere (the caller runs `linear`).
 pub(crate) fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Option<Tensor> {
-    let worth = x.dim() == 2
+    // Every `Linear::forward` asks, training included: the tests that rule out most calls
+    // first (a small weight: all of `tiny`; no inference mode: every training step).
+    let worth = w.numel() >= MIN_WEIGHT
+        && inference::is_enabled()
+        && x.dim() == 2
         && x.size()[0] <= MAX_ROWS
-        && w.numel() >= MIN_WEIGHT
         && w.size()[0] >= 2 * ALIGN
         && x.device() == Device::Cpu
-        && two_cores::available()
-        && inference::is_enabled();
+        && two_cores::available();
     worth.then(|| halves(x, w, b))
 }
 
