@@ -4,6 +4,8 @@
 #
 #   scripts/same-run.sh BASE_REV [--steps N] [--threads N] [-- TRAIN_ARGS...]
 #
+# BASE_REV may also be the path of a `mawm` binary built earlier (kept from before a change),
+# which is then used as it is.
 # A speed-up that claims to compute the same function (the same kernels in another order of
 # work, less dispatcher overhead, fewer copies) must leave a seeded training unchanged bit for
 # bit. This script builds both binaries (scripts/build-base.sh), runs `mawm train --seed 0
@@ -33,7 +35,11 @@ while [ $# -ge 2 ] && { [ "$1" = "--steps" ] || [ "$1" = "--threads" ]; }; do
     shift 2
 done
 [ "${1:-}" = "--" ] && shift
-base_bin=$(bash scripts/build-base.sh "$base_rev")
+if [ -f "$base_rev" ] && [ -x "$base_rev" ]; then
+    base_bin=$(realpath "$base_rev")
+else
+    base_bin=$(bash scripts/build-base.sh "$base_rev")
+fi
 new_bin="$root/target/release/mawm"
 out=$(mktemp -d)
 every=$(( steps / 3 > 0 ? steps / 3 : 1 ))

@@ -16,7 +16,7 @@ use crate::rssm::RssmState;
 use crate::space::ActionSpace;
 use crate::twohot::TwoHotConfig;
 use crate::world_model::WorldModel;
-use imagination::{mlp_macs, Rollout, REUSE_MIN_MACS};
+use imagination::{mlp_macs, prior_step_macs, Rollout, REUSE_MIN_MACS, ROW_HALVES_MAX_MACS};
 
 /// How the actor's gradient is estimated (spec §5.5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -140,6 +140,8 @@ pub struct ActorCritic {
     reinforce: bool,
     /// [`REUSE_MIN_MACS`]; the tests choose either path.
     reuse_min_macs: i64,
+    /// [`ROW_HALVES_MAX_MACS`]; the tests choose either way.
+    row_halves_max_macs: i64,
 }
 
 impl ActorCritic {
@@ -188,6 +190,7 @@ impl ActorCritic {
             return_norm: ReturnNormalizer::new(cfg.return_norm),
             reinforce,
             reuse_min_macs: REUSE_MIN_MACS,
+            row_halves_max_macs: ROW_HALVES_MAX_MACS,
         }
     }
 
@@ -203,11 +206,9 @@ impl ActorCritic {
     /// critic over H − 1; the backward through imagination to the actor is not counted.
     pub fn update_macs(&self, wm: &WorldModel, starts: i64) -> (i64, i64) {
         let wc = wm.config();
-        let (st, d, hd) = (wc.rssm.stoch_dim(), wc.rssm.deter, wc.rssm.hidden);
-        let a = wm.action_space().dim();
         let feat = wc.rssm.feat_dim();
         let mlp = |units: i64, layers: i64, out: i64| mlp_macs(feat, units, layers, out);
-        let prior_step = (st + a) * hd + (hd + d) * 3 * d + d * hd + hd * st;
+        let prior_step = prior_step_macs(wm);
         let actor = self.actor_macs_per_row();
         let critic = mlp(
             self.cfg.critic.units,

@@ -4,18 +4,55 @@
 use tch::Tensor;
 
 use super::ActorCritic;
+use crate::inference::inference_mode;
 use crate::rng::{Noise, Rng};
 use crate::rssm::RssmState;
+use crate::two_cores::join;
 use crate::world_model::WorldModel;
 
 impl ActorCritic {
     /// Imagines `horizon` states from `starts` with the current actor: features (H, N, F) and
-    /// actions (H, N, A). The last action is never executed.
-    fn imagine(&self, wm: &WorldModel, starts: &RssmState, rng: &mut Rng) -> (Tensor, Tensor) {
-        let mut state = starts.detach();
+    /// actions (H, N, A). The last action is never executed. In inference mode the rows may
+    /// run in two parts, one per core ([`ActorCritic::row_halves`]).
+    pub(super) fn imagine(
+        &self,
+        wm: &WorldModel,
+        starts: &RssmState,
+        rng: &mut Rng,
+    ) -> (Tensor, Tensor) {
+        let starts = starts.detach();
+        let n = starts.deter.size()[0];
+        let noise = self.rollout_noise(wm, n, rng, starts.deter.device());
+        match self.row_halves(wm, n, starts.deter.device()) {
+            Some(m) if crate::inference::is_enabled() => {
+                // SAFETY: each part reads the world model, the actor and its own rows of the
+                // starts and the tape, and makes its own tensors.
+                let (a, b) = unsafe {
+                    join(
+                        || self.imagine_rows(wm, starts.rows(0, m), noise.rows(0, m, n)),
+                        || {
+                            inference_mode(|| {
+                                let rows = starts.rows(m, n - m);
+                                self.imagine_rows(wm, rows, noise.rows(m, n - m, n))
+                            })
+                        },
+                    )
+                };
+                (cat_rows(&a.0, &b.0), cat_rows(&a.1, &b.1))
+            }
+            _ => self.imagine_rows(wm, starts, noise),
+        }
+    }
+
+    /// [`ActorCritic::imagine`] of some rows, with their own window of the tape.
+    fn imagine_rows(
+        &self,
+        wm: &WorldModel,
+        mut state: RssmState,
+        mut noise: Noise,
+    ) -> (Tensor, Tensor) {
+        let h = self.cfg.horizon;
         let (mut feats, mut actions) = (Vec::new(), Vec::new());
-        let (n, h) = (state.deter.size()[0], self.cfg.horizon);
-        let mut noise = self.rollout_noise(wm, n, rng, state.deter.device());
         for k in 0..h {
             let f = state.feat();
             let a = self.actor.policy(&f.detach()).sample_from(&mut noise);
@@ -26,6 +63,23 @@ impl ActorCritic {
             actions.push(a);
         }
         (Tensor::stack(&feats, 0), Tensor::stack(&actions, 0))
+    }
+
+    /// Whether [`ActorCritic::imagine`] runs the rows of a rollout from `n` starts in two
+    /// parts, one per core ([`crate::two_cores`]), and if so the first part's rows: on the CPU
+    /// with two threads, where a step of imagination is at most [`ROW_HALVES_MAX_MACS`]. Each
+    /// row's rollout reads only its row of the starts and of each noise piece
+    /// ([`Noise::rows`]), and the first part is a multiple of [`ROW_ALIGN`] rows, so the parts
+    /// compute what the whole batch would, bit for bit.
+    pub(super) fn row_halves(&self, wm: &WorldModel, n: i64, device: tch::Device) -> Option<i64> {
+        let macs = n * (prior_step_macs(wm) + self.actor_macs_per_row());
+        let first = (n / 2 + ROW_ALIGN / 2) / ROW_ALIGN * ROW_ALIGN;
+        (device == tch::Device::Cpu
+            && first > 0
+            && first < n
+            && macs <= self.row_halves_max_macs
+            && crate::two_cores::available())
+        .then_some(first)
     }
 
     /// Whether REINFORCE trains the actor through the forward that drew its actions
@@ -73,7 +127,6 @@ impl ActorCritic {
         starts: &RssmState,
         rng: &mut Rng,
     ) -> (Tensor, Tensor, Tensor) {
-        use crate::inference::inference_mode;
         let mut state = starts.detach();
         let (n, h) = (state.deter.size()[0], self.cfg.horizon);
         let mut noise = inference_mode(|| self.rollout_noise(wm, n, rng, state.deter.device()));
@@ -172,11 +225,40 @@ impl ActorCritic {
     }
 }
 
+/// The two parts of a rollout's rows, (H, m, …) and (H, n − m, …), as one (H, n, …).
+fn cat_rows(a: &Tensor, b: &Tensor) -> Tensor {
+    Tensor::cat(&[a, b], 1)
+}
+
 /// Multiply–accumulates of an [`crate::layers::Mlp`] (`layers` hidden layers of `units`) for
 /// one row of `inp` features to `out` outputs.
 pub(super) fn mlp_macs(inp: i64, units: i64, layers: i64, out: i64) -> i64 {
     inp * units + (layers - 1).max(0) * units * units + units * out
 }
+
+/// Multiply–accumulates of one prior step ([`crate::rssm::Rssm::prior_step`]) for one row:
+/// the input layer on [z ; a], the GRU on [u ; h], the prior's hidden layer and its logits.
+pub(super) fn prior_step_macs(wm: &WorldModel) -> i64 {
+    let r = wm.config().rssm;
+    let (st, d, hd) = (r.stoch_dim(), r.deter, r.hidden);
+    let a = wm.action_space().dim();
+    (st + a) * hd + (hd + d) * 3 * d + d * hd + hd * st
+}
+
+/// The first part's rows in [`ActorCritic::row_halves`] are a multiple of this: ATen's
+/// element-wise loops run whole vectors of 16 floats (two AVX2 registers; 32 would be two of
+/// AVX-512's) and the rest of a contiguous tensor with the scalar function, whose transcendental
+/// results (exp, tanh, the Gaussian noise's log and cos) can differ from the vector one's in the
+/// last bit. A first part of whole vectors leaves every element on the side it is on in the
+/// whole batch (the second part ends where the batch does).
+pub(super) const ROW_ALIGN: i64 = 32;
+
+/// See [`ActorCritic::row_halves`]. Each row's ops are the same in either case, so two parts
+/// share the arithmetic and each pays the whole per-op overhead, on its own core. Measured at two
+/// threads (AMD EPYC, 2 cores): `tiny`'s imagination (128 rows × 50k multiply–accumulates a
+/// step, 6.4M) 8.4 → 6.0 ms; `small`'s (512 × 789k, 404M; tried in REINFORCE's imagination
+/// that trains the acting forward) no faster, its products already split over both cores.
+pub(super) const ROW_HALVES_MAX_MACS: i64 = 32_000_000;
 
 /// See [`ActorCritic::trains_the_acting_forward`]: between `tiny`'s 1.6M and `small`'s 101M
 /// multiply–accumulates per imagination step.

@@ -145,3 +145,108 @@ fn the_acting_forward_is_trained_at_small_sizes_not_at_tiny() {
         assert_eq!(ac.trains_the_acting_forward(rows), expected, "{preset}");
     }
 }
+
+#[test]
+fn imagination_in_two_row_halves_equals_the_whole_batch_bit_for_bit() {
+    use crate::inference::inference_mode;
+    // Two intra-op threads (this test thread's own setting), so that the halves do run on two
+    // cores where the build has the glue.
+    tch::set_num_threads(2);
+    for space in [
+        ActionSpace::Discrete { n: 3 },
+        ActionSpace::Continuous {
+            low: vec![-1.0; 2],
+            high: vec![1.0; 2],
+        },
+    ] {
+        let (_vs, wm, mut ac) = setup(space.clone());
+        // Parts of 32 and 5 rows. With 18 and 19 (no alignment) the continuous rollout's
+        // states differed by up to 2e-7: its noise's pieces of 2 × rows floats end in a
+        // part-vector, on other elements than in the whole batch.
+        let n = 37;
+        let starts = random_starts(&wm, n, 4);
+        let mut run = |halves: bool| {
+            ac.row_halves_max_macs = if halves { i64::MAX } else { 0 };
+            let split = ac.row_halves(&wm, n, Device::Cpu);
+            assert_eq!(split.is_some(), halves && cfg!(mawm_kernels), "{space:?}");
+            let mut rng = Rng::new(9);
+            let (feats, actions) = inference_mode(|| ac.imagine(&wm, &starts, &mut rng));
+            (feats, actions, rng.state())
+        };
+        let (f1, a1, r1) = run(false);
+        let (f2, a2, r2) = run(true);
+        assert_eq!(r1, r2, "{space:?}: both draw the same numbers");
+        let h = ac.cfg.horizon;
+        assert_eq!(f2.size(), [h, n, wm.config().rssm.feat_dim()]);
+        assert_eq!(a2.size(), [h, n, space.dim()]);
+        assert!(f1.equal(&f2), "{space:?}: imagined states differ");
+        assert!(a1.equal(&a2), "{space:?}: actions differ");
+        // The rows' rollouts are distinct (a swapped or repeated window would show).
+        let last = f1.get(h - 1);
+        assert!(!last.get(0).equal(&last.get(n - 1)));
+        assert!(!last.get(31).equal(&last.get(32)));
+    }
+}
+
+#[test]
+fn the_update_from_row_halves_is_the_same_numbers() {
+    tch::set_num_threads(2);
+    let (vs, wm, mut ac) = setup(ActionSpace::Discrete { n: 3 });
+    let starts = random_starts(&wm, 64, 5);
+    let actor = vars_under(&vs, "actor");
+    let critic = vars_under(&vs, "critic");
+    ac.reuse_min_macs = i64::MAX;
+    let mut run = |halves: bool| {
+        ac.row_halves_max_macs = if halves { i64::MAX } else { 0 };
+        let split = ac.row_halves(&wm, 64, Device::Cpu);
+        assert_eq!(split, (halves && cfg!(mawm_kernels)).then_some(32));
+        let mut rng = Rng::new(7);
+        let l = ac.losses(&wm, &starts, &mut rng);
+        let grads = |loss: &Tensor, vars: &[(String, Tensor)]| {
+            let v: Vec<&Tensor> = vars.iter().map(|(_, t)| t).collect();
+            Tensor::run_backward(&[loss], &v, false, false)
+        };
+        let mut g = grads(&l.actor_loss, &actor);
+        g.extend(grads(&l.critic_loss, &critic));
+        (l, g)
+    };
+    let (a, ga) = run(false);
+    let (b, gb) = run(true);
+    for (x, y, what) in [
+        (&a.actor_loss, &b.actor_loss, "actor loss"),
+        (&a.critic_loss, &b.critic_loss, "critic loss"),
+        (&a.returns, &b.returns, "returns"),
+        (&a.entropy, &b.entropy, "entropy"),
+    ] {
+        assert!(x.equal(y), "{what} differs");
+    }
+    for (i, (x, y)) in ga.iter().zip(&gb).enumerate() {
+        assert!(x.equal(y), "gradient {i} differs");
+    }
+}
+
+#[test]
+fn imagination_runs_in_row_halves_at_tiny_not_at_small() {
+    tch::set_num_threads(2);
+    for (preset, rows, expected) in [
+        (Preset::Tiny, 8 * 16, cfg!(mawm_kernels)),
+        (Preset::Small, 16 * 32, false),
+    ] {
+        let cfg = crate::config::Config::preset(preset);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let space = ActionSpace::Discrete { n: 6 };
+        let wm = WorldModel::new(&(vs.root() / "wm"), &cfg.wm, &space).unwrap();
+        let ac = ActorCritic::new(
+            &vs,
+            cfg.wm.rssm.feat_dim(),
+            &space,
+            &cfg.behavior,
+            cfg.wm.heads.two_hot,
+        );
+        let split = ac.row_halves(&wm, rows, Device::Cpu);
+        assert_eq!(split, expected.then_some(rows / 2), "{preset}");
+    }
+    tch::set_num_threads(1);
+    let (_vs, wm, ac) = setup(ActionSpace::Discrete { n: 3 });
+    assert_eq!(ac.row_halves(&wm, 128, Device::Cpu), None, "one thread");
+}
