@@ -15,5 +15,6 @@
 #include "focal_loss.cpp"
 #include "inference_mode.cpp"
 #include "two_cores.cpp"
+#include "adamw.cpp"
 
 extern "C" void mawm_free_error(char* e) { free(e); }

@@ -139,6 +139,9 @@ pub struct AdamW {
     /// Whether a CPU step may run in place ([`AdamW::apply_in_place`]); tests turn it off to
     /// compare with the guarded path.
     pub(crate) in_place: bool,
+    /// Whether that step runs as one fused pass where the kernel applies ([`fused::step`]);
+    /// tests turn it off to compare with the ATen ops.
+    pub(crate) fused: bool,
 }
 
 impl AdamW {
@@ -177,6 +180,7 @@ impl AdamW {
             lr_scale: None,
             step: 0,
             in_place: true,
+            fused: true,
         }
     }
 
@@ -407,6 +411,9 @@ impl AdamW {
         let OptimConfig {
             eps, beta1, beta2, ..
         } = self.cfg;
+        if self.fused && self.fused_step(g, lr_bc1, bc2) {
+            return;
+        }
         let _ = self.m.lerp_(g, 1.0 - beta1);
         let _ = self.v.g_mul_scalar_(beta2);
         let _ = self.v.addcmul_(&(g * (1.0 - beta2)), g);
@@ -419,6 +426,42 @@ impl AdamW {
             update *= scale;
         }
         self.apply_update(&update, used, decay_of);
+    }
+
+    /// [`AdamW::apply_in_place`]'s arithmetic as one pass ([`fused::step`]); false where the
+    /// kernel does not apply (nothing changed).
+    fn fused_step(&self, g: &Tensor, lr_bc1: f64, bc2: f64) -> bool {
+        let OptimConfig {
+            lr,
+            eps,
+            beta1,
+            beta2,
+            weight_decay,
+            ..
+        } = self.cfg;
+        let factor = |i: usize| self.lr_scale.as_ref().map_or(1.0, |(per, _)| per[i]);
+        let n = self.slots.len();
+        // The ATen ops multiply the update by the multiplier (a no-op at 1) and, with weight
+        // decay, the parameter by 1 − lr·f·wd (skipped without: the kernel's ·1 is exact).
+        let scale: Vec<f32> = (0..n).map(|i| factor(i) as f32).collect();
+        let decay: Vec<f32> = (0..n)
+            .map(|i| {
+                if weight_decay != 0.0 {
+                    (1.0 - lr * factor(i) * weight_decay) as f32
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let params: Vec<&Tensor> = self.slots.iter().map(|s| &s.param).collect();
+        let f = fused::Factors {
+            lerp_weight: 1.0 - beta1,
+            beta2,
+            bc2,
+            eps,
+            lr_bc1,
+        };
+        fused::step(&self.m, &self.v, g, &params, &scale, &decay, f)
     }
 
     /// Flat bool mask: true where a parameter received a gradient and the step is finite.
@@ -490,5 +533,6 @@ impl AdamW {
     }
 }
 
+mod fused;
 #[cfg(test)]
 mod tests;

@@ -64,7 +64,7 @@ pub fn cpu_supported() -> bool {
 /// For the kernels' tests: true (after saying so) where this build or CPU has no kernels, so
 /// there is nothing to compare.
 #[cfg(test)]
-fn kernels_missing() -> bool {
+pub(crate) fn kernels_missing() -> bool {
     let missing = !cpu_supported();
     if missing {
         eprintln!("no fused kernels on this build or CPU (needs AVX2 + FMA): nothing to compare");
