@@ -21,19 +21,35 @@ fn setup(space: ActionSpace) -> (nn::VarStore, WorldModel, ActorCritic) {
     (vs, wm, ac)
 }
 
+/// A discrete and a continuous action space (REINFORCE and dynamics backpropagation).
+fn both_spaces() -> [ActionSpace; 2] {
+    [
+        ActionSpace::Discrete { n: 3 },
+        ActionSpace::Continuous {
+            low: vec![-1.0; 2],
+            high: vec![1.0; 2],
+        },
+    ]
+}
+
+/// A preset's world model and actor-critic for six discrete actions.
+fn preset_models(preset: Preset) -> (nn::VarStore, WorldModel, ActorCritic) {
+    let cfg = crate::config::Config::preset(preset);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let space = ActionSpace::Discrete { n: 6 };
+    let wm = WorldModel::new(&(vs.root() / "wm"), &cfg.wm, &space).unwrap();
+    let feat = cfg.wm.rssm.feat_dim();
+    let ac = ActorCritic::new(&vs, feat, &space, &cfg.behavior, cfg.wm.heads.two_hot);
+    (vs, wm, ac)
+}
+
 fn starts(wm: &WorldModel, n: i64) -> RssmState {
     wm.rssm.initial(n).detach()
 }
 
 #[test]
 fn ac_update_trains_actor_and_critic_but_not_the_world_model() {
-    for space in [
-        ActionSpace::Discrete { n: 3 },
-        ActionSpace::Continuous {
-            low: vec![-1.0; 2],
-            high: vec![1.0; 2],
-        },
-    ] {
+    for space in both_spaces() {
         let (vs, wm, mut ac) = setup(space.clone());
         let wm_vars = wm.variables(&vs);
         let before: Vec<Tensor> = wm_vars.iter().map(|(_, t)| t.copy()).collect();
@@ -132,16 +148,7 @@ fn the_acting_forward_is_trained_at_small_sizes_not_at_tiny() {
         (Preset::Tiny, 8 * 16, false),
         (Preset::Small, 16 * 32, true),
     ] {
-        let cfg = crate::config::Config::preset(preset);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let space = ActionSpace::Discrete { n: 6 };
-        let ac = ActorCritic::new(
-            &vs,
-            cfg.wm.rssm.feat_dim(),
-            &space,
-            &cfg.behavior,
-            cfg.wm.heads.two_hot,
-        );
+        let (_vs, _wm, ac) = preset_models(preset);
         assert_eq!(ac.trains_the_acting_forward(rows), expected, "{preset}");
     }
 }
@@ -152,13 +159,7 @@ fn imagination_in_two_row_halves_equals_the_whole_batch_bit_for_bit() {
     // Two intra-op threads (this test thread's own setting), so that the halves do run on two
     // cores where the build has the glue.
     tch::set_num_threads(2);
-    for space in [
-        ActionSpace::Discrete { n: 3 },
-        ActionSpace::Continuous {
-            low: vec![-1.0; 2],
-            high: vec![1.0; 2],
-        },
-    ] {
+    for space in both_spaces() {
         let (_vs, wm, mut ac) = setup(space.clone());
         // Parts of 32 and 5 rows. With 18 and 19 (no alignment) the continuous rollout's
         // states differed by up to 2e-7: its noise's pieces of 2 × rows floats end in a
@@ -232,17 +233,7 @@ fn imagination_runs_in_row_halves_at_tiny_not_at_small() {
         (Preset::Tiny, 8 * 16, cfg!(mawm_kernels)),
         (Preset::Small, 16 * 32, false),
     ] {
-        let cfg = crate::config::Config::preset(preset);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let space = ActionSpace::Discrete { n: 6 };
-        let wm = WorldModel::new(&(vs.root() / "wm"), &cfg.wm, &space).unwrap();
-        let ac = ActorCritic::new(
-            &vs,
-            cfg.wm.rssm.feat_dim(),
-            &space,
-            &cfg.behavior,
-            cfg.wm.heads.two_hot,
-        );
+        let (_vs, wm, ac) = preset_models(preset);
         let split = ac.row_halves(&wm, rows, Device::Cpu);
         assert_eq!(split, expected.then_some(rows / 2), "{preset}");
     }
