@@ -72,6 +72,11 @@ impl Default for OptimConfig {
 }
 
 impl OptimConfig {
+    /// AdamW's decay factor 1 − lr·f·wd of a parameter with learning-rate multiplier f.
+    fn decay(&self, f: f64) -> f64 {
+        1.0 - self.lr * f * self.weight_decay
+    }
+
     /// Actor and critic (spec §5.7): Adam lr 3e-5, ε 1e-5, clipping 100, no weight decay.
     pub fn actor_critic() -> Self {
         Self {
@@ -336,20 +341,14 @@ impl AdamW {
     /// float scalar.
     fn step_factors(&self, ok: &Tensor) -> (f64, f64, impl Fn(f64) -> Tensor) {
         let OptimConfig {
-            lr,
-            beta1,
-            beta2,
-            weight_decay,
-            ..
+            lr, beta1, beta2, ..
         } = self.cfg;
         let bc1 = 1.0 - beta1.powi(self.step as i32);
         let bc2 = 1.0 - beta2.powi(self.step as i32);
         let one = Tensor::ones([], (Kind::Float, self.m.device()));
         let ok = ok.shallow_clone();
-        let decay_of = move |f: f64| {
-            one.full_like(1.0 - lr * f * weight_decay)
-                .where_self(&ok, &one)
-        };
+        let cfg = self.cfg;
+        let decay_of = move |f: f64| one.full_like(cfg.decay(f)).where_self(&ok, &one);
         (lr / bc1, bc2, decay_of)
     }
 
@@ -432,7 +431,6 @@ impl AdamW {
     /// kernel does not apply (nothing changed).
     fn fused_step(&self, g: &Tensor, lr_bc1: f64, bc2: f64) -> bool {
         let OptimConfig {
-            lr,
             eps,
             beta1,
             beta2,
@@ -442,12 +440,12 @@ impl AdamW {
         let factor = |i: usize| self.lr_scale.as_ref().map_or(1.0, |(per, _)| per[i]);
         let n = self.slots.len();
         // The ATen ops multiply the update by the multiplier (a no-op at 1) and, with weight
-        // decay, the parameter by 1 − lr·f·wd (skipped without: the kernel's ·1 is exact).
+        // decay, the parameter by its decay factor (skipped without: the kernel's ·1 is exact).
         let scale: Vec<f32> = (0..n).map(|i| factor(i) as f32).collect();
         let decay: Vec<f32> = (0..n)
             .map(|i| {
                 if weight_decay != 0.0 {
-                    (1.0 - lr * factor(i) * weight_decay) as f32
+                    self.cfg.decay(factor(i)) as f32
                 } else {
                     1.0
                 }

@@ -86,11 +86,21 @@ unsafe fn call_kernel(
 ) -> Option<Tensor> {
     let mut out: *mut C_tensor = std::ptr::null_mut();
     let err = entry(&mut out);
-    if !err.is_null() {
-        let msg = CStr::from_ptr(err).to_string_lossy().into_owned();
-        mawm_free_error(err);
-        debug_assert!(false, "{what} refused its input: {msg}");
-        return None;
+    kernel_succeeded(what, err).then(|| Tensor::from_ptr(out))
+}
+
+/// Whether a `csrc/` entry point's result `err` says success (null); otherwise frees its
+/// message (debug builds stop on it: the callers' checks should have kept such input out).
+///
+/// # Safety
+/// `err` is null or a message allocated by a `csrc/` entry point, not freed yet.
+#[cfg(mawm_kernels)]
+pub(crate) unsafe fn kernel_succeeded(what: &str, err: *mut c_char) -> bool {
+    if err.is_null() {
+        return true;
     }
-    Some(Tensor::from_ptr(out))
+    let msg = CStr::from_ptr(err).to_string_lossy().into_owned();
+    mawm_free_error(err);
+    debug_assert!(false, "{what} refused its input: {msg}");
+    false
 }

@@ -10,7 +10,7 @@
 //! [`AdamW::apply_in_place`]: super::AdamW
 
 #[cfg(mawm_kernels)]
-use std::ffi::{c_char, CStr};
+use std::ffi::c_char;
 
 use tch::{Device, Kind, Tensor};
 #[cfg(mawm_kernels)]
@@ -33,7 +33,6 @@ extern "C" {
         eps: f32,
         lr_bc1: f32,
     ) -> *mut c_char;
-    fn mawm_free_error(e: *mut c_char);
 }
 
 /// The scalars of one step, each as the float that the ATen op it stands for uses (ATen
@@ -97,17 +96,8 @@ pub(super) fn step(
                 f.lr_bc1 as f32,
             )
         };
-        if err.is_null() {
-            return true;
-        }
-        // SAFETY: a message the kernel allocated, freed once.
-        let msg = unsafe {
-            let msg = CStr::from_ptr(err).to_string_lossy().into_owned();
-            mawm_free_error(err);
-            msg
-        };
-        debug_assert!(false, "the AdamW kernel refused its input: {msg}");
-        false
+        // SAFETY: `err` is the kernel's result, read once.
+        unsafe { crate::fused::kernel_succeeded("the AdamW kernel", err) }
     }
     #[cfg(not(mawm_kernels))]
     {
