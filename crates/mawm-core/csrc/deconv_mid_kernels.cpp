@@ -10,7 +10,9 @@
 // weight vectors are loaded once and each input value is broadcast once, so a multiply-add costs
 // about one load (the shape oneDNN runs at ~25 GFLOP/s here for 8 output channels).
 //
-// Summation order per output: taps (row-major over the phase's 2 × 2), then ci ascending.
+// With 8 output channels a block takes both column phases at once (block8_both), which share
+// most of their broadcasts. Summation order per output, in every block: taps (row-major over
+// the phase's 2 × 2), then ci ascending (tested against a scalar reference bit for bit).
 
 #include <algorithm>
 #include <cstdint>
@@ -64,6 +66,53 @@ inline void block(const float* pad, const float* wp, const Shape& s, int64_t a, 
     for (int v = 0; v < V; ++v) _mm256_storeu_ps(out + 2 * p * s.cout + 8 * v, acc[p][v]);
 }
 
+// block<1, P> for 8 output channels and both column phases at once: phase 1's taps read the
+// pixel right of phase 0's, so per (tap, ci) P + 1 broadcasts serve 2·P multiply-adds (P + P
+// per phase in block). Each accumulator takes the taps and channels in block's order.
+template <int P>
+inline void block8_both(const float* pad, const float* wp, const Shape& s, int64_t a, int64_t m,
+                        int64_t l0, float* y) {
+  __m256 acc0[P], acc1[P];
+  for (int p = 0; p < P; ++p) acc0[p] = acc1[p] = _mm256_setzero_ps();
+  for (int ty = 0; ty < 2; ++ty) {
+    const int64_t r = m + kTap[a][ty][1] + 1;
+    for (int tx = 0; tx < 2; ++tx) {
+      // Phase 1 reads one pixel right of phase 0 at both taps (offsets +1, 0 against 0, −1).
+      const float* xr = pad + (r * s.pw + l0 + kTap[0][tx][1] + 1) * s.cin;
+      const float* wq0 = wp + (((a * 2 + 0) * 2 + ty) * 2 + tx) * s.cin * 8;
+      const float* wq1 = wp + (((a * 2 + 1) * 2 + ty) * 2 + tx) * s.cin * 8;
+      for (int64_t ci = 0; ci < s.cin; ++ci) {
+        const __m256 w0 = _mm256_loadu_ps(wq0 + ci * 8), w1 = _mm256_loadu_ps(wq1 + ci * 8);
+        __m256 xb = _mm256_broadcast_ss(xr + ci);
+        for (int p = 0; p < P; ++p) {
+          acc0[p] = _mm256_fmadd_ps(xb, w0, acc0[p]);
+          xb = _mm256_broadcast_ss(xr + (p + 1) * s.cin + ci);
+          acc1[p] = _mm256_fmadd_ps(xb, w1, acc1[p]);
+        }
+      }
+    }
+  }
+  // Output pixels 2(l0 + p) and 2(l0 + p) + 1 are neighbours: one 64-byte run each.
+  float* out = y + ((2 * m + a) * 2 * s.w + 2 * l0) * 8;
+  for (int p = 0; p < P; ++p) {
+    _mm256_storeu_ps(out + 16 * p, acc0[p]);
+    _mm256_storeu_ps(out + 16 * p + 8, acc1[p]);
+  }
+}
+
+// The 8-channel image: both column phases per block, then the columns left over one by one.
+void image8(const float* pad, const float* wp, const Shape& s, float* y) {
+  constexpr int P = 4;
+  for (int64_t a = 0; a < 2; ++a) {
+    for (int64_t m = 0; m < s.h; ++m) {
+      int64_t l = 0;
+      for (; l + P <= s.w; l += P) block8_both<P>(pad, wp, s, a, m, l, y);
+      for (; l < s.w; ++l)
+        for (int64_t b = 0; b < 2; ++b) block<1, 1>(pad, wp, s, a, b, m, l, 0, y);
+    }
+  }
+}
+
 template <int V, int P>
 void image(const float* pad, const float* wp, const Shape& s, float* y) {
   for (int64_t co0 = 0; co0 < s.cout; co0 += 8 * V) {
@@ -110,6 +159,8 @@ extern "C" void mawm_deconv_mid_forward(const float* x, const float* wp, float* 
     float* yn = y + n * 4 * h * w * cout;
     if (cout % 16 == 0) {
       image<2, 4>(pad.data(), wp, s, yn);
+    } else if (cout == 8) {
+      image8(pad.data(), wp, s, yn);
     } else {
       image<1, 8>(pad.data(), wp, s, yn);
     }

@@ -1,8 +1,11 @@
 // The arithmetic of deconv_out.cpp per image, compiled with AVX2 and FMA (called only where the
-// CPU has both). Plain loops, vectorised by the compiler; rows of the input width are
-// accumulated in local arrays, which for the 32-pixel rows of every preset (64×64 images) have a
-// compile-time length and stay in vector registers. The backward for 8 or 16 input channels (the
-// CPU presets' decoders) instead keeps the channels in vector lanes (see backward_image_vec).
+// CPU has both). The forward runs along output rows, 8 columns to a vector: written out with
+// intrinsics for widths that are a multiple of 8 (every preset's 32-pixel rows), where the
+// compiled plain loop spilled its accumulators, and as that plain loop otherwise; both do the
+// same float operations in the same order (src/fused/deconv_out.rs tests them against a
+// scalar reference bit for bit). The backward for 8 or 16 input channels (the CPU presets'
+// decoders) keeps the channels in vector lanes (see backward_image_vec); other counts take
+// plain loops.
 //
 // A 4×4 transposed convolution with stride 2 and padding 1, x (H, W, Cin) channels-last →
 // y (Cout, 2H, 2W) planar: y[co, 2m + a, 2l + b] = bias[co] + Σ_ci Σ_taps x[ci, i, j]·w[ci, co,
@@ -34,9 +37,48 @@ struct Shape {
   }
 };
 
-// x (H, W, C) channels-last → C zero-padded planes.
+#ifdef MAWM_AVX2
+// v[p] lane q → v[q] lane p (an 8 × 8 transpose).
+inline void transpose8(__m256* v) {
+  __m256 t[8], u[8];
+  for (int p = 0; p < 8; p += 2) {
+    t[p] = _mm256_unpacklo_ps(v[p], v[p + 1]);
+    t[p + 1] = _mm256_unpackhi_ps(v[p], v[p + 1]);
+  }
+  for (int p = 0; p < 8; p += 4) {
+    u[p] = _mm256_shuffle_ps(t[p], t[p + 2], 0x44);
+    u[p + 1] = _mm256_shuffle_ps(t[p], t[p + 2], 0xEE);
+    u[p + 2] = _mm256_shuffle_ps(t[p + 1], t[p + 3], 0x44);
+    u[p + 3] = _mm256_shuffle_ps(t[p + 1], t[p + 3], 0xEE);
+  }
+  for (int p = 0; p < 4; ++p) {
+    v[p] = _mm256_permute2f128_ps(u[p], u[p + 4], 0x20);
+    v[p + 4] = _mm256_permute2f128_ps(u[p], u[p + 4], 0x31);
+  }
+}
+#endif
+
+// x (H, W, C) channels-last → the interiors of C zero-padded planes (the caller zeroes the
+// planes once; only the interiors are written, so the borders stay zero from image to image).
 void pad_planes(const float* x, const Shape& s, float* planes) {
-  std::fill(planes, planes + s.cin * s.plane, 0.f);
+#ifdef MAWM_AVX2
+  if (s.cin % 8 == 0 && s.w % 8 == 0) {
+    // 8 pixels × 8 channels at a time, transposed in registers.
+    for (int64_t i = 0; i < s.h; ++i) {
+      for (int64_t j = 0; j < s.w; j += 8) {
+        const float* px = x + (i * s.w + j) * s.cin;
+        for (int64_t k = 0; k < s.cin; k += 8) {
+          __m256 v[8];
+          for (int p = 0; p < 8; ++p) v[p] = _mm256_loadu_ps(px + p * s.cin + k);
+          transpose8(v);
+          float* dst = planes + k * s.plane + (i + 1) * s.pw + j + 1;
+          for (int q = 0; q < 8; ++q) _mm256_storeu_ps(dst + q * s.plane, v[q]);
+        }
+      }
+    }
+    return;
+  }
+#endif
   for (int64_t i = 0; i < s.h; ++i) {
     for (int64_t j = 0; j < s.w; ++j) {
       const float* px = x + (i * s.w + j) * s.cin;
@@ -110,6 +152,54 @@ void forward_row(const float* planes, const float* wt, const Shape& s, int64_t c
     out[2 * l + 1] = acc1[l];
   }
 }
+
+#ifdef MAWM_AVX2
+// forward_row's arithmetic for NV·8 ≤ 32 columns from l0 (a multiple of 8), in NV + NV vector
+// accumulators: per input channel and kernel row, acc + fma(w_a, x_a, w_b·x_b) for each column
+// phase, the same operations in the same order as the compiled plain loop (tested bit for bit).
+template <int NV>
+inline void forward_row_vec(const float* planes, const float* wt, const Shape& s, int64_t co,
+                            int64_t a, int64_t m, int64_t l0, float bias, float* out) {
+  __m256 acc0[NV], acc1[NV];
+  for (int v = 0; v < NV; ++v) acc0[v] = acc1[v] = _mm256_set1_ps(bias);
+  for (int64_t ci = 0; ci < s.cin; ++ci) {
+    for (const auto& ty : kTap[a]) {
+      const float* r = planes + ci * s.plane + (m + ty[1] + 1) * s.pw + 1 + l0;
+      const __m256 w1 = _mm256_set1_ps(s.weight(wt, ci, co, ty[0], 1));
+      const __m256 w3 = _mm256_set1_ps(s.weight(wt, ci, co, ty[0], 3));
+      const __m256 w0 = _mm256_set1_ps(s.weight(wt, ci, co, ty[0], 0));
+      const __m256 w2 = _mm256_set1_ps(s.weight(wt, ci, co, ty[0], 2));
+      for (int v = 0; v < NV; ++v) {
+        const __m256 rm = _mm256_loadu_ps(r + 8 * v - 1), r0 = _mm256_loadu_ps(r + 8 * v),
+                     rp = _mm256_loadu_ps(r + 8 * v + 1);
+        acc0[v] = _mm256_add_ps(acc0[v], _mm256_fmadd_ps(w1, r0, _mm256_mul_ps(w3, rm)));
+        acc1[v] = _mm256_add_ps(acc1[v], _mm256_fmadd_ps(w0, rp, _mm256_mul_ps(w2, r0)));
+      }
+    }
+  }
+  // Interleave the phases: out[2l] = acc0, out[2l + 1] = acc1.
+  for (int v = 0; v < NV; ++v) {
+    const __m256 lo = _mm256_unpacklo_ps(acc0[v], acc1[v]);
+    const __m256 hi = _mm256_unpackhi_ps(acc0[v], acc1[v]);
+    float* o = out + 2 * (l0 + 8 * v);
+    _mm256_storeu_ps(o, _mm256_permute2f128_ps(lo, hi, 0x20));
+    _mm256_storeu_ps(o + 8, _mm256_permute2f128_ps(lo, hi, 0x31));
+  }
+}
+
+// A whole output row with the vector loop, in pieces of up to 32 columns (W a multiple of 8).
+inline void forward_row_vecs(const float* planes, const float* wt, const Shape& s, int64_t co,
+                             int64_t a, int64_t m, float bias, float* out) {
+  for (int64_t l0 = 0; l0 < s.w; l0 += 32) {
+    switch (std::min<int64_t>(4, (s.w - l0) / 8)) {
+      case 4: forward_row_vec<4>(planes, wt, s, co, a, m, l0, bias, out); break;
+      case 3: forward_row_vec<3>(planes, wt, s, co, a, m, l0, bias, out); break;
+      case 2: forward_row_vec<2>(planes, wt, s, co, a, m, l0, bias, out); break;
+      default: forward_row_vec<1>(planes, wt, s, co, a, m, l0, bias, out); break;
+    }
+  }
+}
+#endif
 
 // dx row i of input channel ci: Σ over co and the 16 taps of w·dy at the outputs it fed.
 template <int64_t kW>
@@ -227,33 +317,78 @@ inline void dx_block(const float* dyp, const float* wpk, const Shape& s, int64_t
       _mm256_storeu_ps(dx + (i * s.w + j0 + p) * s.cin + 8 * v, acc[p][v]);
 }
 
+// dx_block<1, P> for 8 input channels with the kernel row's four weight vectors in registers:
+// pixel p reads dy columns 2p … 2p + 3 of the padded row, the last two of which pixel p + 1
+// reads first, so each dy value is broadcast once. Each accumulator still takes (co, ky, kx)
+// in order.
+template <int P>
+inline void dx_block8(const float* dyp, const float* wpk, const Shape& s, int64_t i, int64_t j0,
+                      float* dx) {
+  const int64_t pw2 = 2 * s.w + 2, plane2 = (2 * s.h + 2) * pw2;
+  __m256 acc[P];
+  for (int p = 0; p < P; ++p) acc[p] = _mm256_setzero_ps();
+  for (int64_t co = 0; co < s.cout; ++co) {
+    for (int64_t ky = 0; ky < 4; ++ky) {
+      const float* row = dyp + co * plane2 + (2 * i + ky) * pw2 + 2 * j0;
+      const float* wq = wpk + (co * 4 + ky) * 4 * 8;
+      const __m256 w0 = _mm256_loadu_ps(wq), w1 = _mm256_loadu_ps(wq + 8),
+                   w2 = _mm256_loadu_ps(wq + 16), w3 = _mm256_loadu_ps(wq + 24);
+      __m256 d0 = _mm256_broadcast_ss(row), d1 = _mm256_broadcast_ss(row + 1);
+      for (int p = 0; p < P; ++p) {
+        const __m256 d2 = _mm256_broadcast_ss(row + 2 * p + 2);
+        const __m256 d3 = _mm256_broadcast_ss(row + 2 * p + 3);
+        acc[p] = _mm256_fmadd_ps(d0, w0, acc[p]);
+        acc[p] = _mm256_fmadd_ps(d1, w1, acc[p]);
+        acc[p] = _mm256_fmadd_ps(d2, w2, acc[p]);
+        acc[p] = _mm256_fmadd_ps(d3, w3, acc[p]);
+        d0 = d2;
+        d1 = d3;
+      }
+    }
+  }
+  for (int p = 0; p < P; ++p) _mm256_storeu_ps(dx + (i * s.w + j0 + p) * 8, acc[p]);
+}
+
 // dw[·, co, ky, kx] += Σ_{i, j} x[i, j, ·]·dy[co, 2i − 1 + ky, 2j − 1 + kx] for KY consecutive
-// kernel rows from ky0 and all four kx: 4·KY·V accumulators over the image, x loaded once per
-// pixel and pass, each dy value broadcast.
+// kernel rows from ky0 and all four kx: 4·KY·V accumulators over the image, each added to in
+// pixel order. Two pixels at a time: pixel j reads dy columns 2j … 2j + 3 of a padded row and
+// pixel j + 1 columns 2j + 2 … 2j + 5, so six broadcasts serve both.
 template <int V, int KY>
 inline void dw_pass(const float* x, const float* dyp, const Shape& s, int64_t co, int64_t ky0,
                     double* dw) {
   const int64_t pw2 = 2 * s.w + 2, plane2 = (2 * s.h + 2) * pw2;
   __m256 acc[KY][4][V];
-#pragma GCC unroll 4
   for (int a = 0; a < KY; ++a)
-#pragma GCC unroll 4
     for (int kx = 0; kx < 4; ++kx)
-#pragma GCC unroll 2
       for (int v = 0; v < V; ++v) acc[a][kx][v] = _mm256_setzero_ps();
   for (int64_t i = 0; i < s.h; ++i) {
-    for (int64_t j = 0; j < s.w; ++j) {
-      const float* xp = x + (i * s.w + j) * s.cin;
-      __m256 xv[V];
-#pragma GCC unroll 2
-      for (int v = 0; v < V; ++v) xv[v] = _mm256_loadu_ps(xp + 8 * v);
-#pragma GCC unroll 4
+    const float* xrow = x + i * s.w * s.cin;
+    const float* rows = dyp + co * plane2 + (2 * i + ky0) * pw2;
+    int64_t j = 0;
+    for (; j + 2 <= s.w; j += 2) {
+      __m256 x0[V], x1[V];
+      for (int v = 0; v < V; ++v) {
+        x0[v] = _mm256_loadu_ps(xrow + j * s.cin + 8 * v);
+        x1[v] = _mm256_loadu_ps(xrow + (j + 1) * s.cin + 8 * v);
+      }
       for (int a = 0; a < KY; ++a) {
-        const float* row = dyp + co * plane2 + (2 * i + ky0 + a) * pw2 + 2 * j;
-#pragma GCC unroll 4
+        const float* row = rows + a * pw2 + 2 * j;
+        __m256 d[6];
+        for (int q = 0; q < 6; ++q) d[q] = _mm256_broadcast_ss(row + q);
+        for (int kx = 0; kx < 4; ++kx)
+          for (int v = 0; v < V; ++v) acc[a][kx][v] = _mm256_fmadd_ps(d[kx], x0[v], acc[a][kx][v]);
+        for (int kx = 0; kx < 4; ++kx)
+          for (int v = 0; v < V; ++v)
+            acc[a][kx][v] = _mm256_fmadd_ps(d[kx + 2], x1[v], acc[a][kx][v]);
+      }
+    }
+    for (; j < s.w; ++j) {
+      __m256 xv[V];
+      for (int v = 0; v < V; ++v) xv[v] = _mm256_loadu_ps(xrow + j * s.cin + 8 * v);
+      for (int a = 0; a < KY; ++a) {
+        const float* row = rows + a * pw2 + 2 * j;
         for (int kx = 0; kx < 4; ++kx) {
           const __m256 d = _mm256_broadcast_ss(row + kx);
-#pragma GCC unroll 2
           for (int v = 0; v < V; ++v) acc[a][kx][v] = _mm256_fmadd_ps(d, xv[v], acc[a][kx][v]);
         }
       }
@@ -284,6 +419,9 @@ void backward_image_vec(const float* xn, const float* wpk, const float* dyn, flo
   constexpr int P = V == 1 ? 8 : 4;
   for (int64_t i = 0; i < s.h; ++i) {
     int64_t j = 0;
+    if (V == 1) {
+      for (; j + 8 <= s.w; j += 8) dx_block8<8>(dyp, wpk, s, i, j, dxn);
+    }
     for (; j + P <= s.w; j += P) dx_block<V, P>(dyp, wpk, s, i, j, dxn);
     for (; j < s.w; ++j) dx_block<V, 1>(dyp, wpk, s, i, j, dxn);
   }
@@ -306,7 +444,7 @@ extern "C" void mawm_deconv_out_forward(const float* x, const float* wt, const f
                                         float* y, int64_t begin, int64_t end, int64_t cin,
                                         int64_t cout, int64_t h, int64_t w) {
   const Shape s(cin, cout, h, w);
-  std::vector<float> planes(cin * s.plane);
+  std::vector<float> planes(cin * s.plane, 0.f);
   for (int64_t n = begin; n < end; ++n) {
     pad_planes(x + n * h * w * cin, s, planes.data());
     float* yn = y + n * cout * 4 * h * w;
@@ -314,11 +452,13 @@ extern "C" void mawm_deconv_out_forward(const float* x, const float* wt, const f
       for (int64_t a = 0; a < 2; ++a) {
         for (int64_t m = 0; m < h; ++m) {
           float* out = yn + (co * 2 * h + 2 * m + a) * 2 * w;
-          if (w == 32) {
-            forward_row<32>(planes.data(), wt, s, co, a, m, bias[co], out);
-          } else {
-            forward_row<0>(planes.data(), wt, s, co, a, m, bias[co], out);
+#ifdef MAWM_AVX2
+          if (w % 8 == 0) {
+            forward_row_vecs(planes.data(), wt, s, co, a, m, bias[co], out);
+            continue;
           }
+#endif
+          forward_row<0>(planes.data(), wt, s, co, a, m, bias[co], out);
         }
       }
     }
@@ -355,7 +495,7 @@ extern "C" void mawm_deconv_out_backward(const float* x, const float* wt, const 
     return;
   }
 #endif
-  std::vector<float> planes(cin * s.plane), phases(cout * 4 * s.plane);
+  std::vector<float> planes(cin * s.plane, 0.f), phases(cout * 4 * s.plane);
   for (int64_t n = begin; n < end; ++n) {
     pad_planes(x + n * h * w * cin, s, planes.data());
     const float* dyn = dy + n * cout * 4 * h * w;

@@ -178,6 +178,65 @@ mod tests {
         }
     }
 
+    /// The kernel's float operations written out in their order: per output, from zero, one
+    /// fused multiply-add per tap of its phase (row-major over the 2 × 2) and input channel
+    /// (ascending within a tap).
+    fn forward_reference(x: &Tensor, w: &Tensor) -> Tensor {
+        let (xs, ws) = (x.size(), w.size());
+        let (n, cin, h, wd, cout) = (xs[0], xs[1], xs[2], xs[3], ws[1]);
+        let xv: Vec<f32> = Vec::try_from(x.contiguous().flatten(0, -1)).expect("floats");
+        let wv: Vec<f32> = Vec::try_from(w.contiguous().flatten(0, -1)).expect("floats");
+        let at = |n: i64, ci: i64, i: i64, j: i64| -> f32 {
+            if i < 0 || j < 0 || i >= h || j >= wd {
+                0.0
+            } else {
+                xv[(((n * cin + ci) * h + i) * wd + j) as usize]
+            }
+        };
+        // (kernel index, input offset) of the two taps of phase 0 or 1, per axis.
+        let taps = [[(1, 0), (3, -1)], [(0, 1), (2, 0)]];
+        let mut y = vec![0f32; (n * cout * 4 * h * wd) as usize];
+        for n_ in 0..n {
+            for co in 0..cout {
+                for oy in 0..2 * h {
+                    for ox in 0..2 * wd {
+                        let (m, a, l, b) = (oy / 2, (oy % 2) as usize, ox / 2, (ox % 2) as usize);
+                        let mut acc = 0f32;
+                        for (ky, dy) in taps[a] {
+                            for (kx, dx) in taps[b] {
+                                for ci in 0..cin {
+                                    let wt = wv[(((ci * cout + co) * 4 + ky) * 4 + kx) as usize];
+                                    acc = at(n_, ci, m + dy, l + dx).mul_add(wt, acc);
+                                }
+                            }
+                        }
+                        y[(((n_ * cout + co) * 2 * h + oy) * 2 * wd + ox) as usize] = acc;
+                    }
+                }
+            }
+        }
+        Tensor::from_slice(&y).view([n, cout, 2 * h, 2 * wd])
+    }
+
+    #[test]
+    fn the_forward_is_its_float_operations_in_their_order() {
+        if crate::fused::kernels_missing() {
+            return;
+        }
+        let opts = (Kind::Float, Device::Cpu);
+        for (n, cin, cout, h, w) in CASES {
+            let x = channels_last(&Tensor::randn([n, cin, h, w], opts));
+            let wt = Tensor::randn([cin, cout, 4, 4], opts) * 0.3;
+            let got = deconv_mid(&x, &wt).expect("kernel applies").contiguous();
+            let want = forward_reference(&x, &wt);
+            let diff = (&got - &want).abs().max().double_value(&[]);
+            assert!(
+                got.equal(&want),
+                "N {n}, {cin} → {cout}, {h}×{w}: off by up to {diff}"
+            );
+        }
+    }
+
     /// Values and the weight gradient equal the plain convolution's bit for bit; the input
     /// gradient up to float rounding.
     #[test]

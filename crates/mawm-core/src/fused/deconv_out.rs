@@ -135,6 +135,190 @@ mod tests {
         }
     }
 
+    /// The forward's float operations written out in their order: per output, the bias, then
+    /// for each input channel and each of the phase's two kernel rows one multiply, one fused
+    /// multiply-add and one add (`acc + fma(w_a, x_a, w_b·x_b)`).
+    fn forward_reference(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
+        let (xs, ws) = (x.size(), w.size());
+        let (n, cin, h, wd, cout) = (xs[0], xs[1], xs[2], xs[3], ws[1]);
+        let xv: Vec<f32> = Vec::try_from(x.contiguous().flatten(0, -1)).expect("floats");
+        let wv: Vec<f32> = Vec::try_from(w.contiguous().flatten(0, -1)).expect("floats");
+        let bv: Vec<f32> = Vec::try_from(b).expect("floats");
+        // x[n, ci, i, j], zero outside the map.
+        let at = |n: i64, ci: i64, i: i64, j: i64| -> f32 {
+            if i < 0 || j < 0 || i >= h || j >= wd {
+                0.0
+            } else {
+                xv[(((n * cin + ci) * h + i) * wd + j) as usize]
+            }
+        };
+        let wt = |ci: i64, co: i64, ky: i64, kx: i64| {
+            wv[(((ci * cout + co) * 4 + ky) * 4 + kx) as usize]
+        };
+        // (kernel row, input row offset) of the two taps of row phase 0 and 1.
+        let taps = [[(1, 0), (3, -1)], [(0, 1), (2, 0)]];
+        let mut y = vec![0f32; (n * cout * 4 * h * wd) as usize];
+        for n_ in 0..n {
+            for co in 0..cout {
+                for a in 0..2 {
+                    for m in 0..h {
+                        for l in 0..wd {
+                            let (mut acc0, mut acc1) = (bv[co as usize], bv[co as usize]);
+                            for ci in 0..cin {
+                                for (ky, off) in taps[a as usize] {
+                                    let i = m + off;
+                                    let (r_l, r_lm, r_lp) = (
+                                        at(n_, ci, i, l),
+                                        at(n_, ci, i, l - 1),
+                                        at(n_, ci, i, l + 1),
+                                    );
+                                    acc0 +=
+                                        wt(ci, co, ky, 1).mul_add(r_l, wt(ci, co, ky, 3) * r_lm);
+                                    acc1 +=
+                                        wt(ci, co, ky, 0).mul_add(r_lp, wt(ci, co, ky, 2) * r_l);
+                                }
+                            }
+                            let row = ((n_ * cout + co) * 2 * h + 2 * m + a) * 2 * wd;
+                            y[(row + 2 * l) as usize] = acc0;
+                            y[(row + 2 * l + 1) as usize] = acc1;
+                        }
+                    }
+                }
+            }
+        }
+        Tensor::from_slice(&y).view([n, cout, 2 * h, 2 * wd])
+    }
+
+    #[test]
+    fn the_forward_is_its_float_operations_in_their_order() {
+        if crate::fused::kernels_missing() {
+            return;
+        }
+        let opts = (Kind::Float, Device::Cpu);
+        // The presets' shapes (32-pixel rows; 8, 16 and 32 input channels, 3 and 1 outputs),
+        // a width in 8-column pieces beyond 32 and widths with a remainder.
+        for (n, cin, cout, h, w) in [
+            (2, 8, 3, 32, 32),
+            (2, 16, 1, 32, 32),
+            (1, 32, 3, 4, 32),
+            (1, 8, 1, 3, 56),
+            (2, 8, 2, 5, 7),
+            (1, 3, 4, 3, 13),
+        ] {
+            let x = channels_last(&Tensor::randn([n, cin, h, w], opts));
+            let wt = Tensor::randn([cin, cout, 4, 4], opts) * 0.3;
+            let b = Tensor::randn([cout], opts);
+            let got = deconv_out(&x, &wt, &b).expect("kernel applies");
+            let want = forward_reference(&x, &wt, &b);
+            let diff = (&got - &want).abs().max().double_value(&[]);
+            assert!(
+                got.equal(&want),
+                "N {n}, {cin} → {cout}, {h}×{w}: off by up to {diff}"
+            );
+        }
+    }
+
+    /// The backward's float operations for 8 or 16 input channels written out in their order,
+    /// on one thread: dx as one fused multiply-add per (output channel, kernel row, kernel
+    /// column) in that order; each image's dw as a float sum over its pixels in row-major order
+    /// (fused multiply-adds), the images' sums added in double.
+    fn backward_reference(x: &Tensor, w: &Tensor, dy: &Tensor) -> (Tensor, Tensor) {
+        let (xs, ws) = (x.size(), w.size());
+        let (n, cin, h, wd, cout) = (xs[0], xs[1], xs[2], xs[3], ws[1]);
+        let xv: Vec<f32> = Vec::try_from(x.contiguous().flatten(0, -1)).expect("floats");
+        let wv: Vec<f32> = Vec::try_from(w.contiguous().flatten(0, -1)).expect("floats");
+        let dv: Vec<f32> = Vec::try_from(dy.contiguous().flatten(0, -1)).expect("floats");
+        let xat =
+            |n: i64, ci: i64, i: i64, j: i64| xv[(((n * cin + ci) * h + i) * wd + j) as usize];
+        // dy at output pixel (2i − 1 + ky, 2j − 1 + kx), zero outside the image.
+        let dat = |n: i64, co: i64, oy: i64, ox: i64| -> f32 {
+            if oy < 0 || ox < 0 || oy >= 2 * h || ox >= 2 * wd {
+                0.0
+            } else {
+                dv[(((n * cout + co) * 2 * h + oy) * 2 * wd + ox) as usize]
+            }
+        };
+        let wt = |ci: i64, co: i64, ky: i64, kx: i64| {
+            wv[(((ci * cout + co) * 4 + ky) * 4 + kx) as usize]
+        };
+        let mut dx = vec![0f32; (n * cin * h * wd) as usize];
+        let mut dw = vec![0f64; (cin * cout * 16) as usize];
+        for n_ in 0..n {
+            for ci in 0..cin {
+                for i in 0..h {
+                    for j in 0..wd {
+                        let mut acc = 0f32;
+                        for co in 0..cout {
+                            for ky in 0..4 {
+                                for kx in 0..4 {
+                                    let d = dat(n_, co, 2 * i - 1 + ky, 2 * j - 1 + kx);
+                                    acc = d.mul_add(wt(ci, co, ky, kx), acc);
+                                }
+                            }
+                        }
+                        dx[(((n_ * cin + ci) * h + i) * wd + j) as usize] = acc;
+                    }
+                }
+                for co in 0..cout {
+                    for ky in 0..4 {
+                        for kx in 0..4 {
+                            let mut acc = 0f32;
+                            for i in 0..h {
+                                for j in 0..wd {
+                                    let d = dat(n_, co, 2 * i - 1 + ky, 2 * j - 1 + kx);
+                                    acc = d.mul_add(xat(n_, ci, i, j), acc);
+                                }
+                            }
+                            dw[(((ci * cout + co) * 4 + ky) * 4 + kx) as usize] += f64::from(acc);
+                        }
+                    }
+                }
+            }
+        }
+        let dw: Vec<f32> = dw.into_iter().map(|v| v as f32).collect();
+        (
+            Tensor::from_slice(&dx).view([n, cin, h, wd]),
+            Tensor::from_slice(&dw).view([cin, cout, 4, 4]),
+        )
+    }
+
+    #[test]
+    fn the_backward_is_its_float_operations_in_their_order() {
+        if crate::fused::kernels_missing() {
+            return;
+        }
+        // One thread: the images' dw sums are then added in image order.
+        tch::set_num_threads(1);
+        let opts = (Kind::Float, Device::Cpu);
+        // The presets' shapes and an odd width (the single-pixel tail of the weight gradient).
+        for (n, cin, cout, h, w) in [
+            (2, 8, 3, 32, 32),
+            (2, 16, 1, 32, 32),
+            (1, 8, 2, 4, 7),
+            (2, 16, 3, 3, 5),
+        ] {
+            let x = channels_last(&Tensor::randn([n, cin, h, w], opts)).set_requires_grad(true);
+            let wt = (Tensor::randn([cin, cout, 4, 4], opts) * 0.3).set_requires_grad(true);
+            let b = Tensor::randn([cout], opts).set_requires_grad(true);
+            let up = Tensor::randn([n, cout, 2 * h, 2 * w], opts);
+            let y = deconv_out(&x, &wt, &b).expect("kernel applies");
+            let g = Tensor::run_backward(&[(&y * &up).sum(Kind::Float)], &[&x, &wt], false, false);
+            let (dx, dw) = backward_reference(&x.detach(), &wt.detach(), &up);
+            let what = format!("N {n}, {cin} → {cout}, {h}×{w}");
+            let off = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
+            assert!(
+                g[0].equal(&dx),
+                "dx, {what}: off by up to {}",
+                off(&g[0], &dx)
+            );
+            assert!(
+                g[1].equal(&dw),
+                "dw, {what}: off by up to {}",
+                off(&g[1], &dw)
+            );
+        }
+    }
+
     #[test]
     fn deconv_out_refuses_what_it_does_not_compute() {
         let opts = (Kind::Float, Device::Cpu);
