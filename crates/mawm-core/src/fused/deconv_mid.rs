@@ -117,6 +117,7 @@ pub fn conv_mid(x: &Tensor, w: &Tensor) -> Option<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::fused::reference::{assert_equal, Floats};
     use crate::layers::channels_last;
 
     fn check_close(a: &Tensor, b: &Tensor, tol: f64, what: &str) {
@@ -184,15 +185,7 @@ mod tests {
     fn forward_reference(x: &Tensor, w: &Tensor) -> Tensor {
         let (xs, ws) = (x.size(), w.size());
         let (n, cin, h, wd, cout) = (xs[0], xs[1], xs[2], xs[3], ws[1]);
-        let xv: Vec<f32> = Vec::try_from(x.contiguous().flatten(0, -1)).expect("floats");
-        let wv: Vec<f32> = Vec::try_from(w.contiguous().flatten(0, -1)).expect("floats");
-        let at = |n: i64, ci: i64, i: i64, j: i64| -> f32 {
-            if i < 0 || j < 0 || i >= h || j >= wd {
-                0.0
-            } else {
-                xv[(((n * cin + ci) * h + i) * wd + j) as usize]
-            }
-        };
+        let (xf, wf) = (Floats::of(x), Floats::of(w));
         // (kernel index, input offset) of the two taps of phase 0 or 1, per axis.
         let taps = [[(1, 0), (3, -1)], [(0, 1), (2, 0)]];
         let mut y = vec![0f32; (n * cout * 4 * h * wd) as usize];
@@ -205,8 +198,8 @@ mod tests {
                         for (ky, dy) in taps[a] {
                             for (kx, dx) in taps[b] {
                                 for ci in 0..cin {
-                                    let wt = wv[(((ci * cout + co) * 4 + ky) * 4 + kx) as usize];
-                                    acc = at(n_, ci, m + dy, l + dx).mul_add(wt, acc);
+                                    let x = xf.at(n_, ci, m + dy, l + dx);
+                                    acc = x.mul_add(wf.at(ci, co, ky, kx), acc);
                                 }
                             }
                         }
@@ -229,11 +222,7 @@ mod tests {
             let wt = Tensor::randn([cin, cout, 4, 4], opts) * 0.3;
             let got = deconv_mid(&x, &wt).expect("kernel applies").contiguous();
             let want = forward_reference(&x, &wt);
-            let diff = (&got - &want).abs().max().double_value(&[]);
-            assert!(
-                got.equal(&want),
-                "N {n}, {cin} → {cout}, {h}×{w}: off by up to {diff}"
-            );
+            assert_equal(&got, &want, &format!("N {n}, {cin} → {cout}, {h}×{w}"));
         }
     }
 

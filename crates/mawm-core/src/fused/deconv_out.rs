@@ -70,6 +70,7 @@ pub fn deconv_out(x: &Tensor, w: &Tensor, b: &Tensor) -> Option<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::fused::reference::{assert_equal, Floats};
     use crate::layers::channels_last;
 
     #[test]
@@ -141,20 +142,8 @@ mod tests {
     fn forward_reference(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
         let (xs, ws) = (x.size(), w.size());
         let (n, cin, h, wd, cout) = (xs[0], xs[1], xs[2], xs[3], ws[1]);
-        let xv: Vec<f32> = Vec::try_from(x.contiguous().flatten(0, -1)).expect("floats");
-        let wv: Vec<f32> = Vec::try_from(w.contiguous().flatten(0, -1)).expect("floats");
+        let (xf, wf) = (Floats::of(x), Floats::of(w));
         let bv: Vec<f32> = Vec::try_from(b).expect("floats");
-        // x[n, ci, i, j], zero outside the map.
-        let at = |n: i64, ci: i64, i: i64, j: i64| -> f32 {
-            if i < 0 || j < 0 || i >= h || j >= wd {
-                0.0
-            } else {
-                xv[(((n * cin + ci) * h + i) * wd + j) as usize]
-            }
-        };
-        let wt = |ci: i64, co: i64, ky: i64, kx: i64| {
-            wv[(((ci * cout + co) * 4 + ky) * 4 + kx) as usize]
-        };
         // (kernel row, input row offset) of the two taps of row phase 0 and 1.
         let taps = [[(1, 0), (3, -1)], [(0, 1), (2, 0)]];
         let mut y = vec![0f32; (n * cout * 4 * h * wd) as usize];
@@ -166,16 +155,10 @@ mod tests {
                             let (mut acc0, mut acc1) = (bv[co as usize], bv[co as usize]);
                             for ci in 0..cin {
                                 for (ky, off) in taps[a as usize] {
-                                    let i = m + off;
-                                    let (r_l, r_lm, r_lp) = (
-                                        at(n_, ci, i, l),
-                                        at(n_, ci, i, l - 1),
-                                        at(n_, ci, i, l + 1),
-                                    );
-                                    acc0 +=
-                                        wt(ci, co, ky, 1).mul_add(r_l, wt(ci, co, ky, 3) * r_lm);
-                                    acc1 +=
-                                        wt(ci, co, ky, 0).mul_add(r_lp, wt(ci, co, ky, 2) * r_l);
+                                    let r = |j: i64| xf.at(n_, ci, m + off, j);
+                                    let wt = |kx: i64| wf.at(ci, co, ky, kx);
+                                    acc0 += wt(1).mul_add(r(l), wt(3) * r(l - 1));
+                                    acc1 += wt(0).mul_add(r(l + 1), wt(2) * r(l));
                                 }
                             }
                             let row = ((n_ * cout + co) * 2 * h + 2 * m + a) * 2 * wd;
@@ -210,11 +193,7 @@ mod tests {
             let b = Tensor::randn([cout], opts);
             let got = deconv_out(&x, &wt, &b).expect("kernel applies");
             let want = forward_reference(&x, &wt, &b);
-            let diff = (&got - &want).abs().max().double_value(&[]);
-            assert!(
-                got.equal(&want),
-                "N {n}, {cin} → {cout}, {h}×{w}: off by up to {diff}"
-            );
+            assert_equal(&got, &want, &format!("N {n}, {cin} → {cout}, {h}×{w}"));
         }
     }
 
@@ -225,21 +204,10 @@ mod tests {
     fn backward_reference(x: &Tensor, w: &Tensor, dy: &Tensor) -> (Tensor, Tensor) {
         let (xs, ws) = (x.size(), w.size());
         let (n, cin, h, wd, cout) = (xs[0], xs[1], xs[2], xs[3], ws[1]);
-        let xv: Vec<f32> = Vec::try_from(x.contiguous().flatten(0, -1)).expect("floats");
-        let wv: Vec<f32> = Vec::try_from(w.contiguous().flatten(0, -1)).expect("floats");
-        let dv: Vec<f32> = Vec::try_from(dy.contiguous().flatten(0, -1)).expect("floats");
-        let xat =
-            |n: i64, ci: i64, i: i64, j: i64| xv[(((n * cin + ci) * h + i) * wd + j) as usize];
+        let (xf, wf, df) = (Floats::of(x), Floats::of(w), Floats::of(dy));
         // dy at output pixel (2i − 1 + ky, 2j − 1 + kx), zero outside the image.
-        let dat = |n: i64, co: i64, oy: i64, ox: i64| -> f32 {
-            if oy < 0 || ox < 0 || oy >= 2 * h || ox >= 2 * wd {
-                0.0
-            } else {
-                dv[(((n * cout + co) * 2 * h + oy) * 2 * wd + ox) as usize]
-            }
-        };
-        let wt = |ci: i64, co: i64, ky: i64, kx: i64| {
-            wv[(((ci * cout + co) * 4 + ky) * 4 + kx) as usize]
+        let d = |n: i64, co: i64, i: i64, j: i64, ky: i64, kx: i64| {
+            df.at(n, co, 2 * i - 1 + ky, 2 * j - 1 + kx)
         };
         let mut dx = vec![0f32; (n * cin * h * wd) as usize];
         let mut dw = vec![0f64; (cin * cout * 16) as usize];
@@ -251,8 +219,8 @@ mod tests {
                         for co in 0..cout {
                             for ky in 0..4 {
                                 for kx in 0..4 {
-                                    let d = dat(n_, co, 2 * i - 1 + ky, 2 * j - 1 + kx);
-                                    acc = d.mul_add(wt(ci, co, ky, kx), acc);
+                                    acc =
+                                        d(n_, co, i, j, ky, kx).mul_add(wf.at(ci, co, ky, kx), acc);
                                 }
                             }
                         }
@@ -265,8 +233,7 @@ mod tests {
                             let mut acc = 0f32;
                             for i in 0..h {
                                 for j in 0..wd {
-                                    let d = dat(n_, co, 2 * i - 1 + ky, 2 * j - 1 + kx);
-                                    acc = d.mul_add(xat(n_, ci, i, j), acc);
+                                    acc = d(n_, co, i, j, ky, kx).mul_add(xf.at(n_, ci, i, j), acc);
                                 }
                             }
                             dw[(((ci * cout + co) * 4 + ky) * 4 + kx) as usize] += f64::from(acc);
@@ -305,17 +272,8 @@ mod tests {
             let g = Tensor::run_backward(&[(&y * &up).sum(Kind::Float)], &[&x, &wt], false, false);
             let (dx, dw) = backward_reference(&x.detach(), &wt.detach(), &up);
             let what = format!("N {n}, {cin} → {cout}, {h}×{w}");
-            let off = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
-            assert!(
-                g[0].equal(&dx),
-                "dx, {what}: off by up to {}",
-                off(&g[0], &dx)
-            );
-            assert!(
-                g[1].equal(&dw),
-                "dw, {what}: off by up to {}",
-                off(&g[1], &dw)
-            );
+            assert_equal(&g[0], &dx, &format!("dx, {what}"));
+            assert_equal(&g[1], &dw, &format!("dw, {what}"));
         }
     }
 

@@ -32,6 +32,8 @@ mod conv_s2;
 mod deconv_mid;
 mod deconv_out;
 mod focal_loss;
+#[cfg(test)]
+mod reference;
 mod video_loss;
 
 pub use cbam_gate::cbam_gate;
