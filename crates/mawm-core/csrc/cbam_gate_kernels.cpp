@@ -1,6 +1,8 @@
 // The arithmetic of cbam_gate.cpp per image, in a translation unit compiled with AVX2 and FMA
 // (called only where the CPU has both). Plain loops over rows of pixels, which the compiler
-// vectorises (the sums by `omp simd` reductions, built with -fopenmp-simd); no intrinsics.
+// vectorises (the sums by `omp simd` reductions, built with -fopenmp-simd), but for the gate's
+// logistic function, which it left scalar: that one eight pixels at a time with intrinsics, the
+// operations the compiler made of the scalar one (tested bit for bit against a reference).
 //
 // For one image, with f (C, H, W) planar, the channel gate g (C) and the spatial kernel
 // w (2, k, k), r = (k − 1) / 2:
@@ -20,9 +22,83 @@
 
 #include "cephes_exp.h"
 
+#if defined(__AVX2__) && defined(__FMA__)
+#include <immintrin.h>
+#define MAWM_AVX2 1
+#endif
+
 namespace {
 
 using mawm_math::sigmoid_scalar;
+
+#ifdef MAWM_AVX2
+// sigmoid_scalar on 8 lanes with the roundings of its compiled form: 1 / fma(p, 2^n, 1) with
+// p = fma(p5(r), r², r) + 1 and r = x − n·ln2 (two fused steps), x = −z. Lanes whose x the
+// scalar code clamps (|x| beyond 87.3 / 88.3, where it returns constants folded at compile
+// time) are recomputed by sigmoid_scalar itself.
+inline __m256 sigmoid8(__m256 z, const float* zs, float* out) {
+  using namespace mawm_math;
+  const __m256 x = _mm256_sub_ps(_mm256_setzero_ps(), z);
+  const __m256 n = _mm256_floor_ps(_mm256_fmadd_ps(x, _mm256_set1_ps(kLog2e), _mm256_set1_ps(0.5f)));
+  __m256 r = _mm256_fnmadd_ps(n, _mm256_set1_ps(kLn2Hi), x);
+  r = _mm256_fmadd_ps(n, _mm256_set1_ps(-kLn2Lo), r);
+  __m256 p = _mm256_set1_ps(kP0);
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(kP1));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(kP2));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(kP3));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(kP4));
+  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(kP5));
+  p = _mm256_add_ps(_mm256_fmadd_ps(p, _mm256_mul_ps(r, r), r), _mm256_set1_ps(1.f));
+  const __m256i e = _mm256_slli_epi32(_mm256_add_epi32(_mm256_cvttps_epi32(n), _mm256_set1_epi32(127)), 23);
+  const __m256 one = _mm256_set1_ps(1.f);
+  const __m256 s = _mm256_div_ps(one, _mm256_fmadd_ps(p, _mm256_castsi256_ps(e), one));
+  _mm256_storeu_ps(out, s);
+  const __m256 clamped = _mm256_or_ps(_mm256_cmp_ps(x, _mm256_set1_ps(-87.3f), _CMP_LT_OQ),
+                                      _mm256_cmp_ps(x, _mm256_set1_ps(88.3f), _CMP_GT_OQ));
+  if (_mm256_movemask_ps(clamped) != 0) {
+    for (int q = 0; q < 8; ++q) out[q] = sigmoid_scalar(zs[q]);
+  }
+  return s;
+}
+#endif
+
+#ifdef MAWM_AVX2
+// Three planar vectors (a, b, c: 8 pixels each) → 24 floats interleaved a0 b0 c0 a1 … c7, and
+// back: element moves only.
+inline void interleave3(__m256 a, __m256 b, __m256 c, float* out) {
+  const __m256i i0 = _mm256_setr_epi32(0, 0, 0, 1, 1, 1, 2, 2);
+  const __m256i i1 = _mm256_setr_epi32(2, 3, 3, 3, 4, 4, 4, 5);
+  const __m256i i2 = _mm256_setr_epi32(5, 5, 6, 6, 6, 7, 7, 7);
+  auto pick = [](__m256 v, __m256i i) { return _mm256_permutevar8x32_ps(v, i); };
+  _mm256_storeu_ps(out, _mm256_blend_ps(_mm256_blend_ps(pick(a, i0), pick(b, i0), 0x92),
+                                        pick(c, i0), 0x24));
+  _mm256_storeu_ps(out + 8, _mm256_blend_ps(_mm256_blend_ps(pick(a, i1), pick(b, i1), 0x24),
+                                            pick(c, i1), 0x49));
+  _mm256_storeu_ps(out + 16, _mm256_blend_ps(_mm256_blend_ps(pick(a, i2), pick(b, i2), 0x49),
+                                             pick(c, i2), 0x92));
+}
+
+inline void deinterleave3(const float* in, __m256& a, __m256& b, __m256& c) {
+  const __m256 v0 = _mm256_loadu_ps(in), v1 = _mm256_loadu_ps(in + 8),
+               v2 = _mm256_loadu_ps(in + 16);
+  // Each channel's elements sit at distinct positions of the three vectors: blend, then sort.
+  const __m256 ta = _mm256_blend_ps(_mm256_blend_ps(v0, v1, 0x92), v2, 0x24);
+  const __m256 tb = _mm256_blend_ps(_mm256_blend_ps(v0, v1, 0x24), v2, 0x49);
+  const __m256 tc = _mm256_blend_ps(_mm256_blend_ps(v0, v1, 0x49), v2, 0x92);
+  a = _mm256_permutevar8x32_ps(ta, _mm256_setr_epi32(0, 3, 6, 1, 4, 7, 2, 5));
+  b = _mm256_permutevar8x32_ps(tb, _mm256_setr_epi32(1, 4, 7, 2, 5, 0, 3, 6));
+  c = _mm256_permutevar8x32_ps(tc, _mm256_setr_epi32(2, 5, 0, 3, 6, 1, 4, 7));
+}
+#endif
+
+// s[p] = σ(z[p]) for p < n.
+void sigmoid_all(const float* z, float* s, int64_t n) {
+  int64_t p = 0;
+#ifdef MAWM_AVX2
+  for (; p + 8 <= n; p += 8) sigmoid8(_mm256_loadu_ps(z + p), z + p, s + p);
+#endif
+  for (; p < n; ++p) s[p] = sigmoid_scalar(z[p]);
+}
 
 // The pooled planes of one image, zero-padded by r on every side (row length W + 2r), and the
 // per-pixel tie count of the channel maximum.
@@ -100,12 +176,28 @@ extern "C" void mawm_cbam_gate_forward(const float* f, const float* g, const flo
     pool(fn, gn, c, h, w, r, pl);
     gate_logits(pl, wt, h, w, k, z.data());
     float* sn = s + n * hw;
-    for (int64_t p = 0; p < hw; ++p) sn[p] = sigmoid_scalar(z[p]);
+    sigmoid_all(z.data(), sn, hw);
     float* yn = y + n * hw * c;
+    int64_t done = 0;
+#ifdef MAWM_AVX2
+    if (c == 3) {
+      // The image's three channels, eight pixels at a time, written channels-last.
+      const __m256 g0 = _mm256_set1_ps(gn[0]), g1 = _mm256_set1_ps(gn[1]),
+                   g2 = _mm256_set1_ps(gn[2]);
+      for (; done + 8 <= hw; done += 8) {
+        const __m256 sv = _mm256_loadu_ps(sn + done);
+        const float* fp = fn + done;
+        interleave3(_mm256_mul_ps(_mm256_mul_ps(_mm256_loadu_ps(fp), g0), sv),
+                    _mm256_mul_ps(_mm256_mul_ps(_mm256_loadu_ps(fp + hw), g1), sv),
+                    _mm256_mul_ps(_mm256_mul_ps(_mm256_loadu_ps(fp + 2 * hw), g2), sv),
+                    yn + done * 3);
+      }
+    }
+#endif
     for (int64_t ch = 0; ch < c; ++ch) {
       const float gk = gn[ch];
       const float* fk = fn + ch * hw;
-      for (int64_t p = 0; p < hw; ++p) yn[p * c + ch] = fk[p] * gk * sn[p];
+      for (int64_t p = done; p < hw; ++p) yn[p * c + ch] = fk[p] * gk * sn[p];
     }
   }
 }
@@ -127,7 +219,19 @@ extern "C" void mawm_cbam_gate_backward(const float* f, const float* g, const fl
     const float* dyn = dy + n * hw * c;
     pool(fn, gn, c, h, w, r, pl);
     // dy planar, so that every loop below runs over contiguous pixels.
-    for (int64_t p = 0; p < hw; ++p) {
+    int64_t moved = 0;
+#ifdef MAWM_AVX2
+    if (c == 3) {
+      for (; moved + 8 <= hw; moved += 8) {
+        __m256 a, b, cc;
+        deinterleave3(dyn + moved * 3, a, b, cc);
+        _mm256_storeu_ps(dyc.data() + moved, a);
+        _mm256_storeu_ps(dyc.data() + hw + moved, b);
+        _mm256_storeu_ps(dyc.data() + 2 * hw + moved, cc);
+      }
+    }
+#endif
+    for (int64_t p = moved; p < hw; ++p) {
       for (int64_t ch = 0; ch < c; ++ch) dyc[ch * hw + p] = dyn[p * c + ch];
     }
     // dz = (Σ_c dy·fc)·s·(1 − s)

@@ -72,6 +72,7 @@ pub fn cbam_gate(f: &Tensor, g: &Tensor, w: &Tensor) -> Option<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::fused::reference::{assert_equal, Floats};
     use crate::layers::channels_last;
 
     /// The composition [`cbam_gate`] replaces (`Cbam::spatial_attention` of f·g).
@@ -143,6 +144,98 @@ mod tests {
                     "gradient of {name}, {what}: off by {err} (scale {scale})"
                 );
             }
+        }
+    }
+
+    /// `csrc/cephes_exp.h`'s logistic function with the contractions the compiler made of
+    /// it (for |z| ≤ 87.3, where no clamp applies).
+    fn sigmoid_reference(z: f32) -> f32 {
+        let x = -z;
+        let n = x.mul_add(std::f32::consts::LOG2_E, 0.5).floor();
+        let r = (-n).mul_add(0.693_359_4, x);
+        let r = n.mul_add(2.121_944_4e-4, r);
+        let mut p = 1.987_569_1e-4_f32;
+        for k in [
+            1.398_199_9e-3_f32,
+            8.333_452e-3,
+            4.166_579_6e-2,
+            1.666_666_5e-1,
+            5e-1,
+        ] {
+            p = p.mul_add(r, k);
+        }
+        let p = p.mul_add(r * r, r) + 1.0;
+        let scale = f32::from_bits(((n as i32 + 127) << 23) as u32);
+        1.0 / p.mul_add(scale, 1.0)
+    }
+
+    /// The forward's float operations written out in their order: the channel sum (in channel
+    /// order) times 1/C and the maximum, the k×k correlation as one fused multiply-add per
+    /// (plane, kernel row, kernel column) in that order, the logistic function, (f·g)·s.
+    fn forward_reference(f: &Tensor, g: &Tensor, w: &Tensor) -> Tensor {
+        let (fs, k) = (f.size(), w.size()[3]);
+        let (n, c, h, wd) = (fs[0], fs[1], fs[2], fs[3]);
+        let (ff, wf) = (Floats::of(f), Floats::of(w));
+        let gv: Vec<f32> = Vec::try_from(g.contiguous().flatten(0, -1)).expect("floats");
+        let r = (k - 1) / 2;
+        let inv_c = 1.0 / c as f32;
+        let mut y = vec![0f32; (n * c * h * wd) as usize];
+        for n_ in 0..n {
+            let fc = |ch: i64, i: i64, j: i64| ff.at(n_, ch, i, j) * gv[(n_ * c + ch) as usize];
+            // The pooled planes, zero outside the map.
+            let pooled = |plane: i64, i: i64, j: i64| -> f32 {
+                if i < 0 || j < 0 || i >= h || j >= wd {
+                    return 0.0;
+                }
+                let (mut sum, mut max) = (0f32, f32::NEG_INFINITY);
+                for ch in 0..c {
+                    sum += fc(ch, i, j);
+                    max = max.max(fc(ch, i, j));
+                }
+                if plane == 0 {
+                    sum * inv_c
+                } else {
+                    max
+                }
+            };
+            for i in 0..h {
+                for j in 0..wd {
+                    let mut z = 0f32;
+                    for plane in 0..2 {
+                        for dy in 0..k {
+                            for dx in 0..k {
+                                let v = pooled(plane, i + dy - r, j + dx - r);
+                                z = wf.at(0, plane, dy, dx).mul_add(v, z);
+                            }
+                        }
+                    }
+                    let s = sigmoid_reference(z);
+                    for ch in 0..c {
+                        y[(((n_ * c + ch) * h + i) * wd + j) as usize] = fc(ch, i, j) * s;
+                    }
+                }
+            }
+        }
+        Tensor::from_slice(&y).view([n, c, h, wd])
+    }
+
+    #[test]
+    fn the_forward_is_its_float_operations_in_their_order() {
+        if crate::fused::kernels_missing() {
+            return;
+        }
+        // The encoder's input gate (3 channels at 64 × 64, k 7), widths with vector
+        // remainders, other channel counts and kernel sizes.
+        for (n, c, h, w, k) in [
+            (2, 3, 64, 64, 7),
+            (2, 3, 16, 21, 3),
+            (1, 5, 6, 9, 5),
+            (2, 1, 5, 7, 1),
+        ] {
+            let (f, g, wt) = gate_inputs(n, c, h, w, k);
+            let got = cbam_gate(&f, &g, &wt).expect("kernel applies").contiguous();
+            let want = forward_reference(&f, &g, &wt);
+            assert_equal(&got, &want, &format!("N {n}, C {c}, {h}×{w}, k {k}"));
         }
     }
 
