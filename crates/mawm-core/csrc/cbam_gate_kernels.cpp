@@ -33,25 +33,18 @@ using mawm_math::sigmoid_scalar;
 
 #ifdef MAWM_AVX2
 // sigmoid_scalar on 8 lanes with the roundings of its compiled form: 1 / fma(p, 2^n, 1) with
-// p = fma(p5(r), r², r) + 1 and r = x − n·ln2 (two fused steps), x = −z. Lanes whose x the
+// p = fma(p5(r), r², r) + 1 and r = x − n·ln2 (two fused steps), x = −z (channel_norm_silu's
+// exp8 instead ends fma(p5(r), r², r + 1)). Lanes whose x the
 // scalar code clamps (|x| beyond 87.3 / 88.3, where it returns constants folded at compile
 // time) are recomputed by sigmoid_scalar itself.
 inline __m256 sigmoid8(__m256 z, const float* zs, float* out) {
   using namespace mawm_math;
   const __m256 x = _mm256_sub_ps(_mm256_setzero_ps(), z);
-  const __m256 n = _mm256_floor_ps(_mm256_fmadd_ps(x, _mm256_set1_ps(kLog2e), _mm256_set1_ps(0.5f)));
-  __m256 r = _mm256_fnmadd_ps(n, _mm256_set1_ps(kLn2Hi), x);
-  r = _mm256_fmadd_ps(n, _mm256_set1_ps(-kLn2Lo), r);
-  __m256 p = _mm256_set1_ps(kP0);
-  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(kP1));
-  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(kP2));
-  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(kP3));
-  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(kP4));
-  p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(kP5));
-  p = _mm256_add_ps(_mm256_fmadd_ps(p, _mm256_mul_ps(r, r), r), _mm256_set1_ps(1.f));
-  const __m256i e = _mm256_slli_epi32(_mm256_add_epi32(_mm256_cvttps_epi32(n), _mm256_set1_epi32(127)), 23);
+  __m256 n, r;
+  reduce8(x, n, r);
   const __m256 one = _mm256_set1_ps(1.f);
-  const __m256 s = _mm256_div_ps(one, _mm256_fmadd_ps(p, _mm256_castsi256_ps(e), one));
+  const __m256 p = _mm256_add_ps(_mm256_fmadd_ps(poly8(r), _mm256_mul_ps(r, r), r), one);
+  const __m256 s = _mm256_div_ps(one, _mm256_fmadd_ps(p, pow2_8(n), one));
   _mm256_storeu_ps(out, s);
   const __m256 clamped = _mm256_or_ps(_mm256_cmp_ps(x, _mm256_set1_ps(-87.3f), _CMP_LT_OQ),
                                       _mm256_cmp_ps(x, _mm256_set1_ps(88.3f), _CMP_GT_OQ));
