@@ -69,6 +69,17 @@ pub fn cpu_threads(device: Device) -> Option<i32> {
         .map(|n| n.get() as i32)
 }
 
+/// Sets the calling thread's libtorch intra-op threads to `n`, for good. ATen gives each thread
+/// its count lazily, at the thread's first parallel op, from a process-wide value that the last
+/// `set_num_threads` on *any* thread stored; a thread that sets its count before that first op
+/// can have it reset to another thread's choice. Reading the count first does this thread's
+/// initialisation, so the count set after it stays (tests that run side by side with different
+/// counts depend on this).
+pub fn set_threads(n: i32) {
+    let _ = tch::get_num_threads();
+    tch::set_num_threads(n);
+}
+
 /// [`tune_allocator`], then the thread count of [`cpu_threads`]. For programs that own the
 /// process (the CLI, benchmarks); a library caller that manages threads itself calls
 /// [`tune_allocator`] only.
@@ -76,7 +87,7 @@ pub fn tune_process(device: Device) {
     tune_allocator();
     if let Some(n) = cpu_threads(device) {
         if tch::get_num_threads() != n {
-            tch::set_num_threads(n);
+            set_threads(n);
         }
     }
 }

@@ -60,7 +60,7 @@ mod tests {
     fn the_split_product_equals_the_whole_bit_for_bit() {
         // Two intra-op threads (this test thread's own setting), so that the halves do run on
         // two cores where the build has the glue.
-        tch::set_num_threads(2);
+        crate::runtime::set_threads(2);
         assert_eq!(two_cores::available(), cfg!(mawm_kernels));
         let opts = (Kind::Float, Device::Cpu);
         // The acting step's layers at `paper` (RSSM input, GRU, posterior, its logits, the
@@ -91,7 +91,7 @@ mod tests {
 
     #[test]
     fn only_small_batches_in_inference_mode_are_split() {
-        tch::set_num_threads(2);
+        crate::runtime::set_threads(2);
         let opts = (Kind::Float, Device::Cpu);
         let w = Tensor::randn([512, 2048], opts);
         let one = Tensor::randn([1, 2048], opts);
@@ -103,7 +103,7 @@ mod tests {
             inference_mode(|| linear(&one, &small, None)).is_none(),
             "weight"
         );
-        tch::set_num_threads(1);
+        crate::runtime::set_threads(1);
         assert!(
             inference_mode(|| linear(&one, &w, None)).is_none(),
             "one thread"

@@ -190,7 +190,7 @@ fn emit<R: serde::Serialize>(json: bool, report: &R, print: impl Fn(&R)) -> Resu
 pub(crate) fn execute(plan: BenchPlan) -> Result<ExitCode> {
     mawm_core::runtime::tune_process(plan.device);
     if let Some(n) = plan.threads {
-        tch::set_num_threads(n);
+        mawm_core::runtime::set_threads(n);
     }
     let (device, json) = (plan.device, plan.json);
     match plan.job {

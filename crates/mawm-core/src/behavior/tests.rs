@@ -158,7 +158,7 @@ fn imagination_in_two_row_halves_equals_the_whole_batch_bit_for_bit() {
     use crate::inference::inference_mode;
     // Two intra-op threads (this test thread's own setting), so that the halves do run on two
     // cores where the build has the glue.
-    tch::set_num_threads(2);
+    crate::runtime::set_threads(2);
     for space in both_spaces() {
         let (_vs, wm, mut ac) = setup(space.clone());
         // Parts of 32 and 5 rows. With 18 and 19 (no alignment) the continuous rollout's
@@ -191,7 +191,7 @@ fn imagination_in_two_row_halves_equals_the_whole_batch_bit_for_bit() {
 
 #[test]
 fn the_update_from_row_halves_is_the_same_numbers() {
-    tch::set_num_threads(2);
+    crate::runtime::set_threads(2);
     let (vs, wm, mut ac) = setup(ActionSpace::Discrete { n: 3 });
     let starts = random_starts(&wm, 64, 5);
     let actor = vars_under(&vs, "actor");
@@ -228,7 +228,7 @@ fn the_update_from_row_halves_is_the_same_numbers() {
 
 #[test]
 fn imagination_runs_in_row_halves_at_tiny_not_at_small() {
-    tch::set_num_threads(2);
+    crate::runtime::set_threads(2);
     for (preset, rows, expected) in [
         (Preset::Tiny, 8 * 16, cfg!(mawm_kernels)),
         (Preset::Small, 16 * 32, false),
@@ -237,7 +237,7 @@ fn imagination_runs_in_row_halves_at_tiny_not_at_small() {
         let split = ac.row_halves(&wm, rows, Device::Cpu);
         assert_eq!(split, expected.then_some(rows / 2), "{preset}");
     }
-    tch::set_num_threads(1);
+    crate::runtime::set_threads(1);
     let (_vs, wm, ac) = setup(ActionSpace::Discrete { n: 3 });
     assert_eq!(ac.row_halves(&wm, 128, Device::Cpu), None, "one thread");
 }

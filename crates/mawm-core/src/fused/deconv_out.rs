@@ -255,7 +255,7 @@ mod tests {
             return;
         }
         // One thread: the images' dw sums are then added in image order.
-        tch::set_num_threads(1);
+        crate::runtime::set_threads(1);
         let opts = (Kind::Float, Device::Cpu);
         // The presets' shapes and an odd width (the single-pixel tail of the weight gradient).
         for (n, cin, cout, h, w) in [

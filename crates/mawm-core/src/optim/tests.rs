@@ -399,7 +399,7 @@ fn the_fused_step_equals_the_aten_ops_bit_for_bit() {
         })
         .collect();
     for threads in [1, 2] {
-        tch::set_num_threads(threads);
+        crate::runtime::set_threads(threads);
         for (beta1, weight_decay) in [(0.9, 0.01), (0.3, 0.0)] {
             let cfg = OptimConfig {
                 lr: 3e-3,

@@ -224,7 +224,7 @@ mod tests {
     fn the_split_step_computes_the_single_backwards_gradient() {
         // Two intra-op threads (this test thread's own setting), so that the predictors do run
         // on two cores where the build has the glue.
-        tch::set_num_threads(2);
+        crate::runtime::set_threads(2);
         assert_eq!(two_cores::available(), cfg!(mawm_kernels));
         let mut w = twins();
         let batch = batch(w[0].1.config());

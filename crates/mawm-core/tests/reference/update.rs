@@ -33,7 +33,7 @@ fn batch(b: i64, t: i64, a: i64, rng: &mut Rng) -> Batch {
 
 /// The reference record for `preset` (see the module doc).
 pub fn compute(preset: Preset) -> serde_json::Value {
-    tch::set_num_threads(1);
+    mawm_core::runtime::set_threads(1);
     let mut cfg = Config::preset(preset);
     // The fixtures predate the `tiny` recipe's zero-initialised CBAM spatial gates; they check
     // the code path of an update, so both sides start from spec §3.7's initialisation.
