@@ -32,14 +32,14 @@ namespace {
 using mawm_math::sigmoid_scalar;
 
 #ifdef MAWM_AVX2
-// sigmoid_scalar on 8 lanes with the roundings of its compiled form: 1 / fma(p, 2^n, 1) with
-// p = fma(p5(r), r², r) + 1 and r = x − n·ln2 (two fused steps), x = −z (channel_norm_silu's
-// exp8 instead ends fma(p5(r), r², r + 1)). Lanes whose x the
+// out[q] = sigmoid_scalar(zs[q]) for 8 lanes, with the roundings of its compiled form:
+// 1 / fma(p, 2^n, 1) with p = fma(p5(r), r², r) + 1 and r = x − n·ln2 (two fused steps),
+// x = −z (channel_norm_silu's exp8 instead ends fma(p5(r), r², r + 1)). Lanes whose x the
 // scalar code clamps (|x| beyond 87.3 / 88.3, where it returns constants folded at compile
 // time) are recomputed by sigmoid_scalar itself.
-inline __m256 sigmoid8(__m256 z, const float* zs, float* out) {
+inline void sigmoid8(const float* zs, float* out) {
   using namespace mawm_math;
-  const __m256 x = _mm256_sub_ps(_mm256_setzero_ps(), z);
+  const __m256 x = _mm256_sub_ps(_mm256_setzero_ps(), _mm256_loadu_ps(zs));
   __m256 n, r;
   reduce8(x, n, r);
   const __m256 one = _mm256_set1_ps(1.f);
@@ -51,11 +51,8 @@ inline __m256 sigmoid8(__m256 z, const float* zs, float* out) {
   if (_mm256_movemask_ps(clamped) != 0) {
     for (int q = 0; q < 8; ++q) out[q] = sigmoid_scalar(zs[q]);
   }
-  return s;
 }
-#endif
 
-#ifdef MAWM_AVX2
 // Three planar vectors (a, b, c: 8 pixels each) → 24 floats interleaved a0 b0 c0 a1 … c7, and
 // back: element moves only.
 inline void interleave3(__m256 a, __m256 b, __m256 c, float* out) {
@@ -88,7 +85,7 @@ inline void deinterleave3(const float* in, __m256& a, __m256& b, __m256& c) {
 void sigmoid_all(const float* z, float* s, int64_t n) {
   int64_t p = 0;
 #ifdef MAWM_AVX2
-  for (; p + 8 <= n; p += 8) sigmoid8(_mm256_loadu_ps(z + p), z + p, s + p);
+  for (; p + 8 <= n; p += 8) sigmoid8(z + p, s + p);
 #endif
   for (; p < n; ++p) s[p] = sigmoid_scalar(z[p]);
 }

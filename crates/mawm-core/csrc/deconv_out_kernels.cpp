@@ -116,23 +116,14 @@ void add_bias_grad(const float* dy, const Shape& s, double* db) {
   }
 }
 
-// Output rows 2m + a of channel co, both column phases, interleaved into `out` (2W floats).
-// kW is the input width when known at compile time (0: use s.w).
-template <int64_t kW>
+// Output rows 2m + a of channel co, both column phases, interleaved into `out` (2W floats):
+// the plain loop, for widths the vector one (forward_row_vec) does not take.
 void forward_row(const float* planes, const float* wt, const Shape& s, int64_t co, int64_t a,
                  int64_t m, float bias, float* out) {
-  constexpr int64_t kMax = kW > 0 ? kW : 1;
-  const int64_t w = kW > 0 ? kW : s.w;
-  float fixed0[kMax], fixed1[kMax];
-  std::vector<float> dyn0, dyn1;
-  float* acc0 = fixed0;
-  float* acc1 = fixed1;
-  if (kW == 0) {
-    dyn0.resize(w);
-    dyn1.resize(w);
-    acc0 = dyn0.data();
-    acc1 = dyn1.data();
-  }
+  const int64_t w = s.w;
+  std::vector<float> acc0v(w), acc1v(w);
+  float* acc0 = acc0v.data();
+  float* acc1 = acc1v.data();
   for (int64_t l = 0; l < w; ++l) acc0[l] = acc1[l] = bias;
   for (int64_t ci = 0; ci < s.cin; ++ci) {
     for (const auto& ty : kTap[a]) {
@@ -409,20 +400,21 @@ inline void dw_pass(const float* x, const float* dyp, const Shape& s, int64_t co
 template <int V>
 void backward_image_vec(const float* xn, const float* wpk, const float* dyn, float* dxn,
                         const Shape& s, float* dyp, double* dw) {
-  // dy (Cout, 2H, 2W) → zero-padded planes.
+  // dy (Cout, 2H, 2W) → the interiors of zero-padded planes (the caller zeroes `dyp` once;
+  // the borders stay zero from image to image).
   const int64_t pw2 = 2 * s.w + 2, plane2 = (2 * s.h + 2) * pw2;
-  std::fill(dyp, dyp + s.cout * plane2, 0.f);
   for (int64_t co = 0; co < s.cout; ++co)
     for (int64_t r = 0; r < 2 * s.h; ++r)
       std::copy(dyn + (co * 2 * s.h + r) * 2 * s.w, dyn + (co * 2 * s.h + r + 1) * 2 * s.w,
                 dyp + co * plane2 + (r + 1) * pw2 + 1);
-  constexpr int P = V == 1 ? 8 : 4;
+  // Every block gives each pixel the same sum in the same order, so the block widths only
+  // decide the speed: 8 pixels per dx_block8 for 8 channels, then 4 per dx_block.
   for (int64_t i = 0; i < s.h; ++i) {
     int64_t j = 0;
     if (V == 1) {
       for (; j + 8 <= s.w; j += 8) dx_block8<8>(dyp, wpk, s, i, j, dxn);
     }
-    for (; j + P <= s.w; j += P) dx_block<V, P>(dyp, wpk, s, i, j, dxn);
+    for (; j + 4 <= s.w; j += 4) dx_block<V, 4>(dyp, wpk, s, i, j, dxn);
     for (; j < s.w; ++j) dx_block<V, 1>(dyp, wpk, s, i, j, dxn);
   }
   for (int64_t co = 0; co < s.cout; ++co) {
@@ -458,7 +450,7 @@ extern "C" void mawm_deconv_out_forward(const float* x, const float* wt, const f
             continue;
           }
 #endif
-          forward_row<0>(planes.data(), wt, s, co, a, m, bias[co], out);
+          forward_row(planes.data(), wt, s, co, a, m, bias[co], out);
         }
       }
     }
