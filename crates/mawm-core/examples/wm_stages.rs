@@ -1,0 +1,191 @@
+//! Where a world-model step's time goes: its three stages — the encoder (CBAM and the conv
+//! stack), the RSSM's posterior pass over the sequence, the predictors and heads — each timed
+//! forward alone and forward + backward to every weight, beside the whole training step
+//! (losses, backward, gradient norm and optimiser included), and the actor-critic step, on
+//! random data at a preset's batch.
+//! `cargo run --release -p mawm-core --example wm_stages -- [tiny|small|paper] [threads]`
+//!
+//! Each stage's backward starts from a random linear function of its outputs, so it costs one
+//! extra multiply over them; the stages' sum is therefore a little above what they cost inside
+//! the step. The difference between the step and that sum is the losses, the gradient norm and
+//! the optimiser.
+#[path = "common/timing.rs"]
+mod timing;
+
+use mawm_core::rng::Rng;
+use mawm_core::{ActionSpace, Agent, Batch, Config, Preset};
+use tch::{Device, Kind, Tensor};
+
+/// A random batch of the preset's shape (what `mawm bench update` trains on).
+fn random_batch(cfg: &Config, actions: i64, rng: &mut Rng) -> Batch {
+    let (b, t, size) = (
+        cfg.train.batch_size,
+        cfg.train.batch_length,
+        cfg.wm.image_size,
+    );
+    let u = |dims: &[i64], rng: &mut Rng| rng.uniform(dims, Device::Cpu);
+    let is_first = Tensor::zeros([b, t], (Kind::Float, Device::Cpu));
+    let _ = is_first.narrow(1, 0, 1).fill_(1.0);
+    Batch {
+        frames: (u(&[b, t, 3, size, size], rng) * 255.0).to_kind(Kind::Uint8),
+        masks: u(&[b, t, size, size], rng).gt(0.97).to_kind(Kind::Uint8),
+        actions: (u(&[b, t], rng) * actions as f64)
+            .to_kind(Kind::Int64)
+            .clamp_max(actions - 1)
+            .one_hot(actions)
+            .to_kind(Kind::Float),
+        rewards: rng.normal(&[b, t], Device::Cpu),
+        is_first,
+        is_terminal: Tensor::zeros([b, t], (Kind::Float, Device::Cpu)),
+    }
+}
+
+/// Σ (out · r) for a fixed random r of each output's shape: a scalar whose gradient reaches
+/// every input of the outputs.
+struct Probe(Vec<Tensor>);
+
+impl Probe {
+    fn of(outputs: &[&Tensor]) -> Self {
+        Probe(outputs.iter().map(|t| Tensor::randn_like(t)).collect())
+    }
+
+    fn loss(&self, outputs: &[&Tensor]) -> Tensor {
+        outputs
+            .iter()
+            .zip(&self.0)
+            .map(|(o, r)| (*o * r).sum(Kind::Float))
+            .fold(Tensor::zeros([], (Kind::Float, Device::Cpu)), |a, b| a + b)
+    }
+}
+
+fn main() {
+    mawm_core::runtime::tune_allocator();
+    let mut args = std::env::args().skip(1);
+    let preset: Preset = match args.next().as_deref().unwrap_or("small").parse() {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("wm_stages: {e}");
+            std::process::exit(2);
+        }
+    };
+    let threads = args.next().and_then(|s| s.parse().ok()).unwrap_or(2);
+    mawm_core::runtime::set_threads(threads);
+    let cfg = Config::preset(preset);
+    let space = ActionSpace::Discrete { n: 6 };
+    let mut agent = match Agent::new(&cfg, &space, Device::Cpu, 0) {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("wm_stages: {e}");
+            std::process::exit(1);
+        }
+    };
+    let mut rng = Rng::new(0);
+    let batch = random_batch(&cfg, space.dim(), &mut rng);
+    let params: Vec<Tensor> = agent
+        .world_model()
+        .variables(agent.var_store())
+        .into_iter()
+        .map(|(_, t)| t)
+        .collect();
+    let backward = |loss: &Tensor, extra: &[&Tensor]| {
+        let mut inputs: Vec<&Tensor> = params.iter().collect();
+        inputs.extend_from_slice(extra);
+        let _ = Tensor::run_backward(&[loss], &inputs, false, false);
+    };
+    let wm = agent.world_model();
+    let actions = batch.actions.shallow_clone();
+    let first = batch.is_first.to_kind(Kind::Float);
+
+    let embed = tch::no_grad(|| wm.encode(&batch.frames));
+    let probe = Probe::of(&[&embed]);
+    let enc_f = timing::median_ms(&mut || {
+        let _ = tch::no_grad(|| wm.encode(&batch.frames));
+    });
+    let enc_fb = timing::median_ms(&mut || {
+        backward(&probe.loss(&[&wm.encode(&batch.frames)]), &[]);
+    });
+
+    let obs0 = tch::no_grad(|| wm.rssm().observe(&embed, &actions, &first, &mut rng));
+    let probe = Probe::of(&[&obs0.deter, &obs0.post_logits, &obs0.prior_logits]);
+    let rssm_f = timing::median_ms(&mut || {
+        let _ = tch::no_grad(|| wm.rssm().observe(&embed, &actions, &first, &mut rng));
+    });
+    let rssm_fb = timing::median_ms(&mut || {
+        let e = embed.detach().set_requires_grad(true);
+        let obs = wm.rssm().observe(&e, &actions, &first, &mut rng);
+        let loss = probe.loss(&[&obs.deter, &obs.post_logits, &obs.prior_logits]);
+        backward(&loss, &[&e]);
+    });
+
+    // The predictors read the posterior pass: a graph-free copy that needs a gradient, so that
+    // their backward ends at its tensors.
+    let leaf = |t: &Tensor| t.detach().set_requires_grad(true);
+    let obs = mawm_core::world_model::Observed {
+        deter: leaf(&obs0.deter),
+        prior_logits: leaf(&obs0.prior_logits),
+        prior_stoch: leaf(&obs0.prior_stoch),
+        post_logits: leaf(&obs0.post_logits),
+        post_stoch: leaf(&obs0.post_stoch),
+    };
+    let outputs = |p: &mawm_core::world_model::Predictions| {
+        let mut v = vec![
+            p.video.shallow_clone(),
+            p.reward_logits.shallow_clone(),
+            p.cont_logit.shallow_clone(),
+        ];
+        v.extend(p.motion_logits.as_ref().map(|m| m.shallow_clone()));
+        v
+    };
+    let first_outputs = outputs(&tch::no_grad(|| wm.predict(&obs)));
+    let probe = Probe::of(&first_outputs.iter().collect::<Vec<_>>());
+    let pred_f = timing::median_ms(&mut || {
+        let _ = tch::no_grad(|| wm.predict(&obs));
+    });
+    let pred_fb = timing::median_ms(&mut || {
+        let out = outputs(&wm.predict(&obs));
+        let loss = probe.loss(&out.iter().collect::<Vec<_>>());
+        backward(&loss, &[&obs.deter, &obs.prior_stoch, &obs.post_stoch]);
+    });
+
+    let mut starts = None;
+    let step = timing::median_ms(&mut || match agent.train_world_model(&batch, &mut rng) {
+        Ok(s) => starts = Some(s.starts),
+        Err(e) => {
+            eprintln!("wm_stages: world-model step: {e}");
+            std::process::exit(1);
+        }
+    });
+    let Some(starts) = starts else {
+        eprintln!("wm_stages: no world-model step ran");
+        std::process::exit(1);
+    };
+    let ac = timing::median_ms(&mut || {
+        if let Err(e) = agent.train_behavior(&starts, &mut rng) {
+            eprintln!("wm_stages: actor-critic step: {e}");
+            std::process::exit(1);
+        }
+    });
+
+    println!(
+        "preset {preset}, {} threads, batch {} × {}; medians of 11, ms",
+        tch::get_num_threads(),
+        cfg.train.batch_size,
+        cfg.train.batch_length
+    );
+    println!("{:<32} {:>9} {:>9}", "stage", "forward", "fwd+bwd");
+    let stages = [
+        ("encoder", enc_f, enc_fb),
+        ("RSSM posterior pass", rssm_f, rssm_fb),
+        ("predictors and heads", pred_f, pred_fb),
+    ];
+    for (name, f, fb) in stages {
+        println!("{name:<32} {f:>9.1} {fb:>9.1}");
+    }
+    let sum: f64 = stages.iter().map(|s| s.2).sum();
+    println!("{:<32} {:>9} {:>9.1}", "sum of the stages", "", sum);
+    println!(
+        "{:<32} {:>9} {:>9.1}",
+        "world-model training step", "", step
+    );
+    println!("{:<32} {:>9} {:>9.1}", "actor-critic training step", "", ac);
+}
