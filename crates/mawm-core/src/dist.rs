@@ -9,6 +9,8 @@ use tch::{Kind, Tensor};
 #[cfg(test)]
 use crate::rng::Rng;
 
+mod draw;
+
 /// Independent categoricals over the last dimension, with `unimix` of a uniform mixed in:
 /// p = (1 − u)·softmax(logits) + u/K. Leading dimensions index the variables (for the latent
 /// state, (…, 64, 32) is 64 categoricals of 32 classes).
@@ -71,26 +73,35 @@ impl OneHotCategorical {
 
     /// [`OneHotCategorical::sample`] with given uniforms `u` (the shape without the class
     /// dimension), e.g. from a [`crate::rng::Noise`] tape.
+    /// The class is the number of partial sums of p below u (at most K − 1); on the CPU one
+    /// pass computes it ([`draw::one_hot_draw`], the same numbers).
     pub fn sample_with(&self, u: &Tensor) -> Tensor {
-        let size = self.probs.size();
-        let k = *size.last().unwrap_or(&1);
-        let u = u.unsqueeze(-1);
-        let cdf = self.probs.detach().cumsum(-1, Kind::Float);
-        let idx = cdf
-            .lt_tensor(&u)
-            .sum_dim_intlist(-1, false, Kind::Int64)
-            .clamp_max(k - 1);
-        self.straight_through(&idx)
+        let probs = self.probs.detach();
+        let onehot = draw::one_hot_draw(&probs, u).unwrap_or_else(|| {
+            let k = *probs.size().last().unwrap_or(&1);
+            let idx = probs
+                .cumsum(-1, Kind::Float)
+                .lt_tensor(&u.unsqueeze(-1))
+                .sum_dim_intlist(-1, false, Kind::Int64)
+                .clamp_max(k - 1);
+            self.one_hot(&idx)
+        });
+        self.straight_through(onehot)
     }
 
     /// One-hot of the most likely class with straight-through gradient, (…, K).
     pub fn mode(&self) -> Tensor {
-        self.straight_through(&self.probs.argmax(-1, false))
+        self.straight_through(self.one_hot(&self.probs.argmax(-1, false)))
     }
 
-    fn straight_through(&self, idx: &Tensor) -> Tensor {
+    /// Class indices (…) as one-hot floats (…, K).
+    fn one_hot(&self, idx: &Tensor) -> Tensor {
         let k = *self.probs.size().last().unwrap_or(&1);
-        let onehot = idx.one_hot(k).to_kind(Kind::Float);
+        idx.one_hot(k).to_kind(Kind::Float)
+    }
+
+    /// The one-hot `onehot` with p's gradient (straight-through).
+    fn straight_through(&self, onehot: Tensor) -> Tensor {
         if !self.probs.requires_grad() {
             // No graph (acting, no_grad): the straight-through term would add exactly 0.
             return onehot;
