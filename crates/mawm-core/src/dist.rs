@@ -73,6 +73,7 @@ impl OneHotCategorical {
 
     /// [`OneHotCategorical::sample`] with given uniforms `u` (the shape without the class
     /// dimension), e.g. from a [`crate::rng::Noise`] tape.
+    ///
     /// The class is the number of partial sums of p below u (at most K − 1); on the CPU one
     /// pass computes it ([`draw::one_hot_draw`], the same numbers).
     pub fn sample_with(&self, u: &Tensor) -> Tensor {
