@@ -16,30 +16,6 @@ use mawm_core::rng::Rng;
 use mawm_core::{ActionSpace, Agent, Batch, Config, Preset};
 use tch::{Device, Kind, Tensor};
 
-/// A random batch of the preset's shape (what `mawm bench update` trains on).
-fn random_batch(cfg: &Config, actions: i64, rng: &mut Rng) -> Batch {
-    let (b, t, size) = (
-        cfg.train.batch_size,
-        cfg.train.batch_length,
-        cfg.wm.image_size,
-    );
-    let u = |dims: &[i64], rng: &mut Rng| rng.uniform(dims, Device::Cpu);
-    let is_first = Tensor::zeros([b, t], (Kind::Float, Device::Cpu));
-    let _ = is_first.narrow(1, 0, 1).fill_(1.0);
-    Batch {
-        frames: (u(&[b, t, 3, size, size], rng) * 255.0).to_kind(Kind::Uint8),
-        masks: u(&[b, t, size, size], rng).gt(0.97).to_kind(Kind::Uint8),
-        actions: (u(&[b, t], rng) * actions as f64)
-            .to_kind(Kind::Int64)
-            .clamp_max(actions - 1)
-            .one_hot(actions)
-            .to_kind(Kind::Float),
-        rewards: rng.normal(&[b, t], Device::Cpu),
-        is_first,
-        is_terminal: Tensor::zeros([b, t], (Kind::Float, Device::Cpu)),
-    }
-}
-
 /// Σ (out · r) for a fixed random r of each output's shape: a scalar whose gradient reaches
 /// every input of the outputs.
 struct Probe(Vec<Tensor>);
@@ -80,7 +56,13 @@ fn main() {
         }
     };
     let mut rng = Rng::new(0);
-    let batch = random_batch(&cfg, space.dim(), &mut rng);
+    let batch = Batch::random(
+        cfg.train.batch_size,
+        cfg.train.batch_length,
+        space.dim(),
+        cfg.wm.image_size,
+        &mut rng,
+    );
     let params: Vec<Tensor> = agent
         .world_model()
         .variables(agent.var_store())

@@ -5,6 +5,7 @@ use tch::{Kind, Tensor};
 
 use crate::config::WorldModelConfig;
 use crate::error::{MawmError, Result};
+use crate::rng::Rng;
 
 /// A batch of B sequences of T steps, as the replay stores them (spec §2.1).
 #[derive(Debug)]
@@ -24,6 +25,32 @@ pub struct Batch {
 }
 
 impl Batch {
+    /// B × T steps of random data of this shape on the CPU, for benchmarks (`mawm bench
+    /// update`, `examples/wm_stages`): frames uniform in 0…255, ~3 % of mask pixels set, uniform
+    /// one-hot actions over `actions` classes, standard-normal rewards, a start at each
+    /// sequence's first step and no terminal.
+    pub fn random(b: i64, t: i64, actions: i64, image_size: i64, rng: &mut Rng) -> Batch {
+        let cpu = tch::Device::Cpu;
+        let is_first = Tensor::zeros([b, t], (Kind::Float, cpu));
+        let _ = is_first.narrow(1, 0, 1).fill_(1.0);
+        Batch {
+            frames: (rng.uniform(&[b, t, 3, image_size, image_size], cpu) * 255.0)
+                .to_kind(Kind::Uint8),
+            masks: rng
+                .uniform(&[b, t, image_size, image_size], cpu)
+                .gt(0.97)
+                .to_kind(Kind::Uint8),
+            actions: (rng.uniform(&[b, t], cpu) * actions as f64)
+                .to_kind(Kind::Int64)
+                .clamp_max(actions - 1)
+                .one_hot(actions)
+                .to_kind(Kind::Float),
+            rewards: rng.normal(&[b, t], cpu),
+            is_first,
+            is_terminal: Tensor::zeros([b, t], (Kind::Float, cpu)),
+        }
+    }
+
     /// Checks shapes against the model; the message names the offending field.
     pub fn validate(&self, cfg: &WorldModelConfig, action_dim: i64) -> Result<(i64, i64)> {
         let f = self.frames.size();

@@ -110,25 +110,6 @@ fn time(device: Device, f: impl FnOnce() -> Result<()>) -> Result<f64> {
     Ok(start.elapsed().as_secs_f64())
 }
 
-/// A random batch of the replay's layout: u8 frames, sparse masks, one-hot actions.
-fn random_batch(b: i64, t: i64, a: i64, size: i64, rng: &mut Rng) -> Batch {
-    let u = |dims: &[i64], rng: &mut Rng| rng.uniform(dims, Device::Cpu);
-    let is_first = Tensor::zeros([b, t], (Kind::Float, Device::Cpu));
-    let _ = is_first.narrow(1, 0, 1).fill_(1.0);
-    Batch {
-        frames: (u(&[b, t, 3, size, size], rng) * 255.0).to_kind(Kind::Uint8),
-        masks: u(&[b, t, size, size], rng).gt(0.97).to_kind(Kind::Uint8),
-        actions: (u(&[b, t], rng) * a as f64)
-            .to_kind(Kind::Int64)
-            .clamp_max(a - 1)
-            .one_hot(a)
-            .to_kind(Kind::Float),
-        rewards: rng.normal(&[b, t], Device::Cpu),
-        is_first,
-        is_terminal: Tensor::zeros([b, t], (Kind::Float, Device::Cpu)),
-    }
-}
-
 /// fp32 matmul GFLOP/s: the best of a few timed runs of n × n · n × n products.
 fn matmul_rate(device: Device) -> f64 {
     let n: i64 = if device.is_cuda() { 8192 } else { 1024 };
@@ -196,7 +177,7 @@ pub fn run(plan: &Plan) -> Result<Report> {
         Agent::new(&cfg, &space, device, cfg.train.seed).context("building the agent")?;
     let (b, t) = (cfg.train.batch_size, cfg.train.batch_length);
     let mut rng = Rng::new(cfg.train.seed);
-    let batch = random_batch(b, t, a, cfg.wm.image_size, &mut rng);
+    let batch = Batch::random(b, t, a, cfg.wm.image_size, &mut rng);
     let frame = (rng.uniform(&[1, 3, cfg.wm.image_size, cfg.wm.image_size], Device::Cpu) * 255.0)
         .to_kind(Kind::Uint8);
 
