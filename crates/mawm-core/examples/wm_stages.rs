@@ -75,8 +75,7 @@ fn main() {
         let _ = Tensor::run_backward(&[loss], &inputs, false, false);
     };
     let wm = agent.world_model();
-    let actions = batch.actions.shallow_clone();
-    let first = batch.is_first.to_kind(Kind::Float);
+    let (actions, first) = (&batch.actions, &batch.is_first);
 
     let embed = tch::no_grad(|| wm.encode(&batch.frames));
     let probe = Probe::of(&[&embed]);
@@ -87,14 +86,14 @@ fn main() {
         backward(&probe.loss(&[&wm.encode(&batch.frames)]), &[]);
     });
 
-    let obs0 = tch::no_grad(|| wm.rssm().observe(&embed, &actions, &first, &mut rng));
+    let obs0 = tch::no_grad(|| wm.rssm().observe(&embed, actions, first, &mut rng));
     let probe = Probe::of(&[&obs0.deter, &obs0.post_logits, &obs0.prior_logits]);
     let rssm_f = timing::median_ms(&mut || {
-        let _ = tch::no_grad(|| wm.rssm().observe(&embed, &actions, &first, &mut rng));
+        let _ = tch::no_grad(|| wm.rssm().observe(&embed, actions, first, &mut rng));
     });
     let rssm_fb = timing::median_ms(&mut || {
         let e = embed.detach().set_requires_grad(true);
-        let obs = wm.rssm().observe(&e, &actions, &first, &mut rng);
+        let obs = wm.rssm().observe(&e, actions, first, &mut rng);
         let loss = probe.loss(&[&obs.deter, &obs.post_logits, &obs.prior_logits]);
         backward(&loss, &[&e]);
     });

@@ -77,28 +77,14 @@ impl OneHotCategorical {
     /// The class is the number of partial sums of p below u (at most K − 1); on the CPU one
     /// pass computes it ([`draw::one_hot_draw`], the same numbers).
     pub fn sample_with(&self, u: &Tensor) -> Tensor {
-        let probs = self.probs.detach();
-        let onehot = draw::one_hot_draw(&probs, u).unwrap_or_else(|| {
-            let k = *probs.size().last().unwrap_or(&1);
-            let idx = probs
-                .cumsum(-1, Kind::Float)
-                .lt_tensor(&u.unsqueeze(-1))
-                .sum_dim_intlist(-1, false, Kind::Int64)
-                .clamp_max(k - 1);
-            self.one_hot(&idx)
-        });
-        self.straight_through(onehot)
+        self.straight_through(draw::one_hot_draw(&self.probs.detach(), u))
     }
 
     /// One-hot of the most likely class with straight-through gradient, (…, K).
     pub fn mode(&self) -> Tensor {
-        self.straight_through(self.one_hot(&self.probs.argmax(-1, false)))
-    }
-
-    /// Class indices (…) as one-hot floats (…, K).
-    fn one_hot(&self, idx: &Tensor) -> Tensor {
         let k = *self.probs.size().last().unwrap_or(&1);
-        idx.one_hot(k).to_kind(Kind::Float)
+        let idx = self.probs.argmax(-1, false);
+        self.straight_through(idx.one_hot(k).to_kind(Kind::Float))
     }
 
     /// The one-hot `onehot` with p's gradient (straight-through).

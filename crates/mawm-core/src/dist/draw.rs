@@ -12,9 +12,27 @@
 
 use tch::{Device, Kind, Tensor};
 
-/// The one-hot draw for probabilities `probs` (…, K) and uniforms `u` (…) of the leading
-/// shape, both float CPU tensors; `None` for anything else (the caller composes the ATen ops).
-pub(super) fn one_hot_draw(probs: &Tensor, u: &Tensor) -> Option<Tensor> {
+/// The one-hot draw (…, K) for probabilities `probs` (…, K) and uniforms `u` (…): the loop
+/// below for float CPU tensors, the ATen composition for anything else.
+pub(super) fn one_hot_draw(probs: &Tensor, u: &Tensor) -> Tensor {
+    cpu_draw(probs, u).unwrap_or_else(|| composed(probs, u))
+}
+
+/// The ATen ops the loop replaces (other devices and dtypes still run them).
+fn composed(probs: &Tensor, u: &Tensor) -> Tensor {
+    let k = *probs.size().last().unwrap_or(&1);
+    probs
+        .cumsum(-1, Kind::Float)
+        .lt_tensor(&u.unsqueeze(-1))
+        .sum_dim_intlist(-1, false, Kind::Int64)
+        .clamp_max(k - 1)
+        .one_hot(k)
+        .to_kind(Kind::Float)
+}
+
+/// The draw for float CPU tensors `probs` (…, K) and `u` of its leading shape; `None` for
+/// anything else.
+fn cpu_draw(probs: &Tensor, u: &Tensor) -> Option<Tensor> {
     let size = probs.size();
     let (&k, lead) = size.split_last()?;
     let on_cpu_float = |t: &Tensor| t.device() == Device::Cpu && t.kind() == Kind::Float;
@@ -35,22 +53,31 @@ pub(super) fn one_hot_draw(probs: &Tensor, u: &Tensor) -> Option<Tensor> {
             std::slice::from_raw_parts_mut(out.data_ptr() as *mut f32, rows * k),
         )
     };
-    // Four rows at a time: each row's partial sums are one chain of dependent additions, and
-    // four independent chains keep the adder busy.
-    const R: usize = 4;
-    let whole = rows / R * R;
+    // Four rows at a time (each row's partial sums are one chain of dependent additions, and
+    // four independent chains keep the adder busy), then the rest one by one.
+    let whole = rows / 4 * 4;
     let (p4, p1) = p.split_at(whole * k);
     let (u4, u1) = u_s.split_at(whole);
     let (o4, o1) = o.split_at_mut(whole * k);
-    for ((rows4, us), dst) in p4
+    draw_rows::<4>(p4, u4, o4, k);
+    draw_rows::<1>(p1, u1, o1, k);
+    Some(out)
+}
+
+/// Rows of `p` (K floats each) against their uniforms in `u`, `R` rows at a time, into the
+/// zeroed one-hot rows of `o`; `u.len()` is a multiple of `R`.
+fn draw_rows<const R: usize>(p: &[f32], u: &[f32], o: &mut [f32], k: usize) {
+    for ((rows, us), dst) in p
         .chunks_exact(R * k)
-        .zip(u4.chunks_exact(R))
-        .zip(o4.chunks_exact_mut(R * k))
+        .zip(u.chunks_exact(R))
+        .zip(o.chunks_exact_mut(R * k))
     {
         let (mut sum, mut below) = ([0f64; R], [0usize; R]);
         for j in 0..k {
             for r in 0..R {
-                sum[r] += f64::from(rows4[r * k + j]);
+                sum[r] += f64::from(rows[r * k + j]);
+                // Counted over the whole row, as the composition's sum of comparisons is (a
+                // NaN partial sum compares false and later ones stay NaN).
                 below[r] += usize::from((sum[r] as f32) < us[r]);
             }
         }
@@ -58,37 +85,14 @@ pub(super) fn one_hot_draw(probs: &Tensor, u: &Tensor) -> Option<Tensor> {
             dst[r * k + below[r].min(k - 1)] = 1.0;
         }
     }
-    for ((row, &ur), dst) in p1.chunks_exact(k).zip(u1).zip(o1.chunks_exact_mut(k)) {
-        let (mut sum, mut below) = (0f64, 0usize);
-        for &x in row {
-            sum += f64::from(x);
-            // Counted over the whole row, as the composition's sum of comparisons is (a NaN
-            // partial sum compares false and later ones stay NaN).
-            below += usize::from((sum as f32) < ur);
-        }
-        dst[below.min(k - 1)] = 1.0;
-    }
-    Some(out)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// [`super::super::OneHotCategorical::sample_with`]'s ATen composition.
-    fn composed(probs: &Tensor, u: &Tensor) -> Tensor {
-        let k = *probs.size().last().expect("class dimension");
-        probs
-            .cumsum(-1, Kind::Float)
-            .lt_tensor(&u.unsqueeze(-1))
-            .sum_dim_intlist(-1, false, Kind::Int64)
-            .clamp_max(k - 1)
-            .one_hot(k)
-            .to_kind(Kind::Float)
-    }
-
     fn check(probs: &Tensor, u: &Tensor, what: &str) {
-        let fused = one_hot_draw(probs, u).expect("applies");
+        let fused = cpu_draw(probs, u).expect("applies");
         let reference = composed(probs, u);
         assert_eq!(fused.size(), reference.size(), "{what}");
         assert!(fused.equal(&reference), "{what}");
@@ -140,12 +144,9 @@ mod tests {
     fn other_inputs_are_left_to_the_composition() {
         let o = (Kind::Float, Device::Cpu);
         let probs = Tensor::rand([4, 6], o);
-        assert!(one_hot_draw(&probs.to_kind(Kind::Double), &Tensor::rand([4], o)).is_none());
-        assert!(one_hot_draw(&probs, &Tensor::rand([4], (Kind::Double, Device::Cpu))).is_none());
-        assert!(
-            one_hot_draw(&probs, &Tensor::rand([5], o)).is_none(),
-            "shapes"
-        );
-        assert!(one_hot_draw(&Tensor::rand([0, 6], o), &Tensor::rand([0], o)).is_none());
+        assert!(cpu_draw(&probs.to_kind(Kind::Double), &Tensor::rand([4], o)).is_none());
+        assert!(cpu_draw(&probs, &Tensor::rand([4], (Kind::Double, Device::Cpu))).is_none());
+        assert!(cpu_draw(&probs, &Tensor::rand([5], o)).is_none(), "shapes");
+        assert!(cpu_draw(&Tensor::rand([0, 6], o), &Tensor::rand([0], o)).is_none());
     }
 }
