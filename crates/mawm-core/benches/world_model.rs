@@ -9,23 +9,11 @@ use std::time::Instant;
 use mawm_core::optim::AdamW;
 use mawm_core::rng::{with_init_seed, Rng};
 use mawm_core::{ActionSpace, Batch, DeviceSpec, Preset, WorldModel};
-use tch::{nn, Kind, Tensor};
+use tch::nn;
 
+/// [`Batch::random`] on `device`.
 fn batch(b: i64, t: i64, a: i64, device: tch::Device) -> Batch {
-    let is_first = Tensor::zeros([b, t], (Kind::Float, device));
-    let _ = is_first.narrow(1, 0, 1).fill_(1.0);
-    Batch {
-        frames: Tensor::randint(256, [b, t, 3, 64, 64], (Kind::Uint8, device)),
-        masks: Tensor::rand([b, t, 64, 64], (Kind::Float, device))
-            .gt(0.95)
-            .to_kind(Kind::Uint8),
-        actions: Tensor::randint(a, [b, t], (Kind::Int64, device))
-            .one_hot(a)
-            .to_kind(Kind::Float),
-        rewards: Tensor::randn([b, t], (Kind::Float, device)),
-        is_first,
-        is_terminal: Tensor::zeros([b, t], (Kind::Float, device)),
-    }
+    Batch::random(b, t, a, 64, &mut Rng::new(1)).to_device(device)
 }
 
 fn main() {

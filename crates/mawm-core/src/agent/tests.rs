@@ -27,22 +27,10 @@ fn paper_agent_counts() {
     assert_eq!(a.param_counts().total, 45_425_531);
 }
 
+/// A random batch of `cfg`'s shape over `a` actions ([`Batch::random`]).
 fn random_batch(cfg: &Config, a: i64) -> Batch {
     let (b, t) = (cfg.train.batch_size, cfg.train.batch_length);
-    let is_first = Tensor::zeros([b, t], (Kind::Float, Device::Cpu));
-    let _ = is_first.narrow(1, 0, 1).fill_(1.0);
-    Batch {
-        frames: Tensor::randint(256, [b, t, 3, 64, 64], (Kind::Uint8, Device::Cpu)),
-        masks: Tensor::rand([b, t, 64, 64], (Kind::Float, Device::Cpu))
-            .gt(0.98)
-            .to_kind(Kind::Uint8),
-        actions: Tensor::randint(a, [b, t], (Kind::Int64, Device::Cpu))
-            .one_hot(a)
-            .to_kind(Kind::Float),
-        rewards: Tensor::randn([b, t], (Kind::Float, Device::Cpu)),
-        is_first,
-        is_terminal: Tensor::zeros([b, t], (Kind::Float, Device::Cpu)),
-    }
+    Batch::random(b, t, a, cfg.wm.image_size, &mut Rng::new(7))
 }
 
 #[test]

@@ -201,23 +201,7 @@ mod tests {
     }
 
     fn batch(cfg: &crate::WorldModelConfig) -> Batch {
-        tch::manual_seed(11);
-        let (b, t, img) = (2, 5, cfg.image_size);
-        let opts = (Kind::Float, Device::Cpu);
-        let is_first = Tensor::zeros([b, t], opts);
-        let _ = is_first.narrow(1, 0, 1).fill_(1.0);
-        Batch {
-            frames: Tensor::randint(256, [b, t, 3, img, img], (Kind::Uint8, Device::Cpu)),
-            masks: Tensor::rand([b, t, img, img], opts)
-                .gt(0.99)
-                .to_kind(Kind::Uint8),
-            actions: Tensor::randint(3, [b, t], (Kind::Int64, Device::Cpu))
-                .one_hot(3)
-                .to_kind(Kind::Float),
-            rewards: Tensor::randn([b, t], opts),
-            is_first,
-            is_terminal: Tensor::zeros([b, t], opts),
-        }
+        Batch::random(2, 5, 3, cfg.image_size, &mut Rng::new(11))
     }
 
     #[test]

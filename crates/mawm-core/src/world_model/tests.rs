@@ -3,22 +3,9 @@ use crate::config::Preset;
 use crate::optim::AdamW;
 use tch::Device;
 
+/// B × T random steps of `cfg`'s image size over `a` actions ([`Batch::random`]).
 fn random_batch(cfg: &WorldModelConfig, b: i64, t: i64, a: i64) -> Batch {
-    let img = cfg.image_size;
-    let is_first = Tensor::zeros([b, t], (Kind::Float, Device::Cpu));
-    let _ = is_first.narrow(1, 0, 1).fill_(1.0);
-    Batch {
-        frames: Tensor::randint(256, [b, t, 3, img, img], (Kind::Uint8, Device::Cpu)),
-        masks: Tensor::rand([b, t, img, img], (Kind::Float, Device::Cpu))
-            .gt(0.97)
-            .to_kind(Kind::Uint8),
-        actions: Tensor::randint(a, [b, t], (Kind::Int64, Device::Cpu))
-            .one_hot(a)
-            .to_kind(Kind::Float),
-        rewards: Tensor::randn([b, t], (Kind::Float, Device::Cpu)),
-        is_first,
-        is_terminal: Tensor::zeros([b, t], (Kind::Float, Device::Cpu)),
-    }
+    Batch::random(b, t, a, cfg.image_size, &mut Rng::new(7))
 }
 
 #[test]
