@@ -27,9 +27,10 @@ fn main() {
         tch::set_num_threads(n);
     }
     println!(
-        "fused kernels available: {}; {} threads; medians of 11",
+        "fused kernels available: {}; {} threads; medians of {}",
         mawm_core::internals::fused_norm_supported(),
-        tch::get_num_threads()
+        tch::get_num_threads(),
+        timing::TIMED
     );
     println!(
         "{:>6} {:>10} {:>10} {:>12} {:>12} {:>7}",

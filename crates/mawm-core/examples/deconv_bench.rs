@@ -13,7 +13,11 @@ fn main() {
     if let Some(n) = std::env::args().nth(1).and_then(|s| s.parse().ok()) {
         tch::set_num_threads(n);
     }
-    println!("{} threads; medians of 11, ms", tch::get_num_threads());
+    println!(
+        "{} threads; medians of {}, ms",
+        tch::get_num_threads(),
+        timing::TIMED
+    );
     println!(
         "{:>6} {:>9} {:>10} {:>10} {:>12} {:>12} {:>7}",
         "N", "channels", "fused fwd", "aten fwd", "fused f+b", "aten f+b", "ratio"

@@ -13,8 +13,10 @@ fn main() {
         tch::set_num_threads(n);
     }
     println!(
-        "fused kernel available: {}",
-        mawm_core::internals::fused_norm_supported()
+        "fused kernel available: {}; {} threads; medians of {}",
+        mawm_core::internals::fused_norm_supported(),
+        tch::get_num_threads(),
+        timing::TIMED
     );
     println!(
         "{:>6} {:>5} {:>4} {:>12} {:>12} {:>7}",

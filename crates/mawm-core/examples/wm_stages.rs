@@ -34,27 +34,23 @@ impl Probe {
     }
 }
 
+/// `r`'s value, or its error printed after `what` and exit status `code`.
+fn or_exit<T>(r: Result<T, impl std::fmt::Display>, what: &str, code: i32) -> T {
+    r.unwrap_or_else(|e| {
+        eprintln!("wm_stages: {what}{e}");
+        std::process::exit(code)
+    })
+}
+
 fn main() {
     mawm_core::runtime::tune_allocator();
     let mut args = std::env::args().skip(1);
-    let preset: Preset = match args.next().as_deref().unwrap_or("small").parse() {
-        Ok(p) => p,
-        Err(e) => {
-            eprintln!("wm_stages: {e}");
-            std::process::exit(2);
-        }
-    };
+    let preset: Preset = or_exit(args.next().as_deref().unwrap_or("small").parse(), "", 2);
     let threads = args.next().and_then(|s| s.parse().ok()).unwrap_or(2);
     mawm_core::runtime::set_threads(threads);
     let cfg = Config::preset(preset);
     let space = ActionSpace::Discrete { n: 6 };
-    let mut agent = match Agent::new(&cfg, &space, Device::Cpu, 0) {
-        Ok(a) => a,
-        Err(e) => {
-            eprintln!("wm_stages: {e}");
-            std::process::exit(1);
-        }
-    };
+    let mut agent = or_exit(Agent::new(&cfg, &space, Device::Cpu, 0), "", 1);
     let mut rng = Rng::new(0);
     let batch = Batch::random(
         cfg.train.batch_size,
@@ -129,29 +125,28 @@ fn main() {
     });
 
     let mut starts = None;
-    let step = timing::median_ms(&mut || match agent.train_world_model(&batch, &mut rng) {
-        Ok(s) => starts = Some(s.starts),
-        Err(e) => {
-            eprintln!("wm_stages: world-model step: {e}");
-            std::process::exit(1);
-        }
+    let step = timing::median_ms(&mut || {
+        let s = agent.train_world_model(&batch, &mut rng);
+        starts = Some(or_exit(s, "world-model step: ", 1).starts);
     });
     let Some(starts) = starts else {
         eprintln!("wm_stages: no world-model step ran");
         std::process::exit(1);
     };
     let ac = timing::median_ms(&mut || {
-        if let Err(e) = agent.train_behavior(&starts, &mut rng) {
-            eprintln!("wm_stages: actor-critic step: {e}");
-            std::process::exit(1);
-        }
+        or_exit(
+            agent.train_behavior(&starts, &mut rng),
+            "actor-critic step: ",
+            1,
+        );
     });
 
     println!(
-        "preset {preset}, {} threads, batch {} × {}; medians of 11, ms",
+        "preset {preset}, {} threads, batch {} × {}; medians of {}, ms",
         tch::get_num_threads(),
         cfg.train.batch_size,
-        cfg.train.batch_length
+        cfg.train.batch_length,
+        timing::TIMED
     );
     println!("{:<32} {:>9} {:>9}", "stage", "forward", "fwd+bwd");
     let stages = [

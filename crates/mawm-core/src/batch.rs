@@ -25,8 +25,8 @@ pub struct Batch {
 }
 
 impl Batch {
-    /// B × T steps of random data of this shape on the CPU, for benchmarks (`mawm bench
-    /// update`, `examples/wm_stages`): frames uniform in 0…255, ~3 % of mask pixels set, uniform
+    /// B × T steps of random data of this shape on the CPU, for benchmarks and tests (`mawm
+    /// bench update`, `examples/wm_stages`, the world-model bench, the unit tests): frames uniform in 0…255, ~3 % of mask pixels set, uniform
     /// one-hot actions over `actions` classes, standard-normal rewards, a start at each
     /// sequence's first step and no terminal.
     pub fn random(b: i64, t: i64, actions: i64, image_size: i64, rng: &mut Rng) -> Batch {

@@ -1,14 +1,17 @@
-//! The kernel benches' timer (shared by `norm_bench`, `cbam_bench` and `deconv_bench`, each of
-//! which includes this file as a module).
+//! The examples' timer (shared by `norm_bench`, `cbam_bench`, `deconv_bench` and `wm_stages`,
+//! each of which includes this file as a module).
 
 use std::time::Instant;
 
-/// Median wall time of `f` in milliseconds: three warm-up calls, then eleven timed ones.
+/// Timed calls per median (what the examples' headers print).
+pub const TIMED: usize = 11;
+
+/// Median wall time of `f` in milliseconds: three warm-up calls, then [`TIMED`] timed ones.
 pub fn median_ms(f: &mut dyn FnMut()) -> f64 {
     for _ in 0..3 {
         f();
     }
-    let mut v: Vec<f64> = (0..11)
+    let mut v: Vec<f64> = (0..TIMED)
         .map(|_| {
             let s = Instant::now();
             f();
