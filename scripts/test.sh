@@ -10,6 +10,9 @@
 # The Ray and TensorBoard extras (needed only to run tests) install while its binary builds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# The fused CPU kernels are part of what is tested: a build or CPU without them fails the
+# build script and every kernel test, naming the kernel (elsewhere those tests skip, saying so).
+export MAWM_REQUIRE_KERNELS=1
 logs="$(mktemp -d)"
 # An interrupted run does not leave the background jobs training.
 trap 'kill $(jobs -p) 2>/dev/null || true; rm -rf "$logs"' EXIT

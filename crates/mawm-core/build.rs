@@ -41,9 +41,13 @@ fn main() {
     }
     println!("cargo:rerun-if-changed=build/kernel_cache.rs");
     println!("cargo:rustc-check-cfg=cfg(mawm_kernels)");
+    println!("cargo:rerun-if-env-changed=MAWM_REQUIRE_KERNELS");
     // torch-sys reports its libtorch on Linux and macOS; elsewhere the fused kernels are left
-    // out and the ATen compositions run (src/fused/).
+    // out and the ATen compositions run (src/fused/), unless they are required (`make test`).
     let Some(lib) = std::env::var_os("DEP_TCH_LIBTORCH_LIB").map(PathBuf::from) else {
+        if std::env::var_os("MAWM_REQUIRE_KERNELS").is_some() {
+            panic!("MAWM_REQUIRE_KERNELS is set, but torch-sys reported no libtorch (DEP_TCH_LIBTORCH_LIB), so the fused CPU kernels cannot be built");
+        }
         println!("cargo:warning=libtorch location unknown: building without the fused CPU kernels");
         return;
     };

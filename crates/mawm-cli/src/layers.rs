@@ -1,11 +1,11 @@
 //! A run's configuration as layers, each over the last: the preset, the suite protocol of the
-//! environment (only for `paper`: the CPU presets keep their own schedules), the `--config`
-//! file, then each `--set`. Anything the user names therefore overrides the protocol.
+//! environment (only for `paper`: the CPU presets keep their own schedules), the mode (MAWM or
+//! plain DreamerV3, [`Mode::apply`]), the `--config` file, then each `--set`. Anything the user names therefore overrides the protocol.
 
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use mawm_core::{Config, Preset, Protocol};
+use mawm_core::{Config, Mode, Preset, Protocol};
 
 use crate::registry;
 
@@ -14,12 +14,14 @@ use crate::registry;
 pub struct Layered {
     pub cfg: Config,
     pub preset: Preset,
+    pub mode: Mode,
     pub protocol: Option<Protocol>,
 }
 
 /// `file` is the path and text of a `--config` file.
 pub fn layer(
     preset: Preset,
+    mode: Mode,
     env: Option<&str>,
     file: Option<(&Path, &str)>,
     sets: &[String],
@@ -32,6 +34,7 @@ pub fn layer(
     if let Some(p) = &protocol {
         p.apply(&mut cfg.train);
     }
+    cfg = mode.apply(cfg);
     if let Some((path, text)) = file {
         cfg = cfg
             .merge_toml(text)
@@ -43,6 +46,7 @@ pub fn layer(
     Ok(Layered {
         cfg,
         preset,
+        mode,
         protocol,
     })
 }
@@ -77,14 +81,22 @@ mod tests {
 
     #[test]
     fn the_protocol_applies_to_paper_only_and_the_user_overrides_it() {
-        let a = layer(Preset::Paper, Some("atari:pong"), None, &[]).unwrap();
+        let a = layer(Preset::Paper, Mode::Mawm, Some("atari:pong"), None, &[]).unwrap();
         assert_eq!(a.protocol, Some(Protocol::ATARI_100K));
         assert_eq!(a.cfg.train.final_evaluation_episodes(), 100);
-        let d = layer(Preset::Paper, Some("dmc:cheetah_run"), None, &[]).unwrap();
+        let d = layer(
+            Preset::Paper,
+            Mode::Mawm,
+            Some("dmc:cheetah_run"),
+            None,
+            &[],
+        )
+        .unwrap();
         assert_eq!(d.cfg.train.steps, 500_000);
         assert!(protocol_line(&d, "dmc:cheetah_run").contains("DeepMind Control"));
         let o = layer(
             Preset::Paper,
+            Mode::Mawm,
             Some("dmc:cheetah_run"),
             None,
             &["train.steps=1000".into()],
@@ -92,11 +104,11 @@ mod tests {
         .unwrap();
         assert_eq!(o.cfg.train.steps, 1000);
         assert!(protocol_line(&o, "dmc:cheetah_run").contains("overridden: train.steps = 1000"));
-        let t = layer(Preset::Tiny, Some("atari:pong"), None, &[]).unwrap();
+        let t = layer(Preset::Tiny, Mode::Mawm, Some("atari:pong"), None, &[]).unwrap();
         assert_eq!(t.protocol, None);
         assert_eq!(t.cfg.train.steps, Config::preset(Preset::Tiny).train.steps);
         assert!(protocol_line(&t, "atari:pong").contains("none applied"));
-        let dot = layer(Preset::Paper, Some("dot"), None, &[]).unwrap();
+        let dot = layer(Preset::Paper, Mode::Mawm, Some("dot"), None, &[]).unwrap();
         assert_eq!(dot.protocol, None);
     }
 }

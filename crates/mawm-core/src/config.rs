@@ -229,6 +229,13 @@ pub struct LossConfig {
     /// Learnable harmonizers on (Table 8: true).
     pub harmonizers: bool,
     pub harmonizer_set: HarmonizerSet,
+    /// Eq. 2 as printed (`false`, the paper): the motion term β_m·(L̄_m·e^{−s_m} + ln(1 + σ_m))
+    /// on every batch, also one where AMAS switched motion off on every frame (then only its
+    /// regulariser acts, and it lowers s_m). `true`: the regulariser weighted by the share ρ of
+    /// valid frames with the motion term on, β_m·(L̄_m·e^{−s_m} + ρ·ln(1 + σ_m)) — continuous in
+    /// ρ, the same optimum of σ_m per on-frame — and at ρ = 0 s_m and its AdamW moments held
+    /// exactly still (a deviation from eq. 2; no preset turns it on).
+    pub motion_guard: bool,
 }
 
 impl Default for LossConfig {
@@ -246,6 +253,7 @@ impl Default for LossConfig {
             kl_on_first_step: true,
             harmonizers: true,
             harmonizer_set: HarmonizerSet::Mawm6,
+            motion_guard: false,
         }
     }
 }
@@ -377,7 +385,9 @@ impl WorldModelConfig {
     }
 }
 
+mod mode;
 mod preset;
+pub use mode::Mode;
 pub use preset::Preset;
 
 #[cfg(test)]

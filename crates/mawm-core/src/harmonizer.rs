@@ -66,20 +66,25 @@ impl Harmonizers {
 
     /// Eq. 2 on batch-averaged terms (scalars). Without harmonizers: Σ_x β_x·L̄_x.
     ///
-    /// `motion_present` (a 0/1 scalar) says whether AMAS left the motion term on for any frame
-    /// of the batch. Where it is off for every frame, eq. 6 makes L_m ≡ 0: the term is absent
-    /// from this batch's objective, so its harmonized form — regulariser ln(1 + σ_m) included —
-    /// is dropped too. Kept, the regulariser alone would lower s_m at every such batch (its
-    /// gradient is always positive) and drive σ_m → 0 over a scrolling game, so that the next
-    /// batch with motion got a weight e^{−s_m} of thousands.
-    pub fn total(&self, l: &Terms<Tensor>, beta: &Terms<f64>, motion_present: &Tensor) -> Tensor {
+    /// `motion_share` is `Some(ρ)` under `wm.loss.motion_guard`: the share of valid frames on
+    /// which AMAS left the motion term on (a scalar). L̄_m averages over every valid frame, so
+    /// it is ρ times the on-frames' mean; weighting the regulariser by ρ too keeps the optimum
+    /// σ_m = the on-frames' mean loss whatever ρ, and at ρ = 0 the term is zero. `None`: eq. 2
+    /// as printed.
+    pub fn total(
+        &self,
+        l: &Terms<Tensor>,
+        beta: &Terms<f64>,
+        motion_share: Option<&Tensor>,
+    ) -> Tensor {
         let term = |loss: &Tensor, s: &Option<Tensor>, b: f64| match s {
             Some(s) => harmonize(loss, s, b),
             None => loss * b,
         };
-        let motion = match &self.s.motion {
-            Some(s) => harmonize(&l.motion, s, beta.motion) * motion_present,
-            None => &l.motion * beta.motion,
+        let motion = match (&self.s.motion, motion_share) {
+            (Some(s), Some(rho)) => (&l.motion * (-s).exp() + s.softplus() * rho) * beta.motion,
+            (Some(s), None) => harmonize(&l.motion, s, beta.motion),
+            (None, _) => &l.motion * beta.motion,
         };
         let mut total = term(&l.video, &self.s.video, beta.video)
             + motion
@@ -103,6 +108,11 @@ impl Harmonizers {
             }
         }
         total
+    }
+
+    /// The motion harmonizer's logit s_m, where there is one.
+    pub fn motion_logit(&self) -> Option<&Tensor> {
+        self.s.motion.as_ref()
     }
 
     /// σ_x = e^{s_x} for logging (1 where a term has no harmonizer; the shared KL σ for both
@@ -130,60 +140,64 @@ mod tests {
         Tensor::from(v as f32).set_requires_grad(true)
     }
 
-    fn on() -> Tensor {
-        Tensor::from(1.0f32)
-    }
-
-    #[test]
-    fn a_batch_without_motion_leaves_the_motion_harmonizer_alone() {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let h = Harmonizers::new(&vs.root(), &LossConfig::default(), true);
-        let beta = Terms::paper_scales();
-        let terms = |m: f64| Terms {
+    fn motion_terms(m: f64) -> Terms<Tensor> {
+        Terms {
             video: scalar(1.0),
             motion: scalar(m),
             reward: scalar(1.0),
             cont: scalar(1.0),
             dyn_: scalar(1.0),
             rep: scalar(1.0),
-        };
-        let s_m = || vs.variables()["m"].shallow_clone();
-        // AMAS off on every frame: L_m = 0 and no gradient reaches s_m.
-        h.total(&terms(0.0), &beta, &Tensor::from(0.0f32))
-            .backward();
-        assert_eq!(s_m().grad().double_value(&[]), 0.0);
-        // With the regulariser kept it would push s_m down (the drift this prevents).
-        let _ = s_m().grad().zero_();
-        h.total(&terms(0.0), &beta, &on()).backward();
-        assert!(s_m().grad().double_value(&[]) > 0.0);
+        }
     }
 
     #[test]
-    fn over_1000_motionless_batches_sigma_m_drifts_only_with_the_regulariser_kept() {
+    fn the_guard_weights_the_motion_regulariser_by_the_share_of_motion() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let h = Harmonizers::new(&vs.root(), &LossConfig::default(), true);
+        let beta = Terms::paper_scales();
+        let s_m = || vs.variables()["m"].shallow_clone();
+        let grad_at = |m: f64, share: Option<f32>| {
+            let share = share.map(Tensor::from);
+            let _ = s_m().grad().defined().then(|| s_m().grad().zero_());
+            h.total(&motion_terms(m), &beta, share.as_ref()).backward();
+            s_m().grad().double_value(&[])
+        };
+        // AMAS off on every frame (L_m = 0): eq. 2 as printed keeps the regulariser, whose
+        // gradient β_m·σ(s_m) pushes s_m down; the guard's ρ = 0 leaves no gradient at all.
+        assert!((grad_at(0.0, None) - 0.5 * 0.5).abs() < 1e-6);
+        assert_eq!(grad_at(0.0, Some(0.0)), 0.0);
+        // ρ = 1 is eq. 2 exactly.
+        assert_eq!(grad_at(0.3, Some(1.0)), grad_at(0.3, None));
+        // Continuous in ρ: at s = 0, ∂/∂s = β·(−L̄ + ρ/2).
+        for rho in [0.001f32, 0.25, 0.5] {
+            let want = 0.5 * (-0.2 + f64::from(rho) / 2.0);
+            assert!((grad_at(0.2, Some(rho)) - want).abs() < 1e-6, "ρ = {rho}");
+        }
+    }
+
+    #[test]
+    fn over_1000_motionless_batches_sigma_m_drifts_under_eq_2_only() {
         // The world model's AdamW (Table 8: lr 1e-4) on the harmonizers alone, 1,000 batches
         // whose motion term AMAS switched off everywhere (L_m = 0).
-        let run = |present: f32| {
+        let run = |share: Option<f32>| {
             let vs = nn::VarStore::new(Device::Cpu);
             let h = Harmonizers::new(&vs.root(), &LossConfig::default(), true);
             let mut opt = crate::optim::AdamW::new(&vs, crate::optim::OptimConfig::default());
+            let share = share.map(Tensor::from);
             for _ in 0..1000 {
-                let l = Terms {
-                    video: scalar(1.0),
-                    motion: scalar(0.0),
-                    reward: scalar(1.0),
-                    cont: scalar(1.0),
-                    dyn_: scalar(1.0),
-                    rep: scalar(1.0),
-                };
-                let loss = h.total(&l, &Terms::paper_scales(), &Tensor::from(present));
+                let loss = h.total(&motion_terms(0.0), &Terms::paper_scales(), share.as_ref());
                 opt.backward_step(&loss);
             }
             vs.variables()["m"].double_value(&[]).exp()
         };
-        let kept = run(1.0);
-        let dropped = run(0.0);
-        assert!(kept < 0.95, "with the regulariser alone σ_m falls: {kept}");
-        assert_eq!(dropped, 1.0, "σ_m must not move without a motion term");
+        let printed = run(None);
+        let guarded = run(Some(0.0));
+        assert!(
+            printed < 0.95,
+            "with the regulariser alone σ_m falls: {printed}"
+        );
+        assert_eq!(guarded, 1.0, "σ_m must not move without a motion term");
     }
 
     #[test]
@@ -240,13 +254,13 @@ mod tests {
             },
             true,
         );
-        assert!((off.total(&terms, &beta, &on()).double_value(&[]) - plain).abs() < 1e-5);
+        assert!((off.total(&terms, &beta, None).double_value(&[]) - plain).abs() < 1e-5);
         assert_eq!(vs.variables().len(), 0);
 
         let six = Harmonizers::new(&(vs.root() / "six"), &LossConfig::default(), true);
         // At s = 0 every term adds β·ln 2: Σβ = 4.1.
         assert!(
-            (six.total(&terms, &beta, &on()).double_value(&[]) - (plain + 4.1 * ln2)).abs() < 1e-5
+            (six.total(&terms, &beta, None).double_value(&[]) - (plain + 4.1 * ln2)).abs() < 1e-5
         );
         assert_eq!(vs.variables().len(), 6);
         assert_eq!(
@@ -283,7 +297,7 @@ mod tests {
             + 4.0
             + (5.0 * 5.0 / 6.0 + 6.0 / 6.0)
             + 5.0 / 6.0 * ln2;
-        assert!((hd.total(&terms, &beta, &on()).double_value(&[]) - want).abs() < 1e-5);
+        assert!((hd.total(&terms, &beta, None).double_value(&[]) - want).abs() < 1e-5);
         let _ = Kind::Float;
     }
 }

@@ -96,7 +96,7 @@ pub use tch;
 
 pub use agent::Agent;
 pub use builder::{RunOptions, TrainerBuilder};
-pub use config::{Config, Preset, WorldModelConfig};
+pub use config::{Config, Mode, Preset, WorldModelConfig};
 pub use device::DeviceSpec;
 pub use env::{Action, Env, Step};
 pub use error::{MawmError, Result};
@@ -118,7 +118,7 @@ pub mod internals {
 /// What an embedder needs: `use mawm_core::prelude::*`.
 pub mod prelude {
     pub use crate::builder::{RunOptions, TrainerBuilder};
-    pub use crate::config::{Config, Preset};
+    pub use crate::config::{Config, Mode, Preset};
     pub use crate::env::{Action, Env, Step};
     pub use crate::error::{MawmError, Result};
     pub use crate::motion::{Mog2, MotionMasker};

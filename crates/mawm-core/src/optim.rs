@@ -147,6 +147,12 @@ pub struct AdamW {
     /// Whether that step runs as one fused pass where the kernel applies ([`fused::step`]);
     /// tests turn it off to compare with the ATen ops.
     pub(crate) fused: bool,
+    /// Parameters the next step leaves exactly as they are, moments included, where their
+    /// bool scalar holds ([`AdamW::hold_next`]).
+    holds: Vec<(usize, Tensor)>,
+    /// Whether a CPU step reads the holds' conditions (else they stay tensors, as on a GPU);
+    /// tests turn it off to check the device path on the CPU.
+    pub(crate) read_holds: bool,
 }
 
 impl AdamW {
@@ -186,6 +192,23 @@ impl AdamW {
             step: 0,
             in_place: true,
             fused: true,
+            holds: Vec::new(),
+            read_holds: true,
+        }
+    }
+
+    /// Makes the next step leave `param` (one of this optimiser's parameters), its moments
+    /// and its weight decay exactly as they are where the bool scalar `when` holds, as for a
+    /// parameter without a gradient. Returns false (and holds nothing) for a tensor that is
+    /// not one of its parameters.
+    pub(crate) fn hold_next(&mut self, param: &Tensor, when: &Tensor) -> bool {
+        let ptr = param.data_ptr();
+        match self.slots.iter().position(|s| s.param.data_ptr() == ptr) {
+            Some(i) => {
+                self.holds.push((i, when.shallow_clone()));
+                true
+            }
+            None => false,
         }
     }
 
@@ -288,7 +311,20 @@ impl AdamW {
     /// finite; otherwise parameters and moments are left exactly as they were. Nothing here
     /// waits for the device: the clipping factor and the guard stay tensors.
     pub fn step_with(&mut self, grad: FlatGrad, finite: &Tensor) -> StepStats {
-        let FlatGrad { flat: grad, used } = grad;
+        let FlatGrad {
+            flat: grad,
+            mut used,
+        } = grad;
+        // Held parameters: on the CPU the condition is read (it costs nothing) and a held one
+        // is treated as unused; on a GPU the condition stays on the device (the guarded path).
+        let mut holds = std::mem::take(&mut self.holds);
+        if self.read_holds && self.m.device() == tch::Device::Cpu {
+            for (i, when) in holds.drain(..) {
+                if bool::try_from(&when).unwrap_or(false) {
+                    used[i] = false;
+                }
+            }
+        }
         // Squares summed in f64: a float `norm()` over ~10⁶ entries drifts by ~1e-4 relative.
         let norm = grad.square().sum(Kind::Double).sqrt();
         let ok = finite.logical_and(&norm.isfinite());
@@ -299,7 +335,11 @@ impl AdamW {
                 .to_kind(Kind::Float)
         });
         self.step += 1;
-        let plan = self.in_place_plan(&used, &ok, coef.as_ref());
+        let plan = if holds.is_empty() {
+            self.in_place_plan(&used, &ok, coef.as_ref())
+        } else {
+            None
+        };
         // The clipped gradient; the in-place path leaves out the product where the factor is 1.
         let clipped = |needed: bool| match &coef {
             Some(coef) if needed => &grad * coef,
@@ -308,7 +348,7 @@ impl AdamW {
         tch::no_grad(|| match plan {
             Some(InPlace::Skip) => {}
             Some(InPlace::Step { clipped: c }) => self.apply_in_place(&clipped(c), &used, &ok),
-            None => self.apply_guarded(&clipped(true), &used, &ok),
+            None => self.apply_guarded(&clipped(true), &used, &ok, &holds),
         });
         self.last_grad = Some(grad);
         StepStats {
@@ -352,8 +392,15 @@ impl AdamW {
         (lr / bc1, bc2, decay_of)
     }
 
-    /// Applies the update `u` (flat) to every parameter the loss uses, after its weight decay.
-    fn apply_update(&self, update: &Tensor, used: &[bool], decay_of: impl Fn(f64) -> Tensor) {
+    /// Applies the update `u` (flat) to every parameter the loss uses, after its weight decay
+    /// (factor 1 where a hold holds: `u` is zero there).
+    fn apply_update(
+        &self,
+        update: &Tensor,
+        used: &[bool],
+        decay_of: impl Fn(f64) -> Tensor,
+        holds: &[(usize, Tensor)],
+    ) {
         let decay = decay_of(1.0);
         for (i, (s, u)) in self.slots.iter().zip(self.unflatten(update)).enumerate() {
             if !used[i] {
@@ -361,14 +408,15 @@ impl AdamW {
             }
             let mut p = s.param.shallow_clone();
             if self.cfg.weight_decay != 0.0 {
-                match &self.lr_scale {
-                    Some((per, _)) if per[i] != 1.0 => {
-                        let _ = p.g_mul_(&decay_of(per[i]));
-                    }
-                    _ => {
-                        let _ = p.g_mul_(&decay);
-                    }
-                }
+                let d = match &self.lr_scale {
+                    Some((per, _)) if per[i] != 1.0 => decay_of(per[i]),
+                    _ => decay.shallow_clone(),
+                };
+                let d = holds
+                    .iter()
+                    .filter(|(h, _)| *h == i)
+                    .fold(d, |d, (_, when)| d.ones_like().where_self(when, &d));
+                let _ = p.g_mul_(&d);
             }
             let _ = p.g_sub_(&u);
         }
@@ -377,7 +425,7 @@ impl AdamW {
     /// One AdamW update with the (clipped) gradient `g` where `ok` holds and only for the
     /// parameters in `used`, without reading anything back: the moments and the update go
     /// through `where` against `ok` and the used-parameter mask.
-    fn apply_guarded(&mut self, g: &Tensor, used: &[bool], ok: &Tensor) {
+    fn apply_guarded(&mut self, g: &Tensor, used: &[bool], ok: &Tensor, holds: &[(usize, Tensor)]) {
         let (lr_bc1, bc2, decay_of) = self.step_factors(ok);
         let OptimConfig {
             eps, beta1, beta2, ..
@@ -386,7 +434,7 @@ impl AdamW {
         let v = (&self.v * beta2).addcmul(&(g * (1.0 - beta2)), g);
         // Moments of parameters the loss does not touch stay as they were (PyTorch skips
         // parameters without a gradient); so do all moments of a non-finite step.
-        let keep = self.keep_mask(used, ok);
+        let keep = self.keep_mask(used, ok, holds);
         self.m.copy_(&m.where_self(&keep, &self.m));
         self.v.copy_(&v.where_self(&keep, &self.v));
         // lr·(m/bc1)/(√(v/bc2) + ε), the same quantity PyTorch's AdamW computes.
@@ -397,7 +445,7 @@ impl AdamW {
         }
         // A non-finite step: decay factor 1 and a zero update (where, not ·0: NaN·0 = NaN).
         let update = update.where_self(&keep, &update.zeros_like());
-        self.apply_update(&update, used, decay_of);
+        self.apply_update(&update, used, decay_of, holds);
     }
 
     /// [`AdamW::apply_guarded`] for a finite step that uses every parameter, with the same
@@ -424,7 +472,7 @@ impl AdamW {
         if let Some((_, scale)) = &self.lr_scale {
             update *= scale;
         }
-        self.apply_update(&update, used, decay_of);
+        self.apply_update(&update, used, decay_of, &[]);
     }
 
     /// [`AdamW::apply_in_place`]'s arithmetic as one pass ([`fused::step`]); false where the
@@ -462,21 +510,27 @@ impl AdamW {
         fused::step(&self.m, &self.v, g, &params, &scale, &decay, f)
     }
 
-    /// Flat bool mask: true where a parameter received a gradient and the step is finite.
-    fn keep_mask(&self, used: &[bool], ok: &Tensor) -> Tensor {
+    /// Flat bool mask: true where a parameter received a gradient, is not held and the step
+    /// is finite.
+    fn keep_mask(&self, used: &[bool], ok: &Tensor, holds: &[(usize, Tensor)]) -> Tensor {
         let device = self.m.device();
-        if used.iter().all(|u| *u) {
+        if used.iter().all(|u| *u) && holds.is_empty() {
             return ok.shallow_clone();
         }
         let parts: Vec<Tensor> = used
             .iter()
             .zip(&self.sizes)
-            .map(|(u, n)| {
-                if *u {
+            .enumerate()
+            .map(|(i, (u, n))| {
+                let part = if *u {
                     Tensor::ones([*n], (Kind::Bool, device))
                 } else {
                     Tensor::zeros([*n], (Kind::Bool, device))
-                }
+                };
+                holds
+                    .iter()
+                    .filter(|(h, _)| *h == i)
+                    .fold(part, |p, (_, when)| p.logical_and(&when.logical_not()))
             })
             .collect();
         Tensor::cat(&parts, 0).logical_and(ok)

@@ -18,6 +18,8 @@ const CHUNK: usize = 1024;
 const FIRST: u8 = 1;
 const TERMINAL: u8 = 2;
 const LAST: u8 = 4;
+/// Draws of a sequence's start before one that is an episode's last step is accepted.
+const START_TRIES: usize = 16;
 
 /// Replay settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -56,6 +58,9 @@ struct Chunk {
     actions: Vec<f32>,
     rewards: Vec<f32>,
     flags: Vec<u8>,
+    /// Steps back from each step to its episode's first step (0 at a first step), counted
+    /// as the steps were added: a junction jumps there without a search.
+    back: Vec<u32>,
 }
 
 impl Chunk {
@@ -66,6 +71,7 @@ impl Chunk {
             actions: vec![0.0; CHUNK * action_dim],
             rewards: vec![0.0; CHUNK],
             flags: vec![0; CHUNK],
+            back: vec![0; CHUNK],
         }
     }
 }
@@ -81,6 +87,8 @@ pub struct Replay {
     head: usize,
     /// Steps ever added.
     added: u64,
+    /// Steps back from the newest step to its episode's first (its [`Chunk::back`]).
+    run: u32,
 }
 
 /// Packs 0/1 values, 8 per byte, least significant bit first.
@@ -174,6 +182,7 @@ impl Replay {
             len: 0,
             head: 0,
             added: 0,
+            run: 0,
         })
     }
 
@@ -201,7 +210,7 @@ impl Replay {
 
     /// Bytes of step storage allocated so far.
     pub fn bytes(&self) -> usize {
-        self.chunks.len() * CHUNK * (FRAME_BYTES + MASK_BYTES + 4 * self.action_dim + 4 + 1)
+        self.chunks.len() * CHUNK * (FRAME_BYTES + MASK_BYTES + 4 * self.action_dim + 4 + 1 + 4)
     }
 
     fn at(&self, pos: usize) -> (&Chunk, usize) {
@@ -240,7 +249,17 @@ impl Replay {
         Ok(())
     }
 
+    /// Records the episode offset of the step about to be written at `head` (flags `flags`)
+    /// and moves on: a first step starts a new count.
     fn advance(&mut self) {
+        let pos = self.head;
+        let first = self.chunks[pos / CHUNK].flags[pos % CHUNK] & FIRST != 0;
+        self.run = if first || self.len == 0 {
+            0
+        } else {
+            self.run.saturating_add(1)
+        };
+        self.chunks[pos / CHUNK].back[pos % CHUNK] = self.run;
         self.head = (self.head + 1) % self.cfg.capacity;
         self.len = (self.len + 1).min(self.cfg.capacity);
         self.added += 1;
@@ -259,11 +278,43 @@ impl Replay {
         (self.oldest() + rng.below(self.len as u64) as usize) % self.cfg.capacity
     }
 
-    /// Samples `batch` sequences of `length` steps (spec §2.5): each starts at a uniformly
-    /// drawn stored step (so episodes are drawn in proportion to their length); where the
-    /// episode ends or the stored data runs out, the sequence continues at another uniformly
-    /// drawn step. is_first is set at index 0 of every sequence and at every such junction, so
-    /// the RSSM never carries state across episodes. Cost: O(batch · length), whatever the size.
+    /// The newest stored step.
+    fn newest(&self) -> usize {
+        (self.head + self.cfg.capacity - 1) % self.cfg.capacity
+    }
+
+    /// A sequence's start (spec §2.5): an episode drawn in proportion to its length, a step
+    /// of it uniformly but for its last (an episode's last stored step, or the newest step of
+    /// the running one). A drawn stored step is redrawn while it is such a last step; after
+    /// [`START_TRIES`] draws (a buffer of one-step episodes) the last draw stands.
+    fn random_start(&self, rng: &mut Rng) -> usize {
+        let mut pos = self.random_pos(rng);
+        for _ in 1..START_TRIES {
+            let (c, i) = self.at(pos);
+            if c.flags[i] & LAST == 0 && pos != self.newest() {
+                break;
+            }
+            pos = self.random_pos(rng);
+        }
+        pos
+    }
+
+    /// The first step of the episode that stored step `pos` belongs to, or the oldest stored
+    /// step where that first step has been overwritten.
+    fn episode_start(&self, pos: usize) -> usize {
+        let cap = self.cfg.capacity;
+        let (c, i) = self.at(pos);
+        let since_oldest = (pos + cap - self.oldest()) % cap;
+        let back = (c.back[i] as usize).min(since_oldest);
+        (pos + cap - back) % cap
+    }
+
+    /// Samples `batch` sequences of `length` steps (spec §2.5): each starts in an episode drawn
+    /// in proportion to its length, at a uniformly drawn step but its last; where the episode
+    /// ends or the stored data runs out, the sequence continues at the first step of another
+    /// episode drawn in proportion to its length (the running one included). is_first is set
+    /// at index 0 of every sequence and at every such junction, so the RSSM never carries
+    /// state across episodes. Cost: O(batch · length), whatever the size.
     pub fn sample(
         &self,
         batch: usize,
@@ -278,7 +329,7 @@ impl Replay {
         }
         let mut rows = Rows::new(batch, length, self.action_dim);
         for b in 0..batch {
-            let mut pos = self.random_pos(rng);
+            let mut pos = self.random_start(rng);
             let mut junction = true;
             for t in 0..length {
                 let flags = self.copy_row(pos, b * length + t, junction, &mut rows);
@@ -288,7 +339,7 @@ impl Replay {
                     nc.flags[ni] & FIRST != 0
                 };
                 if ends {
-                    pos = self.random_pos(rng);
+                    pos = self.episode_start(self.random_pos(rng));
                     junction = true;
                 } else {
                     pos = next;

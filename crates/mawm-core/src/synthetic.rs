@@ -1,6 +1,6 @@
 //! Synthetic environments in the paper's spirit, deterministic per seed, written in Rust.
 //!
-//! All three show a 3×3-pixel red dot on a textured 64×64 background; the dot starts at a random
+//! All four show a 3×3-pixel red dot on a textured 64×64 background; the dot starts at a random
 //! position and every step inside an unmarked 20×20 zone at the centre pays 1, every other step 0:
 //! the dot's position alone decides the reward (it must find and stay in the zone). Seeing a
 //! 9-pixel object (0.2 % of the frame) is what MAWM's motion focus is for and what a
@@ -12,6 +12,12 @@
 //! | `dot` | static texture | 5 discrete (stay, left, right, up, down), 2 px | ≈ 6.7 | ≈ 56.9 |
 //! | `dot-scroll` | texture scrolling (3, 2) px per step: MOG2 masks flood, AMAS switches off | as `dot` | ≈ 6.7 | ≈ 56.9 |
 //! | `dot-continuous` | static texture | velocity in [−1, 1]², ×3 px | ≈ 6.6 | ≈ 60.8 |
+//! | `dot-texture` | static, high-detail texture drawn afresh each episode | as `dot` | ≈ 6.7 | ≈ 56.9 |
+//!
+//! `dot-texture` is where the paper's argument is sharpest: its background (2×2-pixel cells of
+//! saturated colours with per-pixel noise, never as red as the dot) carries far more detail
+//! than the dot, is useless for the reward, and changes every episode, so reconstructing it is
+//! expensive and predicting it is pointless once seen.
 //!
 //! The returns are averages over 2,000 episodes measured by this module's tests (seeds 1 and 2) (uniform random
 //! actions, and the greedy [`DotEnv::oracle_action`]), which check them with a tolerance.
@@ -44,16 +50,24 @@ pub enum DotKind {
     DotScroll,
     /// Static background, continuous velocity actions.
     DotContinuous,
+    /// Static high-detail background drawn afresh at each reset, discrete actions.
+    DotTexture,
 }
 
 impl DotKind {
-    pub const ALL: [DotKind; 3] = [DotKind::Dot, DotKind::DotScroll, DotKind::DotContinuous];
+    pub const ALL: [DotKind; 4] = [
+        DotKind::Dot,
+        DotKind::DotScroll,
+        DotKind::DotContinuous,
+        DotKind::DotTexture,
+    ];
 
     pub fn id(self) -> &'static str {
         match self {
             DotKind::Dot => "dot",
             DotKind::DotScroll => "dot-scroll",
             DotKind::DotContinuous => "dot-continuous",
+            DotKind::DotTexture => "dot-texture",
         }
     }
 
@@ -64,7 +78,7 @@ impl DotKind {
     /// Documented mean returns (random policy, greedy oracle) — see the module table.
     pub fn reference_returns(self) -> (f64, f64) {
         match self {
-            DotKind::Dot | DotKind::DotScroll => (6.7, 56.9),
+            DotKind::Dot | DotKind::DotScroll | DotKind::DotTexture => (6.7, 56.9),
             DotKind::DotContinuous => (6.6, 60.8),
         }
     }
@@ -79,6 +93,9 @@ struct DotState {
     /// (seed, word position) of the episode-start stream.
     rng_seed: u64,
     rng_pos: String,
+    /// `dot-texture`: the seed of this episode's background.
+    #[serde(default)]
+    texture_seed: Option<u64>,
 }
 
 /// The synthetic environment family described in the module docs.
@@ -92,6 +109,34 @@ pub struct DotEnv {
     y: f32,
     t: usize,
     scroll: (usize, usize),
+    /// `dot-texture`: the seed the current background was drawn from.
+    texture_seed: Option<u64>,
+}
+
+/// A high-detail background (`dot-texture`): 2×2-pixel cells of colours drawn over most of
+/// the RGB cube but for strong reds (red ≤ 150, green and blue ≥ 30), plus per-pixel noise.
+fn detailed_texture(seed: u64) -> Vec<u8> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let side = FRAME_SIDE / 2;
+    let cells: Vec<[u8; 3]> = (0..side * side)
+        .map(|_| {
+            [
+                rng.random_range(0..150),
+                rng.random_range(30..200),
+                rng.random_range(30..200),
+            ]
+        })
+        .collect();
+    let mut texture = vec![0u8; FRAME_BYTES];
+    for r in 0..FRAME_SIDE {
+        for c in 0..FRAME_SIDE {
+            let cell = cells[(r / 2) * side + c / 2];
+            for ch in 0..3 {
+                texture[3 * (r * FRAME_SIDE + c) + ch] = cell[ch] + rng.random_range(0..25);
+            }
+        }
+    }
+    texture
 }
 
 impl DotEnv {
@@ -128,6 +173,7 @@ impl DotEnv {
             y: 0.0,
             t: 0,
             scroll: (0, 0),
+            texture_seed: None,
         }
     }
 
@@ -208,6 +254,11 @@ impl Env for DotEnv {
         self.y = self.rng.random_range(0..=MAX_POS as u32) as f32;
         self.t = 0;
         self.scroll = (0, 0);
+        if self.kind == DotKind::DotTexture {
+            let seed = self.rng.random::<u64>();
+            self.texture = detailed_texture(seed);
+            self.texture_seed = Some(seed);
+        }
         Ok(self.render())
     }
 
@@ -216,7 +267,9 @@ impl Env for DotEnv {
             (DotKind::DotContinuous, Action::Continuous(v)) if v.len() == 2 => {
                 (3.0 * v[0].clamp(-1.0, 1.0), 3.0 * v[1].clamp(-1.0, 1.0))
             }
-            (DotKind::Dot | DotKind::DotScroll, Action::Discrete(i)) if *i < 5 => {
+            (DotKind::Dot | DotKind::DotScroll | DotKind::DotTexture, Action::Discrete(i))
+                if *i < 5 =>
+            {
                 [(0.0, 0.0), (-2.0, 0.0), (2.0, 0.0), (0.0, -2.0), (0.0, 2.0)][*i]
             }
             _ => {
@@ -255,6 +308,7 @@ impl Env for DotEnv {
             scroll: self.scroll,
             rng_seed: self.rng_seed,
             rng_pos: self.rng.get_word_pos().to_string(),
+            texture_seed: self.texture_seed,
         })
         .ok()
     }
@@ -272,6 +326,10 @@ impl Env for DotEnv {
         self.y = s.y;
         self.t = s.t;
         self.scroll = s.scroll;
+        if let (DotKind::DotTexture, Some(seed)) = (self.kind, s.texture_seed) {
+            self.texture = detailed_texture(seed);
+        }
+        self.texture_seed = s.texture_seed;
         Ok(())
     }
 }
@@ -363,6 +421,76 @@ mod tests {
         );
         assert_eq!(e.reset(None).unwrap(), f.reset(None).unwrap());
         assert!(e.step(&Action::Continuous(vec![0.0, 0.0])).is_err());
+    }
+
+    #[test]
+    fn dot_texture_draws_a_detailed_background_each_episode_and_restores_it() {
+        let mut e = DotEnv::new(DotKind::DotTexture, 9);
+        let first = e.reset(None).unwrap();
+        let second = e.reset(None).unwrap();
+        let pixels = |f: &[u8]| f.chunks(3).map(|p| [p[0], p[1], p[2]]).collect::<Vec<_>>();
+        let differing = pixels(&first)
+            .iter()
+            .zip(pixels(&second))
+            .filter(|(a, b)| **a != *b)
+            .count();
+        assert!(
+            differing > 4000,
+            "only {differing} pixels changed between episodes"
+        );
+        // Far more detail than `dot`'s muted 8×8 cells: mean absolute difference of
+        // horizontal neighbours.
+        let detail = |f: &[u8]| {
+            let mut sum = 0u64;
+            for r in 0..FRAME_SIDE {
+                for c in 0..FRAME_SIDE - 1 {
+                    for ch in 0..3 {
+                        let (a, b) = (
+                            f[3 * (r * FRAME_SIDE + c) + ch],
+                            f[3 * (r * FRAME_SIDE + c + 1) + ch],
+                        );
+                        sum += u64::from(a.abs_diff(b));
+                    }
+                }
+            }
+            sum as f64 / (FRAME_SIDE * (FRAME_SIDE - 1) * 3) as f64
+        };
+        let plain = DotEnv::new(DotKind::Dot, 9).reset(None).unwrap();
+        assert!(
+            detail(&second) > 10.0 * detail(&plain),
+            "{} vs {}",
+            detail(&second),
+            detail(&plain)
+        );
+        // The dot's red appears nowhere in the background.
+        assert!(pixels(&e.texture).iter().all(|p| p[0] <= 175 && p[1] >= 30));
+        // Deterministic per seed; a snapshot restores the background with the rest.
+        let mut f = DotEnv::new(DotKind::DotTexture, 9);
+        f.reset(None).unwrap();
+        assert_eq!(f.reset(None).unwrap(), second);
+        e.step(&Action::Discrete(1)).unwrap();
+        let mut g = DotEnv::new(DotKind::DotTexture, 1);
+        g.reset(None).unwrap();
+        g.restore(&e.snapshot().unwrap()).unwrap();
+        assert_eq!(
+            e.step(&Action::Discrete(3)).unwrap().frame,
+            g.step(&Action::Discrete(3)).unwrap().frame
+        );
+        // The same dynamics and rewards as `dot` for the same seed and actions.
+        let mut d = DotEnv::new(DotKind::Dot, 4);
+        let mut t = DotEnv::new(DotKind::DotTexture, 4);
+        d.reset(None).unwrap();
+        t.reset(None).unwrap();
+        for i in 0..64 {
+            let (a, b) = (
+                d.step(&Action::Discrete(i % 5)).unwrap(),
+                t.step(&Action::Discrete(i % 5)).unwrap(),
+            );
+            assert_eq!(
+                (a.reward, a.truncated, d.position()),
+                (b.reward, b.truncated, t.position())
+            );
+        }
     }
 
     #[test]

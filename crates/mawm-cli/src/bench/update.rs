@@ -14,19 +14,9 @@ use anyhow::{Context, Result};
 use mawm_core::agent::ActCarry;
 use mawm_core::policy::Policy;
 use mawm_core::rng::Rng;
-use mawm_core::{ActionSpace, Agent, Batch, Config};
+use mawm_core::{ActionSpace, Agent, Batch, Config, Mode};
 use serde::Serialize;
 use tch::{Device, Kind, Tensor};
-
-/// Which model the benchmark builds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Mode {
-    /// The full MAWM world model of the preset.
-    Mawm,
-    /// The same sizes with every MAWM addition off (plain DreamerV3).
-    Dreamerv3,
-}
 
 /// What to measure.
 #[derive(Debug, Clone)]
@@ -165,10 +155,8 @@ fn warm_up(
 
 /// Runs the measurement.
 pub fn run(plan: &Plan) -> Result<Report> {
-    let mut cfg = plan.cfg.clone();
-    if plan.mode == Mode::Dreamerv3 {
-        cfg.wm = cfg.wm.plain_dreamerv3();
-    }
+    // The mode is already applied: `plan.cfg` comes from the layering (`--mode`).
+    let cfg = plan.cfg.clone();
     cfg.validate()?;
     let space = ActionSpace::Discrete { n: 6 };
     let a = space.dim();

@@ -42,9 +42,6 @@ pub(crate) struct BenchArgs {
     steps: u64,
     #[arg(long, default_value = "cpu")]
     device: String,
-    /// `update`: mawm (the preset as it is) or dreamerv3 (every MAWM addition off).
-    #[arg(long, value_enum, default_value = "mawm")]
-    mode: update::Mode,
     /// libtorch intra-op threads (default: the trainer's choice for the preset and device).
     #[arg(long)]
     threads: Option<i32>,
@@ -119,7 +116,7 @@ pub(crate) fn bench_cmd(a: BenchArgs) -> Result<ExitCode> {
 pub(crate) fn resolve(a: &BenchArgs) -> Result<BenchPlan> {
     let device = resolve_device(&a.device)?;
     let layered = resolve_config(&a.config, Preset::Tiny, None)?;
-    let (mut cfg, preset) = (layered.cfg, layered.preset);
+    let (mut cfg, preset, layered_mode) = (layered.cfg, layered.preset, layered.mode);
     cfg.train.steps = a.steps;
     cfg.train.eval_every = 0;
     cfg.validate()?;
@@ -160,7 +157,7 @@ pub(crate) fn resolve(a: &BenchArgs) -> Result<BenchPlan> {
             Job::Update(update::Plan {
                 preset: preset.to_string(),
                 cfg,
-                mode: a.mode,
+                mode: layered_mode,
                 device,
                 rounds: a.rounds,
                 act_steps: a.act_steps,

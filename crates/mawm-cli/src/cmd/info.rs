@@ -28,6 +28,7 @@ pub(crate) struct InfoArgs {
 pub(crate) struct InfoPlan {
     pub(crate) cfg: Config,
     pub(crate) preset: Preset,
+    pub(crate) mode: mawm_core::Mode,
     pub(crate) protocol: Option<Protocol>,
     /// What the protocol line says, when an environment was named.
     pub(crate) protocol_note: Option<String>,
@@ -53,6 +54,7 @@ pub(crate) fn resolve(a: &InfoArgs) -> Result<InfoPlan> {
     Ok(InfoPlan {
         cfg: layered.cfg,
         preset: layered.preset,
+        mode: layered.mode,
         protocol: layered.protocol,
         protocol_note,
         space,
@@ -63,7 +65,11 @@ pub(crate) fn resolve(a: &InfoArgs) -> Result<InfoPlan> {
 /// Builds the agent on the CPU (to count its parameters) and prints the plan.
 pub(crate) fn execute(plan: InfoPlan) -> Result<ExitCode> {
     let InfoPlan {
-        cfg, preset, space, ..
+        cfg,
+        preset,
+        mode,
+        space,
+        ..
     } = &plan;
     let agent = Agent::new(cfg, space, tch::Device::Cpu, cfg.train.seed)?;
     let c = agent.param_counts();
@@ -91,14 +97,14 @@ pub(crate) fn execute(plan: InfoPlan) -> Result<ExitCode> {
             .collect();
         println!(
             "{}",
-            json!({"preset": preset.to_string(), "action_space": space, "params": params,
+            json!({"preset": preset.to_string(), "mode": mode, "action_space": space, "params": params,
                    "config": cfg, "protocol": plan.protocol, "protocol_note": plan.protocol_note,
                    "device": format!("{device:?}")})
         );
         return Ok(ExitCode::SUCCESS);
     }
     println!(
-        "mawm {} — preset {preset}, action space {space:?}",
+        "mawm {} — preset {preset}, mode {mode}, action space {space:?}",
         env!("CARGO_PKG_VERSION")
     );
     if let Some(p) = &plan.protocol_note {

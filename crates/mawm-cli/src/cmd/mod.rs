@@ -23,6 +23,11 @@ pub(crate) struct ConfigArgs {
     /// Model/schedule preset: paper (Table 8, GPU-sized), small, tiny.
     #[arg(long)]
     preset: Option<String>,
+    /// mawm, or dreamerv3: plain DreamerV3 at the preset's sizes (every MAWM addition off:
+    /// no motion predictor, reconstruction, no CBAM, no harmonizers, no AMAS, ω = 0), applied
+    /// under the file and the --set overrides.
+    #[arg(long, default_value = "mawm")]
+    pub(crate) mode: mawm_core::Mode,
     /// TOML file merged over the preset (only the keys it names change).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -40,6 +45,9 @@ pub(crate) struct RunInfo {
     /// The suite protocol applied under the user's settings (`paper` on Atari or DMC).
     #[serde(default)]
     protocol: Option<mawm_core::Protocol>,
+    /// MAWM or plain DreamerV3 (runs from before modes were recorded read as `mawm`).
+    #[serde(default)]
+    mode: mawm_core::Mode,
     mawm_version: String,
     created_unix: u64,
 }
@@ -50,7 +58,7 @@ pub(crate) fn resolve_device(s: &str) -> Result<tch::Device> {
         .with_context(|| format!("selecting device `{spec}`"))
 }
 
-/// Preset, then file, then `--set` overrides.
+/// Preset, then the mode, then file, then `--set` overrides.
 pub(crate) fn resolve_config(
     args: &ConfigArgs,
     default: Preset,
@@ -68,7 +76,7 @@ pub(crate) fn resolve_config(
         None => None,
     };
     let file = args.config.as_deref().zip(text.as_deref());
-    layers::layer(preset, env, file, &args.sets)
+    layers::layer(preset, args.mode, env, file, &args.sets)
 }
 
 pub(crate) fn now_unix() -> u64 {

@@ -48,7 +48,7 @@ pub(crate) struct TrainArgs {
     /// change (--steps, or --set of train.steps, eval_every, eval_episodes,
     /// final_eval_episodes, log_every, image_clip, image_every_secs, image_every, checkpoint_every, keep_checkpoints,
     /// max_nonfinite_updates).
-    #[arg(long, conflicts_with_all = ["out", "preset", "config", "seed"])]
+    #[arg(long, conflicts_with_all = ["out", "preset", "mode", "config", "seed"])]
     resume: Option<PathBuf>,
     /// Also write TensorBoard event files, live, to RUN/tensorboard/ (`tensorboard --logdir RUN`).
     #[arg(long)]
@@ -128,6 +128,7 @@ fn resolve_fresh(a: &TrainArgs, device: Device) -> Result<TrainPlan> {
         preset: layered.preset.to_string(),
         seed: layered.cfg.train.seed,
         protocol: layered.protocol,
+        mode: layered.mode,
         mawm_version: env!("CARGO_PKG_VERSION").into(),
         created_unix: now_unix(),
     };

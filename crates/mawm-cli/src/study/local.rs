@@ -243,6 +243,7 @@ pub fn prepare(plan: &Plan, run: &RunSpec, device: &str, logs: &Path) -> Result<
         args.extend(["train".into(), "--out".into(), dir_s]);
         args.extend(["--env".into(), run.env.clone()]);
         args.extend(["--preset".into(), variant.preset.clone()]);
+        args.extend(["--mode".into(), variant.mode.to_string()]);
         args.extend([
             "--seed".into(),
             run.seed.to_string(),

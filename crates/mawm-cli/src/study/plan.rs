@@ -15,14 +15,14 @@
 //!
 //! [[variants]]
 //! name = "dreamerv3"
-//! set = ["wm.motion_predictor=false", "wm.video_target=reconstruction"]
+//! mode = "dreamerv3"              # plain DreamerV3 at the same sizes (mawm_core::Mode)
 //! ```
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use mawm_core::{Config, Preset};
+use mawm_core::{Config, Mode, Preset};
 use serde::{Deserialize, Serialize};
 
 /// The study file as written.
@@ -48,6 +48,9 @@ pub struct StudyFile {
 #[serde(deny_unknown_fields)]
 pub struct VariantFile {
     pub name: String,
+    /// `mawm` (default) or `dreamerv3`: the one definition of the plain-DreamerV3 baseline.
+    #[serde(default)]
+    pub mode: Mode,
     #[serde(default)]
     pub preset: Option<String>,
     #[serde(default)]
@@ -60,6 +63,9 @@ pub struct VariantFile {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Variant {
     pub name: String,
+    /// MAWM or plain DreamerV3 (a `study.json` from before modes reads as `mawm`).
+    #[serde(default)]
+    pub mode: Mode,
     pub preset: String,
     /// The variant's or the study's budget; when neither names one, each run gets its
     /// environment's protocol budget (`paper` on Atari/DMC) or the preset's.
@@ -143,6 +149,7 @@ impl Plan {
             let set: Vec<String> = f.set.iter().chain(&v.set).cloned().collect();
             variants.push(Variant {
                 name: v.name.clone(),
+                mode: v.mode,
                 preset,
                 steps: v.steps.or(f.steps),
                 set,
@@ -153,8 +160,8 @@ impl Plan {
                 bail!("baseline `{b}` is not one of the variants");
             }
         }
-        // Seed-major within an environment: a study stopped early has the same seeds of
-        // every variant, so what has finished can already be compared.
+        // Seed-major: a study stopped early has the same seeds of every variant on every
+        // environment, so what has finished can already be compared.
         // Each variant's configuration is built and validated once per environment (the
         // protocol, and so the budget, depends on the environment).
         let mut budget = std::collections::BTreeMap::new();
@@ -167,8 +174,8 @@ impl Plan {
             }
         }
         let mut runs = Vec::new();
-        for env in &f.envs {
-            for &seed in &f.seeds {
+        for &seed in &f.seeds {
+            for env in &f.envs {
                 for v in &variants {
                     runs.push(RunSpec {
                         env: env.clone(),
@@ -205,10 +212,10 @@ impl Plan {
 
 impl Variant {
     /// The configuration its runs on `env` train with (the seed aside): the same layers as
-    /// `mawm train --env env --preset … --set …`, then the explicit budget.
+    /// `mawm train --env env --preset … --mode … --set …`, then the explicit budget.
     pub fn config(&self, env: &str) -> Result<Config> {
         let preset: Preset = self.preset.parse().context("preset")?;
-        let mut cfg = crate::layers::layer(preset, Some(env), None, &self.set)?.cfg;
+        let mut cfg = crate::layers::layer(preset, self.mode, Some(env), None, &self.set)?.cfg;
         if let Some(s) = self.steps {
             cfg.train.steps = s;
         }
@@ -274,6 +281,8 @@ mod tests {
         assert_eq!(p.dir_of(&p.runs[0]), Path::new("/o/dot/mawm/seed-0"));
         // Seed-major: the second run is the other variant on the same seed.
         assert_eq!(p.dir_of(&p.runs[1]), Path::new("/o/dot/plain/seed-0"));
+        // Seeds outermost: every environment gets seed 0 before any gets seed 1.
+        assert_eq!(p.dir_of(&p.runs[2]), Path::new("/o/dot-scroll/mawm/seed-0"));
         // Recorded relative to the study directory, also when that directory is relative.
         let rel = Plan::resolve(file(MINI), Path::new("studies-out/mini")).unwrap();
         assert_eq!(rel.runs[0].dir, Path::new("dot/mawm/seed-0"));
@@ -330,6 +339,48 @@ mod tests {
         assert_eq!(dot.runs.len(), 2 * 8 * 5);
         assert_eq!(dot.baseline.as_deref(), Some("dreamerv3"));
         load("dot-mini.toml");
+    }
+
+    #[test]
+    fn every_shipped_baseline_is_plain_dreamerv3_exactly() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../studies");
+        let mut checked = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().and_then(|e| e.to_str()) != Some("toml") {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).unwrap();
+            let file: StudyFile = toml::from_str(&text).unwrap();
+            let plan = Plan::load(&path, Some(Path::new("/o"))).unwrap();
+            let name = plan
+                .baseline
+                .clone()
+                .unwrap_or_else(|| panic!("{} names no baseline", path.display()));
+            let own = file.variants.iter().find(|v| v.name == name).unwrap();
+            // Nothing but the mode distinguishes the baseline: no overrides of its own.
+            assert!(own.set.is_empty(), "{}: {:?}", path.display(), own.set);
+            let base = plan.variant(&name).unwrap();
+            assert_eq!(base.mode, Mode::Dreamerv3, "{}", path.display());
+            let mawm = plan
+                .variant("mawm")
+                .expect("every study has a `mawm` variant");
+            for env in &plan.envs {
+                let got = base.config(env).unwrap();
+                // The whole configuration: the world model is `plain_dreamerv3()` of the
+                // preset's, behaviour and schedule are those of the full-MAWM variant.
+                let mut want = mawm.config(env).unwrap();
+                let preset: Preset = base.preset.parse().unwrap();
+                want.wm = Config::preset(preset).wm.plain_dreamerv3();
+                assert_eq!(got, want, "{} on {env}", path.display());
+                checked += 1;
+            }
+        }
+        assert!(
+            checked >= 4,
+            "only {checked} baselines found in {}",
+            dir.display()
+        );
     }
 
     #[test]

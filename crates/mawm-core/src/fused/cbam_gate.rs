@@ -107,7 +107,7 @@ mod tests {
 
     #[test]
     fn fused_cbam_gate_equals_the_composition_with_gradients() {
-        if crate::fused::kernels_missing() {
+        if crate::fused::kernels_missing(module_path!()) {
             return;
         }
         let cases = [
@@ -221,7 +221,7 @@ mod tests {
 
     #[test]
     fn the_forward_is_its_float_operations_in_their_order() {
-        if crate::fused::kernels_missing() {
+        if crate::fused::kernels_missing(module_path!()) {
             return;
         }
         // The encoder's input gate (3 channels at 64 × 64, k 7), widths with vector

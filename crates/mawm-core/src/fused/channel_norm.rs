@@ -74,7 +74,7 @@ mod tests {
 
     #[test]
     fn fused_norm_silu_equals_the_composition_with_gradients() {
-        if crate::fused::kernels_missing() {
+        if crate::fused::kernels_missing(module_path!()) {
             return;
         }
         for (n, c, side) in [(3, 8, 5), (2, 16, 7), (4, 3, 4), (2, 64, 3), (5, 32, 16)] {
@@ -111,6 +111,71 @@ mod tests {
                     a.abs().max(),
                     b.abs().max()
                 );
+            }
+        }
+    }
+
+    /// Values and the three gradients of the kernel and of the composition on `x0`; NaN
+    /// where either has NaN must be NaN in both.
+    fn compare_on(x0: &Tensor, what: &str) {
+        let c = x0.size()[1];
+        let w0 = Tensor::randn([c], (Kind::Float, Device::Cpu));
+        let b0 = Tensor::randn([c], (Kind::Float, Device::Cpu));
+        let up = Tensor::randn(x0.size(), (Kind::Float, Device::Cpu));
+        let run = |f: &dyn Fn(&Tensor, &Tensor, &Tensor) -> Tensor| {
+            let (x, w, b) = (
+                x0.detach().set_requires_grad(true),
+                w0.detach().set_requires_grad(true),
+                b0.detach().set_requires_grad(true),
+            );
+            let y = f(&x, &w, &b);
+            let g =
+                Tensor::run_backward(&[(&y * &up).sum(Kind::Float)], &[&x, &w, &b], false, false);
+            (y.detach().contiguous(), g)
+        };
+        let (ya, ga) = run(&|x, w, b| channel_norm_silu(x, w, b, LN_EPS).expect("kernel applies"));
+        let (yb, gb) = run(&composed);
+        assert!(
+            ya.allclose(&yb, 1e-5, 1e-5, true),
+            "value, {what}: {ya:?} vs {yb:?}"
+        );
+        for (k, (a, b)) in ga.iter().zip(&gb).enumerate() {
+            assert!(
+                a.allclose(b, 1e-4, 1e-4, true),
+                "gradient {k}, {what}: {a:?} vs {b:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn fused_norm_silu_on_zero_variance_and_non_finite_pixels() {
+        if crate::fused::kernels_missing(module_path!()) {
+            return;
+        }
+        for c in [3, 8, 16] {
+            // Every pixel's channels equal (variance 0: the normalised value is 0, y = SiLU(b)),
+            // and a map with some constant pixels among ordinary ones.
+            let flat = Tensor::randn([2, 1, 5, 5], (Kind::Float, Device::Cpu)).repeat([1, c, 1, 1]);
+            compare_on(
+                &channels_last(&flat),
+                &format!("all pixels constant, C = {c}"),
+            );
+            let mixed = Tensor::randn([2, c, 5, 5], (Kind::Float, Device::Cpu));
+            let _ = mixed.narrow(2, 1, 2).copy_(&Tensor::full(
+                [2, c, 2, 5],
+                0.75,
+                (Kind::Float, Device::Cpu),
+            ));
+            compare_on(
+                &channels_last(&mixed),
+                &format!("constant rows among others, C = {c}"),
+            );
+            // +inf, −inf and NaN in single channels of three pixels.
+            for bad in [f64::INFINITY, f64::NEG_INFINITY, f64::NAN] {
+                let x = Tensor::randn([2, c, 4, 4], (Kind::Float, Device::Cpu));
+                let _ = x.get(0).get(c - 1).get(1).get(2).fill_(bad);
+                let _ = x.get(1).get(0).get(3).get(0).fill_(bad);
+                compare_on(&channels_last(&x), &format!("{bad} in two pixels, C = {c}"));
             }
         }
     }

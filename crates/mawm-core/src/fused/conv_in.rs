@@ -71,7 +71,7 @@ mod tests {
     /// gradient up to float rounding.
     #[test]
     fn fused_conv_in_equals_conv2d_with_gradients() {
-        if crate::fused::kernels_missing() {
+        if crate::fused::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);

@@ -165,7 +165,7 @@ mod tests {
     /// same values as the plain convolution up to float rounding, in channels-last order.
     #[test]
     fn conv_s2_equals_conv2d() {
-        if crate::fused::kernels_missing() {
+        if crate::fused::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);
@@ -208,7 +208,7 @@ mod tests {
     /// repacked before the next call.
     #[test]
     fn conv_s2_repacks_a_changed_weight() {
-        if crate::fused::kernels_missing() {
+        if crate::fused::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);

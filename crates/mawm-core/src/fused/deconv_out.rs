@@ -75,7 +75,7 @@ mod tests {
 
     #[test]
     fn fused_deconv_equals_conv_transpose2d_with_gradients() {
-        if crate::fused::kernels_missing() {
+        if crate::fused::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);
@@ -174,7 +174,7 @@ mod tests {
 
     #[test]
     fn the_forward_is_its_float_operations_in_their_order() {
-        if crate::fused::kernels_missing() {
+        if crate::fused::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);
@@ -251,7 +251,7 @@ mod tests {
 
     #[test]
     fn the_backward_is_its_float_operations_in_their_order() {
-        if crate::fused::kernels_missing() {
+        if crate::fused::kernels_missing(module_path!()) {
             return;
         }
         // One thread: the images' dw sums are then added in image order.

@@ -79,7 +79,7 @@ mod tests {
 
     #[test]
     fn fused_motion_loss_equals_the_composition_with_gradients() {
-        if crate::fused::kernels_missing() {
+        if crate::fused::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);
@@ -121,7 +121,7 @@ mod tests {
 
     #[test]
     fn a_non_finite_logit_makes_its_frame_non_finite() {
-        if crate::fused::kernels_missing() {
+        if crate::fused::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);

@@ -63,15 +63,34 @@ pub fn cpu_supported() -> bool {
     }
 }
 
-/// For the kernels' tests: true (after saying so) where this build or CPU has no kernels, so
-/// there is nothing to compare.
+/// The variable that makes a missing kernel fail its tests (and the build) instead of
+/// skipping them; `make test` sets it.
 #[cfg(test)]
-pub(crate) fn kernels_missing() -> bool {
-    let missing = !cpu_supported();
-    if missing {
-        eprintln!("no fused kernels on this build or CPU (needs AVX2 + FMA): nothing to compare");
+const REQUIRE_KERNELS: &str = "MAWM_REQUIRE_KERNELS";
+
+/// For the kernels' tests: true where this build or CPU has no kernels, so there is nothing
+/// to compare, after one line on the process's stderr (written past the test harness's
+/// capture, so that a skip is seen). Panics instead, naming `what`, where
+/// [`REQUIRE_KERNELS`] is set.
+#[cfg(test)]
+pub(crate) fn kernels_missing(what: &str) -> bool {
+    use std::io::Write;
+    if cpu_supported() {
+        return false;
     }
-    missing
+    let why = if cfg!(mawm_kernels) {
+        "this CPU lacks AVX2 + FMA"
+    } else {
+        "this build has no fused kernels (the build script found no libtorch)"
+    };
+    if std::env::var_os(REQUIRE_KERNELS).is_some() {
+        panic!("the fused kernel tested by {what} is missing: {why}; {REQUIRE_KERNELS} is set");
+    }
+    let _ = writeln!(
+        std::io::stderr().lock(),
+        "SKIPPED {what}: {why} (set {REQUIRE_KERNELS}=1 to fail instead)"
+    );
+    true
 }
 
 /// Calls a kernel's C entry point through `entry` (given where to write the new tensor handle)

@@ -81,7 +81,7 @@ mod tests {
 
     #[test]
     fn fused_video_loss_equals_the_composition_with_gradients() {
-        if crate::fused::kernels_missing() {
+        if crate::fused::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);
@@ -113,6 +113,59 @@ mod tests {
                 "loss, {what}: {la:?} vs {lb:?}"
             );
             assert!(ga.allclose(&gb, 1e-5, 1e-5, false), "gradient, {what}");
+        }
+    }
+
+    #[test]
+    fn fused_video_loss_on_empty_and_full_masks_and_non_finite_predictions() {
+        if crate::fused::kernels_missing(module_path!()) {
+            return;
+        }
+        let opts = (Kind::Float, Device::Cpu);
+        let (b, t, c, h, w) = (2, 3, 3, 9, 7);
+        let frames = Tensor::randint(256, [b, t, c, h, w], (Kind::Uint8, Device::Cpu));
+        let gate = Tensor::from_slice(&[1.0f32, 0.0, 1.0, 1.0, 1.0, 0.0]).view([b, t]);
+        let up = Tensor::randn([b, t], opts);
+        let compare = |pred0: &Tensor, mask: &Tensor, omega: f64, what: &str| {
+            let run = |op: &dyn Fn(&Tensor) -> Tensor| {
+                let pred = pred0.detach().set_requires_grad(true);
+                let l = op(&pred);
+                let g =
+                    Tensor::run_backward(&[(&l * &up).sum(Kind::Float)], &[&pred], false, false);
+                (l.detach(), g[0].shallow_clone())
+            };
+            let (la, ga) = run(&|p| video_loss(p, &frames, mask, &gate, omega).expect("applies"));
+            let target = frames.to_kind(Kind::Float) / 255.0;
+            let (lb, gb) = run(&|p| crate::losses::video_loss(p, &target, mask, &gate, omega));
+            assert!(
+                la.allclose(&lb, 1e-4, 1e-4, true),
+                "loss, {what}: {la:?} vs {lb:?}"
+            );
+            assert!(ga.allclose(&gb, 1e-5, 1e-5, true), "gradient, {what}");
+        };
+        let pred = Tensor::rand([b, t, c, h, w], opts);
+        for omega in [0.0, 0.5, 1.0] {
+            compare(
+                &pred,
+                &Tensor::zeros([b, t, h, w], opts),
+                omega,
+                &format!("mask all 0, ω {omega}"),
+            );
+            compare(
+                &pred,
+                &Tensor::ones([b, t, h, w], opts),
+                omega,
+                &format!("mask all 1, ω {omega}"),
+            );
+        }
+        let mask = Tensor::rand([b, t, h, w], opts)
+            .gt(0.6)
+            .to_kind(Kind::Float);
+        for bad in [f64::INFINITY, f64::NEG_INFINITY, f64::NAN] {
+            let p = pred.copy();
+            let _ = p.get(0).get(2).get(1).get(4).get(3).fill_(bad);
+            let _ = p.get(1).get(1).get(0).get(0).get(0).fill_(bad);
+            compare(&p, &mask, 0.5, &format!("{bad} in two frames"));
         }
     }
 

@@ -286,6 +286,72 @@ fn parameters_without_a_gradient_are_left_alone() {
 }
 
 #[test]
+fn a_held_parameter_keeps_its_value_moments_and_decay_on_either_path() {
+    // Three steps: the second holds `a` (weight decay on, so a missed factor would show), the
+    // others do not; read on the CPU and kept on the device give the same bits.
+    let run = |read: bool| {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let a = vs
+            .root()
+            .var_copy("a", &Tensor::from_slice(&[1.0f32, -0.5]));
+        let b = vs.root().var_copy("b", &Tensor::from_slice(&[2.0f32]));
+        let cfg = OptimConfig {
+            weight_decay: 0.1,
+            ..OptimConfig::default()
+        };
+        let mut opt = AdamW::new(&vs, cfg);
+        opt.read_holds = read;
+        let loss =
+            || (&a * &a).sum(Kind::Float) * 3.0 + (&b * &a.sum(Kind::Float)).sum(Kind::Float);
+        let snapshot = |opt: &AdamW| -> Vec<u32> {
+            let mut v: Vec<f32> = Vec::try_from(&a).unwrap();
+            v.extend(Vec::<f32>::try_from(&b).unwrap());
+            for (_, t) in opt.state_tensors() {
+                if t.kind() == Kind::Float {
+                    v.extend(Vec::<f32>::try_from(t.flatten(0, -1)).unwrap());
+                }
+            }
+            v.into_iter().map(f32::to_bits).collect()
+        };
+        opt.backward_step(&loss());
+        // Copies: the state tensors are views of the optimiser's flat buffers.
+        let st0: HashMap<String, Tensor> = opt
+            .state_tensors()
+            .into_iter()
+            .map(|(k, t)| (k, t.copy()))
+            .collect();
+        let (a0, m0) = (
+            Vec::<f32>::try_from(&a).unwrap(),
+            Vec::<f32>::try_from(&st0["m/a"]).unwrap(),
+        );
+        assert!(opt.hold_next(&a, &Tensor::from(true)));
+        opt.backward_step(&loss());
+        let st1: HashMap<String, Tensor> = opt.state_tensors().into_iter().collect();
+        assert_eq!(Vec::<f32>::try_from(&a).unwrap(), a0, "held: value");
+        assert_eq!(
+            Vec::<f32>::try_from(&st1["m/a"]).unwrap(),
+            m0,
+            "held: first moment"
+        );
+        assert_ne!(
+            st1["m/b"].double_value(&[0]),
+            st0["m/b"].double_value(&[0]),
+            "b trains on"
+        );
+        // A hold whose condition is false changes nothing.
+        assert!(opt.hold_next(&a, &Tensor::from(false)));
+        opt.backward_step(&loss());
+        assert_ne!(Vec::<f32>::try_from(&a).unwrap(), a0);
+        assert!(
+            !opt.hold_next(&Tensor::from(1.0f32), &Tensor::from(true)),
+            "not a parameter"
+        );
+        snapshot(&opt)
+    };
+    assert_eq!(run(true), run(false));
+}
+
+#[test]
 fn state_round_trip_continues_identically() {
     let run = |split: bool| -> Vec<f32> {
         let vs = nn::VarStore::new(Device::Cpu);
@@ -376,7 +442,7 @@ fn load_state_rejects_missing_or_misshaped() {
 
 #[test]
 fn the_fused_step_equals_the_aten_ops_bit_for_bit() {
-    if crate::fused::kernels_missing() {
+    if crate::fused::kernels_missing(module_path!()) {
         return;
     }
     // Parameters whose lengths leave vector remainders, two of them longer than the kernel's
@@ -437,7 +503,7 @@ fn the_fused_step_equals_the_aten_ops_bit_for_bit() {
 
 #[test]
 fn the_fused_step_bumps_the_parameters_versions() {
-    if crate::fused::kernels_missing() {
+    if crate::fused::kernels_missing(module_path!()) {
         return;
     }
     // A graph that saved the parameter must see the in-place change, as with the ATen ops.

@@ -101,6 +101,106 @@ fn never_crosses_an_episode_start_without_is_first() {
     assert_eq!(b.frames.size(), vec![32, 20, 3, 64, 64]);
 }
 
+/// Adds one episode per entry of `lens`: frame bytes 0, 1, 2 are (episode, step, length);
+/// with `running`, the last episode has no last step yet.
+fn fill_lengths(r: &mut Replay, lens: &[usize], running: bool) {
+    let mask = vec![0u8; MASK_PIXELS];
+    for (e, &len) in lens.iter().enumerate() {
+        for s in 0..len {
+            let mut frame = vec![0u8; FRAME_BYTES];
+            frame[..3].copy_from_slice(&[e as u8, s as u8, len as u8]);
+            let open = running && e + 1 == lens.len();
+            r.add(&Transition {
+                frame: &frame,
+                mask: &mask,
+                action: &[s as f32],
+                reward: 0.0,
+                is_first: s == 0,
+                is_terminal: false,
+                is_last: s + 1 == len && !open,
+            })
+            .unwrap();
+        }
+    }
+}
+
+#[test]
+fn after_an_episode_ends_a_chunk_continues_at_another_episodes_first_step() {
+    // Spec §2.5: episodes of 1 to 30 steps (the last one still running); 4,000 chunks of 24.
+    let lens: Vec<usize> = (0..60).map(|e| [1, 2, 5, 30, 11, 3][e % 6]).collect();
+    let mut r = Replay::new(ReplayConfig { capacity: 10_000 }, 1).unwrap();
+    fill_lengths(&mut r, &lens, true);
+    let (batch, length) = (4000, 24);
+    let b = r
+        .sample(batch, length, &mut Rng::new(3), Device::Cpu)
+        .unwrap();
+    let px = Vec::<u8>::try_from(
+        b.frames
+            .select(2, 0)
+            .select(2, 0)
+            .select(2, 0)
+            .flatten(0, -1),
+    )
+    .unwrap();
+    let st = Vec::<u8>::try_from(
+        b.frames
+            .select(2, 1)
+            .select(2, 0)
+            .select(2, 0)
+            .flatten(0, -1),
+    )
+    .unwrap();
+    let ln = Vec::<u8>::try_from(
+        b.frames
+            .select(2, 2)
+            .select(2, 0)
+            .select(2, 0)
+            .flatten(0, -1),
+    )
+    .unwrap();
+    let first = Vec::<f32>::try_from(b.is_first.flatten(0, -1)).unwrap();
+    let (mut junctions, mut into_long, mut starts_on_last) = (0, 0, 0);
+    for seq in 0..batch {
+        let k0 = seq * length;
+        // A chunk starts at any step of its episode but the last.
+        if st[k0] + 1 == ln[k0] && usize::from(px[k0]) + 1 != lens.len() {
+            starts_on_last += 1;
+        }
+        for t in 1..length {
+            let k = k0 + t;
+            let consecutive = px[k] == px[k - 1] && st[k] == st[k - 1] + 1;
+            if consecutive {
+                assert_eq!(first[k], 0.0);
+                continue;
+            }
+            // Every step after an episode's last (or the running episode's newest) is an
+            // episode's first step, marked is_first.
+            let ended = st[k - 1] + 1 == ln[k - 1];
+            assert!(ended, "seq {seq} t {t}: a junction inside an episode");
+            assert_eq!(first[k], 1.0, "seq {seq} t {t}");
+            assert_eq!(
+                st[k], 0,
+                "seq {seq} t {t}: continued at step {} of episode {}",
+                st[k], px[k]
+            );
+            junctions += 1;
+            into_long += usize::from(ln[k] == 30);
+        }
+    }
+    // Only the one-step episodes have nothing but a last step: they start a chunk only
+    // after every redraw landed on a last step, which almost never happens.
+    assert!(
+        starts_on_last * 1000 < batch,
+        "{starts_on_last} chunks began at a last step"
+    );
+    // The next episode is drawn in proportion to its length: 30 of every 52 stored steps.
+    let share = into_long as f64 / junctions as f64;
+    assert!(
+        junctions > 3000 && (share - 30.0 / 52.0).abs() < 0.03,
+        "{junctions} junctions, {share:.3} into 30-step episodes"
+    );
+}
+
 #[test]
 fn ring_overwrites_the_oldest_and_reports_size() {
     let mut r = Replay::new(ReplayConfig { capacity: 100 }, 1).unwrap();

@@ -86,11 +86,10 @@ impl WorldModel {
             dyn_: masked_mean(&kl.dyn_, w_kl),
             rep: masked_mean(&kl.rep, w_kl),
         };
-        // The fraction of valid frames AMAS left the motion term on, and whether there was any
-        // (device-side, no sync).
+        // The share of valid frames AMAS left the motion term on (device-side, no sync).
         let amas_on = masked_mean(&w.gate, &w.valid);
-        let motion_present = amas_on.gt(0.0).to_kind(Kind::Float);
-        let total = self.harmonizers.total(&terms, &lc.scales, &motion_present);
+        let share = lc.motion_guard.then_some(&amas_on);
+        let total = self.harmonizers.total(&terms, &lc.scales, share);
 
         let ent = |d: &crate::dist::OneHotCategorical| {
             d.entropy()
@@ -152,6 +151,7 @@ impl WorldModel {
             return self.train_step_split(batch, opt, rng);
         }
         let (total, report, obs) = self.loss_on_device(batch, rng)?;
+        self.hold_motion_harmonizer(opt, &report);
         let stats = opt.backward_step(&total);
         Ok(WmStep {
             report,
@@ -159,6 +159,14 @@ impl WorldModel {
             finite: stats.finite.to_kind(Kind::Double),
             starts: obs.posterior_states(),
         })
+    }
+
+    /// Under `wm.loss.motion_guard`, a batch on which AMAS left the motion term on for no
+    /// frame leaves s_m and its optimiser state exactly as they are (the term is absent).
+    pub(super) fn hold_motion_harmonizer(&self, opt: &mut AdamW, report: &LossReport<Tensor>) {
+        if let (true, Some(s_m)) = (self.cfg.loss.motion_guard, self.harmonizers.motion_logit()) {
+            opt.hold_next(s_m, &report.amas_on.eq(0.0));
+        }
     }
 
     /// The video loss (eq. 8), gated by AMAS. First frames are excluded unless asked for or

@@ -148,6 +148,7 @@ impl WorldModel {
             })
             .collect();
         let flat = opt.flat_from(&grads);
+        self.hold_motion_harmonizer(opt, &report);
         let finite = total.isfinite().all();
         let stats = opt.step_with(flat, &finite);
         Ok(WmStep {

@@ -218,28 +218,59 @@ fn tiny_trainable(vs: &nn::VarStore) -> (WorldModelConfig, WorldModel, AdamW) {
 }
 
 #[test]
-fn sigma_m_stays_bounded_over_batches_where_amas_is_off_everywhere() {
+fn a_batch_without_motion_holds_s_m_and_its_moments_still_under_the_guard() {
     // Every pixel moving (masks all 1, far above r_dizzy·HW): AMAS switches the motion term
-    // off on every frame. The motion harmonizer gets no gradient from such batches, so
-    // σ_m stays at its value instead of drifting towards 0 (spec §4.6, issue 13).
-    let vs = nn::VarStore::new(Device::Cpu);
-    let (cfg, wm, mut opt) = tiny_trainable(&vs);
-    let mut batch = random_batch(&cfg, 1, 3, 3);
-    batch.masks = batch.masks.ones_like();
-    let s_m = || vs.variables()["wm.harmonizers.m"].double_value(&[]);
-    let mut rng = Rng::new(0);
-    // 50 whole updates here (each gives s_m exactly no gradient, so more would show
-    // nothing new); the 1,000-step drift and its absence are in harmonizer.rs's test.
-    for _ in 0..50 {
-        let step = wm.train_step(&batch, &mut opt, &mut rng).unwrap();
-        assert_eq!(step.report.amas_on, 0.0);
-    }
-    let sigma = s_m().exp();
-    assert!((sigma - 1.0).abs() < 1e-6, "σ_m drifted to {sigma}");
-    // A batch with motion still trains it.
-    let moving = random_batch(&cfg, 1, 3, 3);
-    wm.train_step(&moving, &mut opt, &mut rng).unwrap();
-    assert!(s_m() != 0.0, "σ_m must train where there is motion");
+    // off on every frame. With `wm.loss.motion_guard` the motion harmonizer s_m, its AdamW
+    // moments and its weight decay stay bit for bit as they were; under eq. 2 as printed
+    // (the paper's default) the regulariser alone moves s_m.
+    let run = |guard: bool| {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut cfg = Preset::Tiny.world_model();
+        cfg.loss.motion_guard = guard;
+        let wm =
+            WorldModel::new(&(vs.root() / "wm"), &cfg, &ActionSpace::Discrete { n: 3 }).unwrap();
+        let mut opt = AdamW::from_vars(wm.variables(&vs), cfg.optim);
+        let mut rng = Rng::new(0);
+        // A batch with motion first, so that s_m and both its moments are non-zero.
+        let moving = random_batch(&cfg, 1, 3, 3);
+        wm.train_step(&moving, &mut opt, &mut rng).unwrap();
+        let state = |opt: &AdamW| -> Vec<f64> {
+            let mut out = vec![vs.variables()["wm.harmonizers.m"].double_value(&[])];
+            for (name, t) in opt.state_tensors() {
+                if name == "m/wm.harmonizers.m" || name == "v/wm.harmonizers.m" {
+                    out.push(t.double_value(&[]));
+                }
+            }
+            out
+        };
+        let before = state(&opt);
+        assert_eq!(before.len(), 3);
+        assert!(before.iter().all(|x| *x != 0.0), "{before:?}");
+        let mut still = random_batch(&cfg, 1, 3, 3);
+        still.masks = still.masks.ones_like();
+        for _ in 0..5 {
+            let step = wm.train_step(&still, &mut opt, &mut rng).unwrap();
+            assert_eq!(step.report.amas_on, 0.0);
+        }
+        (before, state(&opt))
+    };
+    let (before, after) = run(true);
+    assert_eq!(
+        before.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+        after.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+        "guarded: s_m, m, v before {before:?}, after {after:?}"
+    );
+    // Eq. 2: the regulariser's gradient β_m·σ(s_m) > 0 reaches s_m on every such batch, so
+    // its first moment rises (s_m itself first coasts on the momentum of the moving batch).
+    let (before, after) = run(false);
+    assert!(
+        after[0] != before[0],
+        "eq. 2 moves s_m: {before:?} → {after:?}"
+    );
+    assert!(
+        after[1] > before[1],
+        "eq. 2: positive gradients: {before:?} → {after:?}"
+    );
 }
 
 #[test]

@@ -31,3 +31,18 @@ fn overrides_are_applied_and_bad_ones_refused() {
     assert!(format!("{e:#}").contains("no_such_key"), "{e:#}");
     assert!(plan(&["--env", "no-such-env"]).is_err());
 }
+
+#[test]
+fn the_dreamerv3_mode_shows_the_one_baseline_definition() {
+    for preset in ["paper", "small", "tiny"] {
+        let p = plan(&["--preset", preset, "--mode", "dreamerv3"]).unwrap();
+        let mut want = Config::preset(preset.parse().unwrap());
+        want.wm = want.wm.plain_dreamerv3();
+        assert_eq!(p.cfg, want, "{preset}");
+        assert_eq!(p.mode, mawm_core::Mode::Dreamerv3);
+    }
+    // The file and --set still layer over the mode.
+    let p = plan(&["--mode", "dreamerv3", "--set", "wm.loss.motion_weight=0.25"]).unwrap();
+    assert_eq!(p.cfg.wm.loss.motion_weight, 0.25);
+    assert!(plan(&["--mode", "dreamer"]).is_err());
+}
