@@ -24,7 +24,8 @@ pub fn list() -> Vec<EnvInfo> {
                 id: k.id().to_string(),
                 suite: "synthetic",
                 description: format!(
-                    "3×3-px dot to steer to the centre (random ≈ {random}, optimal ≈ {optimal})"
+                    "3×3-px dot to steer to the centre; {} (random ≈ {random}, optimal ≈ {optimal})",
+                    k.scene()
                 ),
                 available: true,
             }

@@ -181,6 +181,23 @@ fn a_study_stops_resumes_and_reports() {
         );
         let png = std::fs::read(out.join("curves.png")).expect("curves.png");
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        // Beside it, every seed's final score, labelled with its seed.
+        let strip = std::fs::read_to_string(out.join("seeds.svg")).expect("seeds.svg");
+        assert!(
+            strip.contains("mawm") && strip.contains("dreamerv3"),
+            "variants missing"
+        );
+        assert!(
+            strip.contains(">0<") && strip.contains(">1<"),
+            "seed labels missing"
+        );
+        let png = std::fs::read(out.join("seeds.png")).expect("seeds.png");
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+        assert!(
+            md.contains("](seeds.png)") && md.contains("P(> dreamerv3)"),
+            "{md}"
+        );
     } else {
         let err = String::from_utf8_lossy(&rep.stderr);
         assert!(err.contains("MAWM_FONT"), "{err}");

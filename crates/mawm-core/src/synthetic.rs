@@ -75,6 +75,16 @@ impl DotKind {
         Self::ALL.into_iter().find(|k| k.id() == id)
     }
 
+    /// The scene and actions in a few words (`mawm envs`).
+    pub fn scene(self) -> &'static str {
+        match self {
+            DotKind::Dot => "static texture",
+            DotKind::DotScroll => "scrolling texture: AMAS switches the motion term off",
+            DotKind::DotContinuous => "static texture, continuous velocity actions",
+            DotKind::DotTexture => "high-detail texture drawn afresh each episode",
+        }
+    }
+
     /// Documented mean returns (random policy, greedy oracle) — see the module table.
     pub fn reference_returns(self) -> (f64, f64) {
         match self {

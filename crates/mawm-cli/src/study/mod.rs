@@ -355,16 +355,29 @@ fn report(a: ReportArgs) -> Result<ExitCode> {
     let results = report::collect(&plan)?;
     let r = report::build(&plan, &results, boot)?;
     let drawn = plot::draw(&r, &a.dir.join("curves"))?;
+    let seeds = plot::draw_seeds(&r, &a.dir.join("seeds"))?;
     let mut md = report::markdown(&r);
-    if drawn.png.is_some() {
-        md += "\n![learning curves](curves.png)\n\n(also `curves.svg`)\n";
+    match (drawn.png.is_some(), seeds.png.is_some()) {
+        (true, true) => {
+            md += "\n| learning curves | final score per seed |\n|---|---|\n\
+                   | ![learning curves](curves.png) | ![final score per seed](seeds.png) |\n\n\
+                   (also `curves.svg`, `seeds.svg`)\n"
+        }
+        (true, false) => md += "\n![learning curves](curves.png)\n\n(also `curves.svg`)\n",
+        (false, true) => md += "\n![final score per seed](seeds.png)\n\n(also `seeds.svg`)\n",
+        (false, false) => {}
     }
     write_atomic(&a.dir.join("report.md"), &md)?;
-    for p in drawn.svg.iter().chain(&drawn.png) {
-        eprintln!("learning curves: {}", p.display());
-    }
-    if let Some(why) = &drawn.skipped {
-        eprintln!("learning curves not drawn: {why}");
+    for (what, w) in [
+        ("learning curves", &drawn),
+        ("final score per seed", &seeds),
+    ] {
+        for p in w.svg.iter().chain(&w.png) {
+            eprintln!("{what}: {}", p.display());
+        }
+        if let Some(why) = &w.skipped {
+            eprintln!("{what} not drawn: {why}");
+        }
     }
     write_atomic(
         &a.dir.join("report.json"),

@@ -1,5 +1,7 @@
-//! Learning curves of a study: mean evaluation return against agent steps, the 95 % interval
-//! as a band, one colour per variant and one panel per environment — as SVG and PNG.
+//! Pictures of a study, as SVG and PNG: the learning curves (mean evaluation return against
+//! agent steps, the 95 % interval as a band, one colour per variant and one panel per
+//! environment) and, beside them, the final score of every seed (a strip plot: one column per
+//! variant, a dot per seed labelled with its number, the mean and its 95 % interval as a bar).
 //!
 //! plotters measures (SVG) and rasterises (PNG) the labels with a TrueType font found at run
 //! time — `MAWM_FONT`, else DejaVu Sans or Liberation Sans where Debian-like systems keep them —
@@ -13,7 +15,7 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::report::{CurvePoint, Normalization, Report};
+use super::report::{CurvePoint, EnvRow, Normalization, Report};
 
 /// Where the PNG's font may be.
 const FONT_PATHS: &[&str] = &[
@@ -65,6 +67,147 @@ pub fn draw(r: &Report, stem: &Path) -> Result<Written> {
     write_png(&png, size, &rgb)?;
     w.png = Some(png);
     Ok(w)
+}
+
+/// Draws the per-seed final scores of `r` to `stem.svg` and `stem.png`; nothing when no run
+/// has finished.
+pub fn draw_seeds(r: &Report, stem: &Path) -> Result<Written> {
+    let mut w = Written::default();
+    if r.envs.is_empty() {
+        return Ok(w);
+    }
+    if let Err(why) = register_font() {
+        w.skipped = Some(why);
+        return Ok(w);
+    }
+    let envs = first_seen(r.envs.iter().map(|e| &e.env));
+    let size = (360 * envs.len() as u32, 380);
+    let svg = stem.with_extension("svg");
+    {
+        let root = SVGBackend::new(&svg, size).into_drawing_area();
+        draw_seeds_on(&root, r, &envs)?;
+        root.present()
+            .map_err(|e| anyhow!("writing {}: {e}", svg.display()))?;
+    }
+    w.svg = Some(svg);
+    let png = stem.with_extension("png");
+    let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
+        draw_seeds_on(&root, r, &envs)?;
+        root.present()
+            .map_err(|e| anyhow!("drawing the PNG: {e}"))?;
+    }
+    write_png(&png, size, &rgb)?;
+    w.png = Some(png);
+    Ok(w)
+}
+
+fn draw_seeds_on<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    r: &Report,
+    envs: &[String],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let variants = first_seen(r.envs.iter().map(|e| &e.variant));
+    for (area, env) in root.split_evenly((1, envs.len())).iter().zip(envs) {
+        let rows: Vec<&EnvRow> = r.envs.iter().filter(|e| &e.env == env).collect();
+        draw_strip(area, env, &rows, &variants)?;
+    }
+    Ok(())
+}
+
+/// One environment's strip: each variant's seeds as dots (spread sideways by seed so that
+/// equal scores stay apart), its mean as a bar with the 95 % interval.
+fn draw_strip<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    env: &str,
+    rows: &[&EnvRow],
+    variants: &[String],
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let refs = reference_lines(env);
+    let values = rows
+        .iter()
+        .flat_map(|e| e.scores.iter().copied().chain([e.mean.lo, e.mean.hi]))
+        .chain(refs.iter().map(|r| r.1));
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
+    let pad = ((hi - lo).abs() * 0.06).max(0.5);
+    let n = variants.len() as f64;
+    let names = variants.to_vec();
+    let mut chart = ChartBuilder::on(area)
+        .caption(format!("{env}: final score per seed"), ("sans-serif", 16))
+        .margin(10)
+        .x_label_area_size(36)
+        .y_label_area_size(48)
+        .build_cartesian_2d(-0.5..(n - 0.5), (lo - pad)..(hi + pad))?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(variants.len() * 2 + 1)
+        .x_label_formatter(&move |x| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < names.len() {
+                names[i as usize].clone()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc("final evaluation return")
+        .label_style(("sans-serif", 12))
+        .y_label_formatter(&|y| format!("{y:.0}"))
+        .draw()?;
+    for (label, y) in &refs {
+        let grey = RGBColor(150, 150, 150);
+        chart.draw_series(std::iter::once(PathElement::new(
+            vec![(-0.5, *y), (n - 0.5, *y)],
+            grey.stroke_width(1),
+        )))?;
+        chart.draw_series(std::iter::once(Text::new(
+            label.clone(),
+            (-0.45, *y),
+            ("sans-serif", 11).into_font().color(&grey),
+        )))?;
+    }
+    for (i, v) in variants.iter().enumerate() {
+        let Some(row) = rows.iter().find(|e| &e.variant == v) else {
+            continue;
+        };
+        let color = Palette99::pick(i).to_rgba();
+        let x = i as f64;
+        // The mean and its interval, drawn under the dots.
+        chart.draw_series([
+            PathElement::new(
+                vec![(x + 0.3, row.mean.lo), (x + 0.3, row.mean.hi)],
+                color.stroke_width(2),
+            ),
+            PathElement::new(
+                vec![(x - 0.3, row.mean.point), (x + 0.3, row.mean.point)],
+                color.stroke_width(2),
+            ),
+        ])?;
+        for (k, (&seed, &score)) in row.seed_ids.iter().zip(&row.scores).enumerate() {
+            let dx = ((k % 7) as f64 - 3.0) * 0.05;
+            chart.draw_series(std::iter::once(Circle::new(
+                (x + dx, score),
+                4,
+                color.filled(),
+            )))?;
+            chart.draw_series(std::iter::once(Text::new(
+                seed.to_string(),
+                (x + dx + 0.03, score),
+                ("sans-serif", 10).into_font().color(&BLACK),
+            )))?;
+        }
+    }
+    Ok(())
 }
 
 fn write_png(path: &Path, (w, h): (u32, u32), rgb: &[u8]) -> Result<()> {

@@ -79,6 +79,8 @@ pub struct EnvRow {
     pub variant: String,
     pub seeds: usize,
     pub scores: Vec<f64>,
+    /// The seed of each score, in the same order (for the per-seed strip plot).
+    pub seed_ids: Vec<u64>,
     pub mean: Interval,
     pub median: Interval,
     pub iqm: Interval,
@@ -202,6 +204,21 @@ pub fn build(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Repo
     })
 }
 
+impl Report {
+    /// P(improvement) of `variant` over the baseline on `env` (`"all"`: pooled), if reported.
+    pub fn improvement_of(&self, env: &str, variant: &str) -> Option<&Interval> {
+        self.improvement
+            .iter()
+            .find(|p| p.env == env && p.variant == variant)
+            .map(|p| &p.probability)
+    }
+
+    /// The baseline's name, if the study has one and some improvement was computed.
+    pub fn baseline(&self) -> Option<&str> {
+        self.improvement.first().map(|p| p.baseline.as_str())
+    }
+}
+
 /// The final scores of `variant` on `env`, one per run that has one.
 fn scores_of(results: &[RunResult], env: &str, variant: &str) -> Vec<f64> {
     results
@@ -222,6 +239,11 @@ fn env_rows(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Vec<E
             if raw.is_empty() {
                 continue;
             }
+            let seed_ids = results
+                .iter()
+                .filter(|r| &r.env == env && r.variant == v.name && r.score.is_some())
+                .map(|r| r.seed)
+                .collect();
             let s = Scores::new(vec![raw.clone()])?;
             let i = boot.intervals(&s, &[Aggregate::Mean, Aggregate::RunMedian, Aggregate::Iqm])?;
             let gap = match &norm {
@@ -236,6 +258,7 @@ fn env_rows(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Vec<E
                 variant: v.name.clone(),
                 seeds: raw.len(),
                 scores: raw,
+                seed_ids,
                 mean: i[0],
                 median: i[1],
                 iqm: i[2],

@@ -18,48 +18,58 @@ pub fn markdown(r: &Report) -> String {
          stratified bootstrap over seeds ({} replicates).\n\n",
         r.study, r.bootstrap.reps
     );
-    s += "| environment | variant | seeds | mean | median | IQM | optimality gap (normalised) |\n";
-    s += "|---|---|---:|---|---|---|---|\n";
+    // P(improvement) over the baseline as a column of both tables: the chance that a run of
+    // the variant scores higher than a run of the baseline (0.5 = no difference).
+    let p_col = r
+        .baseline()
+        .map(|b| format!(" P(> {b}) |"))
+        .unwrap_or_default();
+    let p_sep = if p_col.is_empty() { "" } else { "---|" };
+    let p_of = |env: &str, variant: &str| -> String {
+        match (r.baseline(), r.improvement_of(env, variant)) {
+            (None, _) => String::new(),
+            (Some(_), Some(p)) => format!(" {} |", ci(p)),
+            (Some(b), None) if b == variant => " (baseline) |".into(),
+            (Some(_), None) => " – |".into(),
+        }
+    };
+    s += &format!("| environment | variant | seeds | mean | median | IQM | optimality gap (normalised) |{p_col}\n");
+    s += &format!("|---|---|---:|---|---|---|---|{p_sep}\n");
     for e in &r.envs {
         s += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} |{}\n",
             e.env,
             e.variant,
             e.seeds,
             ci(&e.mean),
             ci(&e.median),
             ci(&e.iqm),
-            e.optimality_gap.as_ref().map_or("–".into(), ci)
+            e.optimality_gap.as_ref().map_or("–".into(), ci),
+            p_of(&e.env, &e.variant)
         );
     }
     if !r.overall.is_empty() {
         s += "\nAll environments, normalised scores (mean, median of task means; IQM and gap over all runs):\n\n";
-        s += "| variant | environments | mean | median | IQM | optimality gap |\n|---|---:|---|---|---|---|\n";
+        s += &format!("| variant | environments | mean | median | IQM | optimality gap |{p_col}\n|---|---:|---|---|---|---|{p_sep}\n");
         for o in &r.overall {
             s += &format!(
-                "| {} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} |{}\n",
                 o.variant,
                 o.envs,
                 ci(&o.mean),
                 ci(&o.median),
                 ci(&o.iqm),
-                ci(&o.optimality_gap)
+                ci(&o.optimality_gap),
+                p_of("all", &o.variant)
             );
         }
     }
-    if !r.improvement.is_empty() {
-        s += "\nProbability of improvement over the baseline (a run of the variant scores higher \
-              than a run of the baseline; 0.5 = no difference):\n\n";
-        s += "| environment | variant | baseline | P(improvement) |\n|---|---|---|---|\n";
-        for p in &r.improvement {
-            s += &format!(
-                "| {} | {} | {} | {} |\n",
-                p.env,
-                p.variant,
-                p.baseline,
-                ci(&p.probability)
-            );
-        }
+    if let Some(b) = r.baseline() {
+        s += &format!(
+            "\nP(> {b}): the probability that a run of the variant scores higher than a run of \
+             `{b}` on the same environment (ties count half; 0.5 = no difference); over all \
+             environments, the per-environment comparisons pooled.\n"
+        );
     }
     if !r.missing.is_empty() {
         s += &format!(
@@ -111,6 +121,9 @@ pub fn write_csv(r: &Report, path: &Path) -> Result<()> {
         "optimality_gap",
         "optimality_gap_lo",
         "optimality_gap_hi",
+        "p_improvement",
+        "p_improvement_lo",
+        "p_improvement_hi",
     ])?;
     for e in &r.envs {
         let mut row = vec![e.env.clone(), e.variant.clone(), e.seeds.to_string()];
@@ -119,6 +132,7 @@ pub fn write_csv(r: &Report, path: &Path) -> Result<()> {
             Some(&e.median),
             Some(&e.iqm),
             e.optimality_gap.as_ref(),
+            r.improvement_of(&e.env, &e.variant),
         ] {
             match i {
                 Some(i) => row.extend([i.point, i.lo, i.hi].map(|x| x.to_string())),

@@ -72,8 +72,35 @@ fn every_statistic_is_there_and_finite() {
             assert!(i.lo.is_finite() && i.hi.is_finite() && i.lo <= i.point && i.point <= i.hi);
         }
     }
+    assert_eq!(a.seed_ids, [0, 1, 2]);
+    let scroll_b = r
+        .envs
+        .iter()
+        .find(|e| e.env == "dot-scroll" && e.variant == "b")
+        .unwrap();
+    assert_eq!(
+        (scroll_b.seed_ids.as_slice(), scroll_b.scores.as_slice()),
+        ([0, 1].as_slice(), [20.0, 21.0].as_slice())
+    );
     let md = markdown(&r);
     assert!(md.contains("| dot | a | 3 | 41.00"), "{md}");
+    // P(improvement) is a column of both tables, the baseline's own rows say so.
+    assert!(md.contains("| P(> b) |"), "{md}");
+    assert!(
+        md.lines()
+            .any(|l| l.starts_with("| dot | a |") && l.ends_with(" 1.00 [1.00, 1.00] |")),
+        "{md}"
+    );
+    assert!(
+        md.lines()
+            .any(|l| l.starts_with("| dot | b |") && l.ends_with(" (baseline) |")),
+        "{md}"
+    );
+    assert!(
+        md.lines()
+            .any(|l| l.starts_with("| a | 2 |") && l.ends_with(" 1.00 [1.00, 1.00] |")),
+        "{md}"
+    );
     assert!(md.contains("final evaluation yet: 1)"), "{md}");
     assert!(md.contains("dot-scroll / b (seed 2)"), "{md}");
     assert_eq!(
