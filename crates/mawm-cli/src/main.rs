@@ -56,6 +56,15 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Verify a run directory: every checkpoint file and replay segment against its checksum,
+    /// the `latest` pointer and the MCAP logs; a table, exit status 1 on damage.
+    Check {
+        /// The run directory.
+        run: PathBuf,
+        /// Print exactly one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
     /// Check this installation: libtorch and CUDA, the venv and its pins, the bridge's Python
     /// packages, Atari ROMs, headless DMC rendering, OpenCV MOG2, free disk; each ✔ or ✘ with
     /// the command that fixes it. Exit status 1 if a required check fails.
@@ -105,6 +114,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => cmd::bench::bench_cmd(a),
         Command::Study(a) => study::main(a),
         Command::Doctor { dir, json } => cmd::doctor::doctor_cmd(&dir, json),
+        Command::Check { run, json } => cmd::check::check_cmd(&run, json),
         Command::ExportPolicy { run, out } => export_policy::export_policy(&run, &out),
     };
     match r {

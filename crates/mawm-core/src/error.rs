@@ -14,6 +14,14 @@ pub enum MawmError {
     /// A checkpoint could not be written or read back.
     #[error("checkpoint {path}: {reason}")]
     Checkpoint { path: PathBuf, reason: String },
+    /// A checkpoint file is not what was written (its checksum differs, it is truncated or
+    /// missing): `holds` says what it held.
+    #[error("damaged checkpoint file {path} ({holds}): {reason}")]
+    Damaged {
+        path: PathBuf,
+        holds: String,
+        reason: String,
+    },
     /// A tensor had an unexpected shape or dtype where user data enters.
     #[error("shape mismatch: {0}")]
     Shape(String),

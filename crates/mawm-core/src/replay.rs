@@ -450,6 +450,18 @@ impl Replay {
     /// skipping its first `skip`; every tensor is checked for kind and shape. Returns the rows
     /// appended.
     pub fn push_rows(&mut self, t: &Loaded, prefix: &str, skip: i64) -> Result<i64> {
+        self.push_rows_from(t, prefix, skip, false)
+    }
+
+    /// [`Replay::push_rows`]; with `gap`, the first row pushed is marked as an episode's first
+    /// step (the rows before it in the buffer are not the ones that preceded it).
+    pub fn push_rows_from(
+        &mut self,
+        t: &Loaded,
+        prefix: &str,
+        skip: i64,
+        gap: bool,
+    ) -> Result<i64> {
         let name = |k: &str| format!("{prefix}{k}");
         let a = self.action_dim as i64;
         let n = t.rows(&name("rewards"), Kind::Float, &[])?;
@@ -494,7 +506,7 @@ impl Replay {
                 .copy_from_slice(&masks[k * MASK_BYTES..(k + 1) * MASK_BYTES]);
             c.actions[i * a..(i + 1) * a].copy_from_slice(&actions[k * a..(k + 1) * a]);
             c.rewards[i] = rewards[k];
-            c.flags[i] = flags[k];
+            c.flags[i] = flags[k] | if gap && k == 0 { FIRST } else { 0 };
             self.advance();
         }
         Ok(n - skip)

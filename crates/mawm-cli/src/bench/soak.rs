@@ -8,6 +8,14 @@
 //! work lost (steps reached − steps of the newest checkpoint) must be at most one checkpoint
 //! interval. At the end the run must have reached its budget once with the counters and the
 //! final evaluation of an uninterrupted run of the same seed (exact resume).
+//!
+//! With `--damage N`, after each of the first N kills (the rest before the final resume, where
+//! kills came before the first checkpoint) one random file of the newest checkpoint
+//! (its tensors, its manifest, the `latest` pointer, or one of its replay segments) gets random
+//! bytes flipped, is truncated or is deleted. Every damage must be found by the run's check
+//! (`mawm check`); a damaged replay segment or the only checkpoint that verifies is then put
+//! back (no good checkpoint would remain), the rest are left for the next resume to fall back
+//! over — and the run must still end as the uninterrupted one does.
 
 use std::collections::BTreeSet;
 use std::io::{BufRead, BufReader};
@@ -33,6 +41,21 @@ pub struct Plan {
     pub seed: u64,
     /// Where the runs go (a temporary directory by default).
     pub dir: Option<PathBuf>,
+    /// Files to damage, one after each of the first `damage` kills.
+    pub damage: usize,
+}
+
+/// One file the soak damaged and what the check made of it.
+#[derive(Debug, Clone, Serialize)]
+pub struct Damage {
+    /// Relative to the run's checkpoint root.
+    pub file: String,
+    /// `flipped N bytes`, `truncated to N bytes` or `deleted`.
+    pub how: String,
+    /// The check reported this file as damaged.
+    pub detected: bool,
+    /// Put back afterwards (a replay segment).
+    pub restored: bool,
 }
 
 /// What one kill found.
@@ -57,6 +80,8 @@ pub struct Report {
     pub kills_during_checkpoint_write: usize,
     pub unreadable_checkpoints: usize,
     pub unreadable_logs: usize,
+    /// What `--damage` did.
+    pub damages: Vec<Damage>,
     /// The final counters equal the uninterrupted run's, and so does the final evaluation.
     pub counters_match: bool,
     pub final_eval_matches: bool,
@@ -170,6 +195,11 @@ pub fn run(plan: &Plan) -> Result<Report> {
         "--steps must exceed {}",
         4 * CHECKPOINT_EVERY
     );
+    anyhow::ensure!(
+        plan.damage <= plan.kills,
+        "--damage {} needs at least as many --kills (one damage after each kill)",
+        plan.damage
+    );
     let tmp = tempfile::tempdir_in(plan.dir.clone().unwrap_or_else(std::env::temp_dir))
         .context("creating the soak's directory")?;
     let reference = tmp.path().join("reference");
@@ -190,11 +220,42 @@ pub fn run(plan: &Plan) -> Result<Report> {
     let mut kills = Vec::new();
     let mut unreadable_checkpoints = 0;
     let mut unreadable_logs = 0;
+    let mut damages: Vec<Damage> = Vec::new();
+    let mut damaged_steps: BTreeSet<String> = BTreeSet::new();
+    let damage =
+        |damages: &mut Vec<Damage>, rng: &mut Rng, damaged: &mut BTreeSet<String>| -> Result<()> {
+            if let Some(d) = damage_once(&run.join("checkpoint"), rng, damaged)? {
+                eprintln!(
+                    "damage {}: {} {} — {}",
+                    damages.len() + 1,
+                    d.file,
+                    d.how,
+                    if d.detected {
+                        "detected"
+                    } else {
+                        "NOT DETECTED"
+                    }
+                );
+                damages.push(d);
+            }
+            Ok(())
+        };
     while kills.len() < plan.kills {
-        let (k, ck_ok, bad_logs) = kill_once(plan, &run, kills.len(), &mut rng)?;
+        let (k, ck_ok, bad_logs) = kill_once(plan, &run, kills.len(), &mut rng, &damaged_steps)?;
         unreadable_checkpoints += usize::from(!ck_ok);
         unreadable_logs += bad_logs;
         kills.push(k);
+        if damages.len() < plan.damage {
+            damage(&mut damages, &mut rng, &mut damaged_steps)?;
+        }
+    }
+    // Kills before the first checkpoint leave nothing to damage: the rest now, before the
+    // final resume (a few tries: two flips of one byte can cancel).
+    for _ in 0..3 * plan.damage {
+        if damages.len() >= plan.damage {
+            break;
+        }
+        damage(&mut damages, &mut rng, &mut damaged_steps)?;
     }
     eprintln!("resuming to the end…");
     let (mut child, _) = spawn(&resume_or_start(plan, &run)?)?;
@@ -213,7 +274,9 @@ pub fn run(plan: &Plan) -> Result<Report> {
         && final_eval_matches
         && unreadable_checkpoints == 0
         && unreadable_logs == 0
-        && max_lost_steps <= CHECKPOINT_EVERY;
+        && max_lost_steps <= CHECKPOINT_EVERY
+        && damages.len() == plan.damage
+        && damages.iter().all(|d| d.detected);
     Ok(Report {
         kills,
         steps: plan.steps,
@@ -222,6 +285,7 @@ pub fn run(plan: &Plan) -> Result<Report> {
         kills_during_checkpoint_write,
         unreadable_checkpoints,
         unreadable_logs,
+        damages,
         counters_match,
         final_eval_matches,
         reference_secs,
@@ -234,7 +298,7 @@ pub fn run(plan: &Plan) -> Result<Report> {
 /// where it was killed before its first one (nothing to keep).
 fn resume_or_start(plan: &Plan, run: &Path) -> Result<Vec<String>> {
     let s = run.to_string_lossy().to_string();
-    if checkpoint::latest_step(&run.join("checkpoint")).is_some() {
+    if checkpoint::store::has_checkpoint(&run.join("checkpoint")) {
         return Ok(train_args(&["--resume", &s], plan.steps, plan.seed));
     }
     if run.exists() {
@@ -259,11 +323,21 @@ fn kill_target(plan: &Plan, from: u64, done: usize, rng: &mut Rng) -> (u64, bool
 
 /// Starts (or resumes) the run, SIGKILLs it at a random moment and checks what it left: the
 /// kill, whether the newest checkpoint was readable, and the number of unreadable logs.
-fn kill_once(plan: &Plan, run: &Path, done: usize, rng: &mut Rng) -> Result<(Kill, bool, usize)> {
+fn kill_once(
+    plan: &Plan,
+    run: &Path,
+    done: usize,
+    rng: &mut Rng,
+    damaged: &BTreeSet<String>,
+) -> Result<(Kill, bool, usize)> {
     let root = run.join("checkpoint");
     let args = resume_or_start(plan, run)?;
-    let (target, in_write) =
-        kill_target(plan, checkpoint::latest_step(&root).unwrap_or(0), done, rng);
+    let (target, in_write) = kill_target(
+        plan,
+        newest(&root, damaged).map_or(0, |(s, _)| s),
+        done,
+        rng,
+    );
     let before = leftovers(&root);
     let (mut child, step) = spawn(&args)?;
     let started = Instant::now();
@@ -296,15 +370,16 @@ fn kill_once(plan: &Plan, run: &Path, done: usize, rng: &mut Rng) -> Result<(Kil
     child.kill()?;
     child.wait()?;
     let during = !leftovers(&root).is_subset(&before);
-    let (ck, ck_ok) = match checkpoint::store::locate(&root) {
-        Ok(loc) => match checkpoint::read_checkpoint(&loc.dir, Device::Cpu) {
-            Ok((m, _)) => (m.counters.get("env_steps").copied().unwrap_or(0), true),
-            Err(e) => {
-                eprintln!("unreadable checkpoint after a kill: {e}");
-                (0, false)
-            }
-        },
-        Err(_) => (0, true),
+    // A kill between a new checkpoint's rename and its `latest` (none before it) leaves no
+    // pointer: the resume takes that complete checkpoint, nothing is unreadable.
+    let no_pointer = !root.join("latest").exists();
+    let (ck, ck_ok) = match newest(&root, damaged) {
+        Some((step, _)) => (step, true),
+        None if checkpoint::store::has_checkpoint(&root) && !no_pointer => {
+            eprintln!("unreadable checkpoint after a kill");
+            (0, false)
+        }
+        None => (0, true),
     };
     let (opened, bad_logs) = logs_open(run);
     let k = Kill {
@@ -327,6 +402,122 @@ fn kill_once(plan: &Plan, run: &Path, done: usize, rng: &mut Rng) -> Result<(Kil
     Ok((k, ck_ok, bad_logs))
 }
 
+/// The agent step and directory of the checkpoint a resume continues from: the one `latest`
+/// names, read whole; where the soak itself damaged that checkpoint or the pointer (names in
+/// `damaged`), the newest that verifies, as the resume falls back to. `None` when there is
+/// none to read (a kill's damage is then a failure of the soak).
+fn newest(root: &Path, damaged: &BTreeSet<String>) -> Option<(u64, PathBuf)> {
+    let ours = |dir: &Path| {
+        dir.file_name()
+            .is_some_and(|n| damaged.contains(&n.to_string_lossy().to_string()))
+    };
+    let dir = match checkpoint::store::locate(root) {
+        Ok(loc) if !ours(&loc.dir) => loc.dir,
+        Ok(_) => {
+            checkpoint::store::open_newest_good(root, Device::Cpu)
+                .ok()?
+                .0
+                .dir
+        }
+        // The pointer, or the checkpoint it names, damaged by the soak (a deleted manifest
+        // makes `locate` fail), or no pointer yet.
+        Err(_) if !damaged.is_empty() || !root.join("latest").exists() => {
+            checkpoint::store::open_newest_good(root, Device::Cpu)
+                .ok()?
+                .0
+                .dir
+        }
+        Err(_) => return None,
+    };
+    match checkpoint::read_checkpoint(&dir, Device::Cpu) {
+        Ok((m, _)) => Some((m.counters.get("env_steps").copied().unwrap_or(0), dir)),
+        Err(e) => {
+            eprintln!("unreadable checkpoint {}: {e}", dir.display());
+            None
+        }
+    }
+}
+
+/// Damages one random file of the newest checkpoint under `root` (see the module docs) and
+/// checks that [`checkpoint::store::verify_root`] reports it; `None` when there is no
+/// checkpoint yet.
+fn damage_once(
+    root: &Path,
+    rng: &mut Rng,
+    damaged_steps: &mut BTreeSet<String>,
+) -> Result<Option<Damage>> {
+    use checkpoint::store::FileStatus;
+    let Ok((at, manifest, _, _)) = checkpoint::store::open_newest_good(root, Device::Cpu) else {
+        return Ok(None);
+    };
+    let step = at
+        .dir
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let mut files = vec![
+        "latest".to_string(),
+        format!("{step}/manifest.json"),
+        format!("{step}/tensors.safetensors"),
+    ];
+    files.extend(
+        manifest
+            .replay
+            .iter()
+            .flat_map(|ix| ix.segments.iter().map(|s| s.file.clone())),
+    );
+    files.retain(|f| root.join(f).is_file());
+    let file = files[rng.below(files.len() as u64) as usize].clone();
+    let path = root.join(&file);
+    let backup = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    let how = match rng.below(3) {
+        0 if !backup.is_empty() => {
+            let mut b = backup.clone();
+            let n = 1 + rng.below(8) as usize;
+            for _ in 0..n {
+                let i = rng.below(b.len() as u64) as usize;
+                b[i] ^= 1 + rng.below(255) as u8;
+            }
+            std::fs::write(&path, b)?;
+            format!("flipped {n} bytes")
+        }
+        1 if !backup.is_empty() => {
+            let len = rng.below(backup.len() as u64);
+            std::fs::write(&path, &backup[..len as usize])?;
+            format!("truncated to {len} of {} bytes", backup.len())
+        }
+        _ => {
+            std::fs::remove_file(&path)?;
+            "deleted".to_string()
+        }
+    };
+    // Two flips of one byte can cancel: then nothing was damaged (the next kill tries again).
+    if std::fs::read(&path).is_ok_and(|b| b == backup) {
+        return Ok(None);
+    }
+    let checks = checkpoint::store::verify_root(root)?;
+    let reported = checks
+        .iter()
+        .any(|c| c.file == file && matches!(c.status, FileStatus::Damaged(_)));
+    // Put back what no good checkpoint would survive: a replay segment (every checkpoint
+    // lists it) or the only checkpoint that verifies.
+    let restore = file.starts_with("replay/")
+        || checkpoint::store::open_newest_good(root, Device::Cpu).is_err();
+    if restore {
+        std::fs::write(&path, &backup)?;
+    } else if file == "latest" {
+        damaged_steps.insert(file.clone());
+    } else {
+        damaged_steps.insert(step);
+    }
+    Ok(Some(Damage {
+        file,
+        how,
+        detected: reported,
+        restored: restore,
+    }))
+}
+
 pub fn print(r: &Report) {
     println!(
         "{} kills of a {}-step tiny run (checkpoint every {}): max work lost {} steps, {} kills during a checkpoint write",
@@ -340,6 +531,23 @@ pub fn print(r: &Report) {
         "unreadable checkpoints {}, unreadable logs {}; final counters equal the uninterrupted run's: {}, final evaluation: {}",
         r.unreadable_checkpoints, r.unreadable_logs, r.counters_match, r.final_eval_matches
     );
+    if !r.damages.is_empty() {
+        let found = r.damages.iter().filter(|d| d.detected).count();
+        println!("damaged files {}, detected {found}:", r.damages.len());
+        for d in &r.damages {
+            println!(
+                "  {} {}{} — {}",
+                d.file,
+                d.how,
+                if d.restored { " (put back)" } else { "" },
+                if d.detected {
+                    "detected"
+                } else {
+                    "NOT DETECTED"
+                }
+            );
+        }
+    }
     println!(
         "reference run {:.0} s, soak {:.0} s — {}",
         r.reference_secs,

@@ -67,6 +67,10 @@ pub(crate) struct BenchArgs {
     /// `soak`: kills (each followed by a resume).
     #[arg(long, default_value_t = 20)]
     kills: usize,
+    /// `soak`: files of the newest checkpoint to damage, one after each of the first N kills
+    /// (random bytes flipped, truncated or deleted); each must be detected.
+    #[arg(long, default_value_t = 0)]
+    damage: usize,
     /// `soak`: seed of the run and of the kill moments.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -139,6 +143,7 @@ pub(crate) fn resolve(a: &BenchArgs) -> Result<BenchPlan> {
             steps: a.steps,
             seed: a.seed,
             dir: a.dir.clone(),
+            damage: a.damage,
         }),
         BenchKind::Checkpoint => {
             if a.stored < 1 || a.new < 1 {

@@ -137,8 +137,14 @@ pub(crate) fn execute(plan: EvalPlan) -> Result<ExitCode> {
         }
         Player::Agent(ck) => {
             let space: ActionSpace = env.action_space();
-            let (agent, _, _): (Agent, _, _) = load_agent(ck, &space, plan.device)
+            let (agent, _, manifest): (Agent, _, _) = load_agent(ck, &space, plan.device)
                 .with_context(|| format!("loading checkpoint {}", ck.display()))?;
+            if !manifest.verified() {
+                eprintln!(
+                    "{} was written without checksums (before they were recorded): it loads, but cannot be verified",
+                    ck.display()
+                );
+            }
             evaluate_agent(&agent, env.as_mut(), plan.episodes, &mut rng)?
         }
     };

@@ -2,6 +2,7 @@
 //! the device, and a run directory's `run.json`.
 
 pub(crate) mod bench;
+pub(crate) mod check;
 pub(crate) mod doctor;
 pub(crate) mod eval;
 pub(crate) mod export_policy;

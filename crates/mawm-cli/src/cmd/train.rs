@@ -50,6 +50,10 @@ pub(crate) struct TrainArgs {
     /// max_nonfinite_updates).
     #[arg(long, conflicts_with_all = ["out", "preset", "mode", "config", "seed"])]
     resume: Option<PathBuf>,
+    /// With --resume: go on without the steps of a damaged replay segment (they are listed)
+    /// instead of stopping.
+    #[arg(long, requires = "resume")]
+    allow_replay_loss: bool,
     /// Also write TensorBoard event files, live, to RUN/tensorboard/ (`tensorboard --logdir RUN`).
     #[arg(long)]
     tensorboard: bool,
@@ -82,6 +86,7 @@ pub(crate) enum Start {
         seed: u64,
         sets: Vec<String>,
         steps: Option<u64>,
+        allow_replay_loss: bool,
     },
 }
 
@@ -107,6 +112,9 @@ fn resolve_fresh(a: &TrainArgs, device: Device) -> Result<TrainPlan> {
     }
     if let Some(s) = a.seed {
         layered.cfg.train.seed = s;
+    }
+    if layered.cfg.train.steps == 0 {
+        bail!("the agent-step budget must be at least 1 (--steps, or train.steps)");
     }
     layered.cfg.validate()?;
     registry::check_id(&env_id)?;
@@ -147,6 +155,9 @@ fn resolve_fresh(a: &TrainArgs, device: Device) -> Result<TrainPlan> {
 }
 
 fn resolve_resume(a: &TrainArgs, dir: &Path, device: Device) -> Result<TrainPlan> {
+    if a.steps == Some(0) {
+        bail!("the agent-step budget must be at least 1 (--steps, or train.steps)");
+    }
     let run = read_run_info(dir)?;
     if let Some(e) = a.env.as_deref().filter(|e| *e != run.env) {
         bail!(
@@ -180,6 +191,7 @@ fn resolve_resume(a: &TrainArgs, dir: &Path, device: Device) -> Result<TrainPlan
             seed: run.seed,
             sets: a.config.sets.clone(),
             steps: a.steps,
+            allow_replay_loss: a.allow_replay_loss,
         },
         log_name: format!("log-resume-{k}.mcap"),
         tensorboard: a.tensorboard,
@@ -262,18 +274,32 @@ fn build(plan: &TrainPlan) -> Result<Trainer> {
             write_json(&dir.join("config.json"), cfg)?;
             Ok(t)
         }
-        Start::Resume { seed, sets, steps } => {
+        Start::Resume {
+            seed,
+            sets,
+            steps,
+            allow_replay_loss,
+        } => {
             let env = registry::make(env_id, *seed)?;
             let eval = registry::make(env_id, eval_seed(*seed))?;
-            let t = Trainer::resume_with(
+            let opts = mawm_core::trainer::ResumeOptions {
+                allow_replay_loss: *allow_replay_loss,
+            };
+            let t = Trainer::resume_with_options(
                 &dir.join("checkpoint"),
                 env,
                 registry::masker(env_id)?,
                 plan.device,
                 |saved| edit_config(saved, sets, *steps),
+                opts,
             )
             .with_context(|| format!("resuming {}", dir.display()))?
             .with_eval_env(eval);
+            if let Some(r) = t.resume_report() {
+                for line in resume_lines(r) {
+                    eprintln!("{line}");
+                }
+            }
             eprintln!(
                 "resuming {} at step {} of {}",
                 dir.display(),
@@ -283,6 +309,35 @@ fn build(plan: &TrainPlan) -> Result<Trainer> {
             Ok(t)
         }
     }
+}
+
+/// What a resume says about damage it found and how it went on.
+pub(crate) fn resume_lines(r: &mawm_core::trainer::ResumeReport) -> Vec<String> {
+    let mut out = Vec::new();
+    for s in &r.skipped {
+        out.push(format!("checkpoint {} not used: {}", s.name, s.reason));
+    }
+    if !r.skipped.is_empty() {
+        out.push(format!(
+            "resuming from the newest checkpoint that verifies, {} (agent step {}): {} agent steps of training lost",
+            r.dir.display(),
+            r.step,
+            r.steps_lost
+        ));
+    }
+    for l in &r.replay_lost {
+        out.push(format!(
+            "replay steps {}..{} ({}) left out, --allow-replay-loss: {}",
+            l.start, l.end, l.file, l.reason
+        ));
+    }
+    if !r.verified {
+        out.push(format!(
+            "{} was written without checksums (before they were recorded): it loads, but cannot be verified",
+            r.dir.display()
+        ));
+    }
+    out
 }
 
 /// Trains with the MCAP log (and TensorBoard's files if asked) and a progress line, then closes

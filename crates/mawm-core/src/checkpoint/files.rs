@@ -8,12 +8,12 @@
 
 use std::collections::BTreeMap;
 use std::fs::{self, File};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use tch::{Device, Tensor};
 
+use crate::checkpoint::checksum;
 use crate::checkpoint::segments::ReplayIndex;
 use crate::checkpoint::tensors::Loaded;
 use crate::error::{MawmError, Result};
@@ -46,6 +46,14 @@ pub struct Manifest {
     /// The checkpoint written before this one in the same run (format 2).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub previous: Option<String>,
+    /// The checksum of each file of the checkpoint directory, by name (the replay segments
+    /// carry theirs in [`ReplayIndex`]); empty in checkpoints written before checksums.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub checksums: BTreeMap<String, String>,
+    /// The manifest's own checksum (see [`crate::checkpoint::checksum`]); `None` in
+    /// checkpoints written before checksums, which load unverified.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub manifest_crc32c: Option<String>,
 }
 
 impl Manifest {
@@ -65,9 +73,20 @@ impl Manifest {
             tensors: Vec::new(),
             replay: None,
             previous: None,
+            checksums: BTreeMap::new(),
+            manifest_crc32c: None,
         }
     }
+
+    /// Whether this checkpoint was written with checksums, so that reading it checked them;
+    /// `false`: written before checksums, loaded unverified.
+    pub fn verified(&self) -> bool {
+        self.manifest_crc32c.is_some()
+    }
 }
+
+/// What the tensor file of a checkpoint holds, for messages about it.
+pub(crate) const TENSORS_HOLD: &str = "the model, optimiser and trainer state";
 
 pub(crate) fn ck_err(path: &Path, reason: impl Into<String>) -> MawmError {
     MawmError::Checkpoint {
@@ -121,17 +140,17 @@ pub fn write_checkpoint(
         .iter()
         .map(|(n, t)| (n.clone(), t.detach().to_device(Device::Cpu).contiguous()))
         .collect();
-    let tensor_path = tmp.join(TENSORS);
-    Tensor::write_safetensors(&cpu, &tensor_path)
+    let bytes = crate::checkpoint::tensors::serialize(&cpu)
         .map_err(|e| ck_err(dir, format!("writing tensors: {e}")))?;
-    File::open(&tensor_path)?.sync_all()?;
+    let sum = checksum::write_file(&tmp.join(TENSORS), &bytes)?;
+    drop(bytes);
 
     let mut manifest = manifest.clone();
     manifest.tensors = names;
-    let mut f = File::create(tmp.join(MANIFEST))?;
-    f.write_all(serde_json::to_string_pretty(&manifest)?.as_bytes())?;
-    f.sync_all()?;
-    drop(f);
+    manifest.checksums.insert(TENSORS.to_string(), sum);
+    manifest.manifest_crc32c = Some(checksum::SEAL_BLANK.to_string());
+    let text = checksum::seal(&serde_json::to_string_pretty(&manifest)?)?;
+    checksum::write_file(&tmp.join(MANIFEST), text.as_bytes())?;
     sync_dir(&tmp)?;
 
     if dir.exists() {
@@ -150,13 +169,22 @@ pub fn write_checkpoint(
     Ok(())
 }
 
-/// Reads only the manifest of the checkpoint in `dir`.
+/// Reads only the manifest of the checkpoint in `dir`, checking its own checksum where it has
+/// one.
 pub fn read_manifest(dir: &Path) -> Result<Manifest> {
     let path = dir.join(MANIFEST);
-    let text = fs::read_to_string(&path)
-        .map_err(|e| ck_err(dir, format!("cannot read {MANIFEST}: {e}")))?;
+    let bytes = fs::read(&path).map_err(|e| ck_err(dir, format!("cannot read {MANIFEST}: {e}")))?;
+    let text = String::from_utf8_lossy(&bytes);
+    let sealed = checksum::check_seal(&path, &text)?;
     let manifest: Manifest = serde_json::from_str(&text)
         .map_err(|e| ck_err(dir, format!("{MANIFEST} is not a mawm manifest: {e}")))?;
+    if sealed != manifest.manifest_crc32c.is_some() {
+        return Err(checksum::damaged(
+            &path,
+            "the checkpoint's manifest",
+            "its checksum field is malformed",
+        ));
+    }
     if manifest.format > FORMAT_VERSION {
         return Err(ck_err(
             dir,
@@ -171,7 +199,18 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest> {
 /// manifest lists (each is checked again, for kind and shape, where it is used).
 pub fn read_checkpoint(dir: &Path, device: Device) -> Result<(Manifest, Loaded)> {
     let manifest = read_manifest(dir)?;
-    let tensors = Loaded::read(&dir.join(TENSORS), device)?;
+    let expect = manifest
+        .checksums
+        .get(TENSORS)
+        .map(|s| (TENSORS_HOLD, s.as_str()));
+    if manifest.verified() && expect.is_none() {
+        return Err(checksum::damaged(
+            &dir.join(MANIFEST),
+            "the checkpoint's manifest",
+            format!("it lists no checksum for {TENSORS}"),
+        ));
+    }
+    let tensors = Loaded::read_checked(&dir.join(TENSORS), device, expect)?;
     let found = tensors.names();
     if found != manifest.tensors {
         let missing: Vec<&String> = manifest

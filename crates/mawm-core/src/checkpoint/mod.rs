@@ -7,8 +7,10 @@
 //! - [`segments`]: the replay as segment files.
 //! - [`tensors`]: checked reading of tensors (name, kind, shape) with errors naming the file.
 //! - [`bulk`]: long numeric arrays of JSON state kept in the tensor file, not the manifest.
+//! - [`checksum`]: the CRC-32C of every file, recorded in the manifest and checked on reading.
 
 pub mod bulk;
+pub mod checksum;
 pub mod files;
 pub mod segments;
 pub mod store;

@@ -6,15 +6,16 @@
 //! Segment `FROM-TO-TAG.safetensors` holds the steps FROM..TO of all steps ever added
 //! ([`Replay::rows`]); TAG is the checkpoint that wrote it, so names never collide.
 
-use std::fs::{self, File};
+use std::fs;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
-use tch::{Device, Tensor};
+use tch::Device;
 
+use crate::checkpoint::checksum;
 use crate::checkpoint::files::{ck_err, sync_dir};
-use crate::checkpoint::tensors::Loaded;
-use crate::error::Result;
+use crate::checkpoint::tensors::{serialize, Loaded};
+use crate::error::{MawmError, Result};
 use crate::replay::Replay;
 
 /// Steps per segment file at most (≈ 52 MB of frames).
@@ -29,6 +30,26 @@ pub struct Segment {
     pub file: String,
     pub start: u64,
     pub end: u64,
+    /// Its checksum when written ([`crate::checkpoint::checksum`]); absent in segments
+    /// written before checksums.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crc32c: Option<String>,
+}
+
+impl Segment {
+    /// What the file holds, for messages.
+    pub fn holds(&self) -> String {
+        format!("replay steps {}..{}", self.start, self.end)
+    }
+}
+
+/// A replay segment left out of a resume because it was damaged.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Lost {
+    pub file: String,
+    pub start: u64,
+    pub end: u64,
+    pub reason: String,
 }
 
 /// What a checkpoint's replay is: the last `stored` of `added` steps, held by `segments`.
@@ -73,16 +94,17 @@ pub fn write(
         let to = (from + SEGMENT_ROWS).min(added);
         let name = format!("{from:012}-{to:012}-{tag}.safetensors");
         let tmp = dir.join(format!(".{name}.tmp"));
-        Tensor::write_safetensors(&replay.rows(from, to)?, &tmp)
+        let data = serialize(&replay.rows(from, to)?)
             .map_err(|e| ck_err(&tmp, format!("writing a replay segment: {e}")))?;
-        File::open(&tmp)?.sync_all()?;
+        let sum = checksum::write_file(&tmp, &data)?;
         let path = dir.join(&name);
         fs::rename(&tmp, &path)?;
-        bytes += fs::metadata(&path)?.len();
+        bytes += data.len() as u64;
         segments.push(Segment {
             file: format!("{DIR}/{name}"),
             start: from,
             end: to,
+            crc32c: Some(sum),
         });
         from = to;
     }
@@ -101,6 +123,20 @@ pub fn write(
 /// Refills the empty `replay` from the segments of `index` under `root`. Every segment and
 /// tensor is checked; a gap, an overlap or a missing file is an error naming it.
 pub fn read(root: &Path, index: &ReplayIndex, replay: &mut Replay) -> Result<()> {
+    read_allowing_loss(root, index, replay, false).map(|_| ())
+}
+
+/// [`read`]; with `allow_loss`, a damaged segment (its checksum differs, it is missing or
+/// cannot be parsed) is left out and listed instead of failing the read: the replay then holds
+/// the other segments' steps, the first step after each gap marked as an episode start.
+/// Without it, a damaged segment is an error naming its file and the steps it holds.
+pub fn read_allowing_loss(
+    root: &Path,
+    index: &ReplayIndex,
+    replay: &mut Replay,
+    allow_loss: bool,
+) -> Result<Vec<Lost>> {
+    let mut lost = Vec::new();
     if index.action_dim != replay.action_dim() {
         return Err(ck_err(
             root,
@@ -126,8 +162,24 @@ pub fn read(root: &Path, index: &ReplayIndex, replay: &mut Replay) -> Result<()>
                 ),
             ));
         }
-        let t = Loaded::read(&root.join(&s.file), Device::Cpu)?;
-        let got = replay.push_rows(&t, "", (at - s.start) as i64)?;
+        let holds = s.holds();
+        let expect = s.crc32c.as_deref().map(|c| (holds.as_str(), c));
+        let t = match Loaded::read_checked(&root.join(&s.file), Device::Cpu, expect) {
+            Ok(t) => t,
+            Err(e @ (MawmError::Damaged { .. } | MawmError::Checkpoint { .. })) if allow_loss => {
+                lost.push(Lost {
+                    file: s.file.clone(),
+                    start: at,
+                    end: s.end,
+                    reason: e.to_string(),
+                });
+                at = s.end;
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        let after_gap = lost.last().is_some_and(|l| l.end == at);
+        let got = replay.push_rows_from(&t, "", (at - s.start) as i64, after_gap)?;
         if got as u64 != s.end - at {
             return Err(ck_err(
                 t.file(),
@@ -140,7 +192,8 @@ pub fn read(root: &Path, index: &ReplayIndex, replay: &mut Replay) -> Result<()>
         }
         at = s.end;
     }
-    if at != index.added || replay.len() as u64 != index.stored {
+    let missing: u64 = lost.iter().map(|l| l.end - l.start).sum();
+    if at != index.added || replay.len() as u64 + missing != index.stored {
         return Err(ck_err(
             root,
             format!(
@@ -151,5 +204,6 @@ pub fn read(root: &Path, index: &ReplayIndex, replay: &mut Replay) -> Result<()>
             ),
         ));
     }
-    replay.set_added(index.added)
+    replay.set_added(index.added)?;
+    Ok(lost)
 }

@@ -47,9 +47,21 @@ fn valid_name(name: &str) -> bool {
 /// The checkpoint `latest` in `root` names, if any.
 fn read_latest(root: &Path) -> Result<Option<String>> {
     let p = root.join(LATEST);
-    match fs::read_to_string(&p) {
-        Ok(s) => {
-            let name = s.trim().to_string();
+    match fs::read(&p) {
+        Ok(bytes) => {
+            let s = String::from_utf8_lossy(&bytes);
+            let mut lines = s.lines();
+            let name = lines.next().unwrap_or("").trim().to_string();
+            // The name's checksum on the second line (pointers written before checksums
+            // have only the name).
+            if let Some(sum) = lines.next().map(str::trim).filter(|l| !l.is_empty()) {
+                crate::checkpoint::checksum::verify(
+                    &p,
+                    "the name of the newest checkpoint",
+                    name.as_bytes(),
+                    sum,
+                )?;
+            }
             if !valid_name(&name) {
                 return Err(ck_err(
                     &p,
@@ -104,6 +116,198 @@ pub fn open(path: &Path, device: Device) -> Result<(Located, Manifest, Loaded)> 
     let at = locate(path)?;
     let (m, t) = read_checkpoint(&at.dir, device)?;
     Ok((at, m, t))
+}
+
+/// A checkpoint that [`open_newest_good`] passed over.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Skipped {
+    /// Its directory's name (`step-…`).
+    pub name: String,
+    /// Why it was not used (the damaged file and what it held).
+    pub reason: String,
+}
+
+/// The agent step a `step-NNNNNNN[.k]` name stands for.
+pub fn step_of(name: &str) -> Option<u64> {
+    name.strip_prefix("step-")?.split('.').next()?.parse().ok()
+}
+
+/// [`open`], falling back over damage: at a run's checkpoint root, the checkpoint `latest`
+/// names if it reads and verifies, else the newest other `step-*` checkpoint that does
+/// (newest by agent step). Returns what it skipped, newest first. An error only when none
+/// verifies: then the one of the checkpoint `latest` names (or of the newest).
+pub fn open_newest_good(
+    path: &Path,
+    device: Device,
+) -> Result<(Located, Manifest, Loaded, Vec<Skipped>)> {
+    let latest = match read_latest(path) {
+        Ok(l) => l,
+        // A damaged pointer: fall back over every step-* directory.
+        Err(_) if path.is_dir() && has_steps(path) => None,
+        Err(e) => return Err(e),
+    };
+    if latest.is_none() && !has_steps(path) {
+        let (at, m, t) = open(path, device)?;
+        return Ok((at, m, t, Vec::new()));
+    }
+    let mut names: Vec<String> = fs::read_dir(path)?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .filter(|n| valid_name(n) && path.join(n).is_dir())
+        .collect();
+    names.sort_by_key(|n| std::cmp::Reverse((step_of(n), n.clone())));
+    if let Some(l) = &latest {
+        names.retain(|n| n != l);
+        names.insert(0, l.clone());
+    }
+    let mut skipped = Vec::new();
+    let mut first_err = None;
+    for name in names {
+        let dir = path.join(&name);
+        match read_checkpoint(&dir, device) {
+            Ok((m, t)) => {
+                let at = Located {
+                    root: path.to_path_buf(),
+                    dir,
+                };
+                return Ok((at, m, t, skipped));
+            }
+            Err(e) => {
+                skipped.push(Skipped {
+                    name,
+                    reason: e.to_string(),
+                });
+                first_err.get_or_insert(e);
+            }
+        }
+    }
+    Err(first_err.unwrap_or_else(|| ck_err(path, "no checkpoint here")))
+}
+
+/// The newest `step-*` checkpoint under `root` older than `name` (by agent step, then name).
+fn older_than(root: &Path, name: &str) -> Option<String> {
+    let key = |n: &str| (step_of(n), n.to_string());
+    let this = key(name);
+    fs::read_dir(root)
+        .ok()?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .filter(|n| valid_name(n) && key(n) < this)
+        .max_by_key(|n| key(n))
+}
+
+/// Whether `root` holds something to resume from: a readable `latest`, or any `step-*`
+/// checkpoint (a damaged pointer does not make a run start over).
+pub fn has_checkpoint(root: &Path) -> bool {
+    locate(root).is_ok() || has_steps(root)
+}
+
+fn has_steps(root: &Path) -> bool {
+    fs::read_dir(root)
+        .is_ok_and(|mut d| d.any(|e| e.is_ok_and(|e| valid_name(&e.file_name().to_string_lossy()))))
+}
+
+/// How one file of a checkpoint root checked out ([`verify_root`]).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FileStatus {
+    /// Read back as written (its checksum matches).
+    Verified,
+    /// Read, but written without a checksum (before they were recorded).
+    Unverified,
+    /// Not as written: the reason.
+    Damaged(String),
+}
+
+/// One file of a checkpoint root and its status.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct FileCheck {
+    /// Relative to the root.
+    pub file: String,
+    /// What it holds.
+    pub holds: String,
+    pub status: FileStatus,
+}
+
+/// Checks every file of the checkpoint root `root` (a run's `checkpoint/`): the `latest`
+/// pointer, each `step-*` checkpoint's manifest and tensor file, and every replay segment a
+/// readable manifest lists (each once), against their checksums. Reads everything once.
+pub fn verify_root(root: &Path) -> Result<Vec<FileCheck>> {
+    let mut out = Vec::new();
+    // The reason alone: the table already names the file and what it holds.
+    let why = |e: crate::error::MawmError| match e {
+        crate::error::MawmError::Damaged { reason, .. } => reason,
+        e => e.to_string(),
+    };
+    let status_of = |r: std::result::Result<bool, String>| match r {
+        Ok(true) => FileStatus::Verified,
+        Ok(false) => FileStatus::Unverified,
+        Err(e) => FileStatus::Damaged(e),
+    };
+    let mut names: Vec<String> = fs::read_dir(root)
+        .map_err(|e| ck_err(root, format!("cannot list: {e}")))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .filter(|n| valid_name(n) && root.join(n).is_dir())
+        .collect();
+    names.sort_by_key(|n| (step_of(n), n.clone()));
+    let latest = match read_latest(root) {
+        Ok(Some(n)) if names.contains(&n) => FileStatus::Verified,
+        Ok(Some(n)) => FileStatus::Damaged(format!("names {n}, which is missing")),
+        Ok(None) => FileStatus::Damaged(format!("missing (no `{LATEST}` pointer)")),
+        Err(e) => FileStatus::Damaged(e.to_string()),
+    };
+    out.push(FileCheck {
+        file: LATEST.into(),
+        holds: "the name of the newest checkpoint".into(),
+        status: latest,
+    });
+    let mut segments_seen: BTreeSet<String> = BTreeSet::new();
+    for name in &names {
+        let dir = root.join(name);
+        let manifest = read_manifest(&dir);
+        out.push(FileCheck {
+            file: format!("{name}/{MANIFEST}"),
+            holds: "the checkpoint's manifest".into(),
+            status: status_of(match &manifest {
+                Ok(m) => Ok(m.verified()),
+                Err(e) => Err(match e {
+                    crate::error::MawmError::Damaged { reason, .. } => reason.clone(),
+                    e => e.to_string(),
+                }),
+            }),
+        });
+        let Ok(m) = manifest else { continue };
+        let tensors = crate::checkpoint::files::TENSORS;
+        let expect = m
+            .checksums
+            .get(tensors)
+            .map(|s| (crate::checkpoint::files::TENSORS_HOLD, s.as_str()));
+        let read = Loaded::read_checked(&dir.join(tensors), Device::Cpu, expect)
+            .map(|_| expect.is_some())
+            .map_err(why);
+        out.push(FileCheck {
+            file: format!("{name}/{tensors}"),
+            holds: crate::checkpoint::files::TENSORS_HOLD.into(),
+            status: status_of(read),
+        });
+        for s in m.replay.iter().flat_map(|ix| &ix.segments) {
+            if !segments_seen.insert(s.file.clone()) {
+                continue;
+            }
+            let holds = s.holds();
+            let expect = s.crc32c.as_deref().map(|c| (holds.as_str(), c));
+            let read = Loaded::read_checked(&root.join(&s.file), Device::Cpu, expect)
+                .map(|_| expect.is_some())
+                .map_err(why);
+            out.push(FileCheck {
+                file: s.file.clone(),
+                holds,
+                status: status_of(read),
+            });
+        }
+    }
+    Ok(out)
 }
 
 /// The agent step of the newest checkpoint under `root`, if one can be read.
@@ -168,7 +372,8 @@ pub fn commit(
     }
     let tmp = root.join(format!(".{LATEST}.tmp-{}", std::process::id()));
     let mut f = File::create(&tmp)?;
-    f.write_all(format!("{name}\n").as_bytes())?;
+    let sum = crate::checkpoint::checksum::of(name.as_bytes());
+    f.write_all(format!("{name}\n{sum}\n").as_bytes())?;
     f.sync_all()?;
     drop(f);
     fs::rename(&tmp, root.join(LATEST))?;
@@ -193,7 +398,10 @@ fn prune(root: &Path, keep: usize) -> Result<()> {
             break;
         }
         let Ok(m) = read_manifest(&root.join(&name)) else {
-            break;
+            // A damaged link (a run resumed past it): not kept; the chain goes on at the
+            // newest checkpoint before it.
+            next = older_than(root, &name);
+            continue;
         };
         if let Some(ix) = &m.replay {
             used.extend(ix.segments.iter().map(|s| s.file.clone()));
@@ -316,6 +524,141 @@ mod tests {
                 "000000000220-000000000370",
                 "000000000370-000000000380"
             ]
+        );
+    }
+
+    /// Zeroes `n` bytes in the middle of `path`.
+    fn zero_middle(path: &Path, n: usize) {
+        let mut b = fs::read(path).unwrap();
+        let mid = b.len() / 2;
+        let end = (mid + n).min(b.len());
+        b[mid.saturating_sub(n / 2)..end]
+            .iter_mut()
+            .for_each(|x| *x = 0);
+        fs::write(path, b).unwrap();
+    }
+
+    /// Three checkpoints (steps 100, 200, 300) of a run with a replay, kept all.
+    fn three_checkpoints(root: &Path) -> Replay {
+        let mut r = Replay::new(ReplayConfig { capacity: 1000 }, 1).unwrap();
+        let mut prev: Option<segments::ReplayIndex> = None;
+        for k in 1..=3u64 {
+            add(&mut r, 100);
+            let t = vec![("x".to_string(), Tensor::from_slice(&[k as f32; 64]))];
+            let mut m = Manifest::new(serde_json::Value::Null);
+            m.counters.insert("env_steps".into(), 100 * k);
+            let c = commit(root, 100 * k, &t, m, Some((&r, prev.as_ref())), 5).unwrap();
+            prev = c.index;
+        }
+        r
+    }
+
+    #[test]
+    fn damage_to_any_file_is_found_and_the_newest_good_checkpoint_is_used() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path().join("checkpoint");
+        let r = three_checkpoints(&root);
+        assert!(verify_root(&root)
+            .unwrap()
+            .iter()
+            .all(|f| f.status == FileStatus::Verified));
+        // The newest tensor file: the error names the file and what it holds.
+        zero_middle(&root.join("step-0000300/tensors.safetensors"), 16);
+        let e = open(&root, Device::Cpu).unwrap_err().to_string();
+        assert!(
+            e.contains("step-0000300") && e.contains("model, optimiser") && e.contains("checksum"),
+            "{e}"
+        );
+        let (at, m, t, skipped) = open_newest_good(&root, Device::Cpu).unwrap();
+        assert_eq!(at.dir, root.join("step-0000200"));
+        assert_eq!(m.counters["env_steps"], 200);
+        assert_eq!(t.get("x").unwrap().double_value(&[0]), 2.0);
+        assert_eq!(skipped.len(), 1);
+        assert_eq!(skipped[0].name, "step-0000300");
+        // The next one's manifest too (one flipped bit): the oldest remains.
+        let man = root.join("step-0000200/manifest.json");
+        let mut b = fs::read(&man).unwrap();
+        b[40] ^= 0x01;
+        fs::write(&man, b).unwrap();
+        let (at, ..) = open_newest_good(&root, Device::Cpu).unwrap();
+        assert_eq!(at.dir, root.join("step-0000100"));
+        let damaged: Vec<String> = verify_root(&root)
+            .unwrap()
+            .into_iter()
+            .filter(|f| matches!(f.status, FileStatus::Damaged(_)))
+            .map(|f| f.file)
+            .collect();
+        assert_eq!(
+            damaged,
+            [
+                "step-0000200/manifest.json",
+                "step-0000300/tensors.safetensors"
+            ]
+        );
+        // A truncated replay segment: an error naming its steps, or with the loss allowed the
+        // rest of the replay, the step after the gap marked as a first step.
+        let ix = read_manifest(&root.join("step-0000300"))
+            .unwrap()
+            .replay
+            .unwrap();
+        let seg = &ix.segments[1];
+        let p = root.join(&seg.file);
+        let len = fs::metadata(&p).unwrap().len();
+        fs::OpenOptions::new()
+            .write(true)
+            .open(&p)
+            .unwrap()
+            .set_len(len / 2)
+            .unwrap();
+        let mut back = Replay::new(ReplayConfig { capacity: 1000 }, 1).unwrap();
+        let e = segments::read(&root, &ix, &mut back)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&seg.file) && e.contains("replay steps 100..200"),
+            "{e}"
+        );
+        let mut back = Replay::new(ReplayConfig { capacity: 1000 }, 1).unwrap();
+        let lost = segments::read_allowing_loss(&root, &ix, &mut back, true).unwrap();
+        assert_eq!(lost.len(), 1);
+        assert_eq!((lost[0].start, lost[0].end), (100, 200));
+        assert_eq!((back.len(), back.added()), (200, 300));
+        assert_eq!(r.len(), 300);
+        let b = back.recent(101, Device::Cpu).unwrap();
+        let first = Vec::<f32>::try_from(b.is_first.flatten(0, -1)).unwrap();
+        assert_eq!(first[1], 1.0, "the step after the gap starts an episode");
+        let status: Vec<(String, bool)> = verify_root(&root)
+            .unwrap()
+            .into_iter()
+            .map(|f| (f.file, matches!(f.status, FileStatus::Damaged(_))))
+            .filter(|(_, d)| *d)
+            .collect();
+        assert!(status.iter().any(|(f, _)| f == &seg.file), "{status:?}");
+    }
+
+    #[test]
+    fn a_checkpoint_without_checksums_loads_unverified() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("step-0000010");
+        let t = vec![("x".to_string(), Tensor::from_slice(&[3.0f32]))];
+        write_checkpoint(&dir, &t, &Manifest::new(serde_json::Value::Null)).unwrap();
+        // As a build before checksums wrote it: no checksum fields.
+        let mut m = read_manifest(&dir).unwrap();
+        assert!(m.verified());
+        m.checksums.clear();
+        m.manifest_crc32c = None;
+        fs::write(
+            dir.join(MANIFEST),
+            serde_json::to_string_pretty(&m).unwrap(),
+        )
+        .unwrap();
+        let (_, m, t) = open(&dir, Device::Cpu).unwrap();
+        assert!(!m.verified());
+        assert_eq!(t.get("x").unwrap().double_value(&[0]), 3.0);
+        let checks = verify_root(tmp.path()).unwrap();
+        assert!(
+            checks.iter().any(|f| f.status == FileStatus::Unverified),
+            "{checks:?}"
         );
     }
 

@@ -5,9 +5,60 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
+use safetensors::tensor::{Dtype, SafeTensors, View};
 use tch::{Device, Kind, Tensor};
 
 use crate::error::{MawmError, Result};
+
+/// One CPU tensor as the safetensors serialiser sees it.
+struct CpuView<'a> {
+    tensor: &'a Tensor,
+    shape: Vec<usize>,
+    dtype: Dtype,
+}
+
+impl View for CpuView<'_> {
+    fn dtype(&self) -> Dtype {
+        self.dtype
+    }
+    fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+    fn data(&self) -> std::borrow::Cow<'_, [u8]> {
+        let mut data = vec![0; self.data_len()];
+        // The tensor is contiguous and on the CPU (see `serialize`); a failed copy leaves
+        // zeros, which the checksum of what was written then records as written.
+        let _ = self.tensor.f_copy_data_u8(&mut data, self.tensor.numel());
+        data.into()
+    }
+    fn data_len(&self) -> usize {
+        self.tensor.numel() * self.tensor.kind().elt_size_in_bytes()
+    }
+}
+
+/// `tensors` (contiguous, on the CPU) as the bytes of a safetensors file, as tch writes it.
+pub fn serialize(tensors: &[(String, Tensor)]) -> Result<Vec<u8>> {
+    let mut views = Vec::with_capacity(tensors.len());
+    for (name, t) in tensors {
+        let dtype = Dtype::try_from(t.kind())?;
+        if !t.is_contiguous() || t.device() != Device::Cpu {
+            return Err(MawmError::Shape(format!(
+                "tensor `{name}` must be contiguous and on the CPU to be written"
+            )));
+        }
+        let shape = t.size().iter().map(|&d| d as usize).collect();
+        views.push((
+            name.as_str(),
+            CpuView {
+                tensor: t,
+                shape,
+                dtype,
+            },
+        ));
+    }
+    safetensors::tensor::serialize(views, &None)
+        .map_err(|e| MawmError::Shape(format!("serialising tensors: {e:?}")))
+}
 
 /// The tensors of one file, read and checked on access.
 #[derive(Debug)]
@@ -19,16 +70,45 @@ pub struct Loaded {
 impl Loaded {
     /// Reads a safetensors file onto `device`.
     pub fn read(file: &Path, device: Device) -> Result<Self> {
-        let list = Tensor::read_safetensors(file).map_err(|e| MawmError::Checkpoint {
+        Self::read_checked(file, device, None)
+    }
+
+    /// Reads a safetensors file onto `device`; where `expect` gives (what the file holds, its
+    /// checksum when written), the bytes read are checked against it before they are parsed.
+    /// A missing or unparseable file with an expected checksum is [`MawmError::Damaged`].
+    pub fn read_checked(file: &Path, device: Device, expect: Option<(&str, &str)>) -> Result<Self> {
+        let bytes = match (std::fs::read(file), expect) {
+            (Ok(b), _) => b,
+            (Err(e), Some((holds, _))) => {
+                return Err(super::checksum::damaged(
+                    file,
+                    holds,
+                    format!("cannot read it: {e}"),
+                ))
+            }
+            (Err(e), None) => {
+                return Err(MawmError::Checkpoint {
+                    path: file.to_path_buf(),
+                    reason: format!("cannot read the tensor file: {e}"),
+                })
+            }
+        };
+        if let Some((holds, sum)) = expect {
+            super::checksum::verify(file, holds, &bytes, sum)?;
+        }
+        let bad = |e: String| MawmError::Checkpoint {
             path: file.to_path_buf(),
             reason: format!("cannot read the tensor file: {e}"),
-        })?;
+        };
+        let parsed = SafeTensors::deserialize(&bytes).map_err(|e| bad(format!("{e:?}")))?;
+        let mut map = HashMap::new();
+        for (name, view) in parsed.tensors() {
+            let t = Tensor::try_from(view).map_err(|e| bad(format!("tensor `{name}`: {e}")))?;
+            map.insert(name, t.to_device(device));
+        }
         Ok(Self {
             file: file.to_path_buf(),
-            map: list
-                .into_iter()
-                .map(|(n, t)| (n, t.to_device(device)))
-                .collect(),
+            map,
         })
     }
 

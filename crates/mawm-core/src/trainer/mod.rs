@@ -27,7 +27,7 @@ mod collect;
 mod state;
 
 pub use crate::train_config::TrainConfig;
-pub use state::{load_agent, TrainerState};
+pub use state::{load_agent, ResumeOptions, ResumeReport, TrainerState};
 
 /// Progress counters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -94,6 +94,8 @@ pub struct Trainer {
     /// The checkpoint root and replay index of this run's last save (or resume), so that the
     /// next save there writes only the steps added since.
     saved_replay: Option<(PathBuf, ReplayIndex)>,
+    /// What a resume found (set by [`Trainer::resume_with_options`]).
+    resumed: Option<state::ResumeReport>,
     /// The checkpoint root and agent step of the last checkpoint this trainer wrote or
     /// resumed from.
     saved_at: Option<(PathBuf, u64)>,
@@ -158,6 +160,7 @@ impl Trainer {
             nonfinite_streak: 0,
             saved_replay: None,
             saved_at: None,
+            resumed: None,
             images: ImageSchedule::new(
                 cfg.train.image_clip,
                 cfg.train.image_every_secs,
@@ -193,6 +196,12 @@ impl Trainer {
     /// The replay buffer.
     pub fn replay(&self) -> &Replay {
         &self.replay
+    }
+
+    /// What resuming found: the checkpoint used, damaged ones skipped, replay steps lost,
+    /// whether it could be verified. `None` for a trainer that was not resumed.
+    pub fn resume_report(&self) -> Option<&state::ResumeReport> {
+        self.resumed.as_ref()
     }
 
     /// Changes the run's budget (`train.steps`, a schedule key): the next [`Trainer::run`] goes

@@ -55,6 +55,32 @@ pub struct TrainerState {
     pub nonfinite_streak: u32,
 }
 
+/// How [`Trainer::resume_with_options`] treats damage.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ResumeOptions {
+    /// Go on without a damaged replay segment's steps (they are listed in the report) instead
+    /// of stopping.
+    pub allow_replay_loss: bool,
+}
+
+/// What a resume found.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ResumeReport {
+    /// The checkpoint directory the run continued from.
+    pub dir: PathBuf,
+    /// Its agent step.
+    pub step: u64,
+    /// Newer checkpoints passed over because they did not read or verify, newest first.
+    pub skipped: Vec<checkpoint::store::Skipped>,
+    /// Agent steps of training lost by falling back (the newest skipped checkpoint's step
+    /// minus the one used).
+    pub steps_lost: u64,
+    /// Damaged replay segments left out (only with [`ResumeOptions::allow_replay_loss`]).
+    pub replay_lost: Vec<segments::Lost>,
+    /// Whether the checkpoint carried checksums (`false`: written before them, unverified).
+    pub verified: bool,
+}
+
 /// Loads the agent of a checkpoint (a run's checkpoint root or one checkpoint directory; no
 /// replay, no trainer state) for evaluation.
 pub fn load_agent(
@@ -186,7 +212,22 @@ impl Trainer {
         device: Device,
         edit: impl FnOnce(&Config) -> Result<Config>,
     ) -> Result<Self> {
-        let (at, manifest, tensors) = checkpoint::open(dir, Device::Cpu)?;
+        Self::resume_with_options(dir, env, masker, device, edit, ResumeOptions::default())
+    }
+
+    /// [`Trainer::resume_with`] from the newest checkpoint under `dir` that verifies (each file
+    /// against its checksum; see [`checkpoint::store::open_newest_good`]), with `opts` for a
+    /// damaged replay segment. [`Trainer::resume_report`] says what was found.
+    pub fn resume_with_options(
+        dir: &Path,
+        env: Box<dyn Env>,
+        masker: Box<dyn MotionMasker>,
+        device: Device,
+        edit: impl FnOnce(&Config) -> Result<Config>,
+        opts: ResumeOptions,
+    ) -> Result<Self> {
+        let (at, manifest, tensors, skipped) =
+            checkpoint::store::open_newest_good(dir, Device::Cpu)?;
         let ck = |reason: String| MawmError::Checkpoint {
             path: at.dir.clone(),
             reason,
@@ -239,8 +280,22 @@ impl Trainer {
         t.recent_returns = state.recent_returns.clone();
         t.nonfinite_streak = state.nonfinite_streak;
         t.saved_at = Some((at.root.clone(), t.counters.env_steps));
-        t.restore_replay(&at, &manifest, &tensors)?;
+        let replay_lost = t.restore_replay(&at, &manifest, &tensors, opts)?;
         t.restore_episode(&state, &tensors, device)?;
+        let step = t.counters.env_steps;
+        let newest = skipped
+            .iter()
+            .filter_map(|s| checkpoint::store::step_of(&s.name))
+            .max()
+            .unwrap_or(step);
+        t.resumed = Some(ResumeReport {
+            dir: at.dir.clone(),
+            step,
+            steps_lost: newest.saturating_sub(step),
+            skipped,
+            replay_lost,
+            verified: manifest.verified(),
+        });
         Ok(t)
     }
 
@@ -250,12 +305,24 @@ impl Trainer {
         at: &Located,
         manifest: &Manifest,
         tensors: &Loaded,
-    ) -> Result<()> {
+        opts: ResumeOptions,
+    ) -> Result<Vec<segments::Lost>> {
         self.replay = Replay::new(self.cfg.train.replay, self.space.dim() as usize)?;
+        let mut lost = Vec::new();
         match &manifest.replay {
             Some(ix) => {
-                segments::read(&at.root, ix, &mut self.replay)?;
-                self.saved_replay = Some((at.root.clone(), ix.clone()));
+                lost = segments::read_allowing_loss(&at.root, ix, &mut self.replay, opts.allow_replay_loss)
+                    .map_err(|e| match e {
+                        MawmError::Damaged { path, holds, reason } => MawmError::Damaged {
+                            path,
+                            holds,
+                            reason: format!("{reason}; the replay cannot be restored whole (resume without these steps with the allow_replay_loss option: `mawm train --resume RUN --allow-replay-loss`)"),
+                        },
+                        e => e,
+                    })?;
+                // After a loss the next checkpoint writes the replay afresh: no later index may
+                // list the lost segments.
+                self.saved_replay = lost.is_empty().then(|| (at.root.clone(), ix.clone()));
             }
             // Format 1: the whole replay inside the tensor file.
             None if tensors.contains("replay/frames") => {
@@ -265,7 +332,7 @@ impl Trainer {
             }
             None => {}
         }
-        Ok(())
+        Ok(lost)
     }
 
     /// The episode in progress, where the environment and masker restore their snapshots;

@@ -99,6 +99,13 @@ fn bad_flags_are_errors_before_anything_is_written() {
     assert!(e.contains("no_such_key"), "{e}");
     let e = err(&["--device", "tpu"]);
     assert!(e.contains("--device"), "{e}");
+    // A zero budget is refused, as `eval --episodes 0` is.
+    for zero in [&["--steps", "0"][..], &["--set", "train.steps=0"]] {
+        let e = err(zero);
+        assert!(e.contains("at least 1"), "{zero:?}: {e}");
+    }
+    let e = err(&["--allow-replay-loss"]);
+    assert!(e.contains("--resume"), "{e}");
     assert_eq!(listing(tmp.path()), before);
     // An empty directory may be the run's.
     let empty = tmp.path().join("empty");
@@ -140,7 +147,9 @@ fn a_resume_keeps_the_runs_environment_and_names_a_new_log() {
         ("dot", "log-resume-1.mcap")
     );
     match &p.start {
-        Start::Resume { seed, sets, steps } => {
+        Start::Resume {
+            seed, sets, steps, ..
+        } => {
             assert_eq!((*seed, steps.as_ref()), (7, Some(&99)));
             assert_eq!(sets, &["train.eval_every=7".to_string()]);
         }
