@@ -161,7 +161,7 @@ mod tests {
                 &format!("all pixels constant, C = {c}"),
             );
             let mixed = Tensor::randn([2, c, 5, 5], (Kind::Float, Device::Cpu));
-            let _ = mixed.narrow(2, 1, 2).copy_(&Tensor::full(
+            mixed.narrow(2, 1, 2).copy_(&Tensor::full(
                 [2, c, 2, 5],
                 0.75,
                 (Kind::Float, Device::Cpu),
