@@ -48,10 +48,27 @@ pub fn draw(r: &Report, stem: &Path) -> Result<Written> {
     }
     let envs = first_seen(r.curves.iter().map(|c| &c.env));
     let size = (520 * envs.len() as u32, 380);
+    render(
+        stem,
+        size,
+        |a| draw_on(a, r, &envs),
+        |a| draw_on(a, r, &envs),
+    )
+}
+
+/// Writes `stem.svg` and `stem.png` of `size`, drawn by `svg_draw` and `png_draw` (the same
+/// drawing on the two backends).
+fn render(
+    stem: &Path,
+    size: (u32, u32),
+    svg_draw: impl FnOnce(&DrawingArea<SVGBackend, Shift>) -> Result<()>,
+    png_draw: impl FnOnce(&DrawingArea<BitMapBackend, Shift>) -> Result<()>,
+) -> Result<Written> {
+    let mut w = Written::default();
     let svg = stem.with_extension("svg");
     {
         let root = SVGBackend::new(&svg, size).into_drawing_area();
-        draw_on(&root, r, &envs)?;
+        svg_draw(&root)?;
         root.present()
             .map_err(|e| anyhow!("writing {}: {e}", svg.display()))?;
     }
@@ -60,7 +77,7 @@ pub fn draw(r: &Report, stem: &Path) -> Result<Written> {
     let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
-        draw_on(&root, r, &envs)?;
+        png_draw(&root)?;
         root.present()
             .map_err(|e| anyhow!("drawing the PNG: {e}"))?;
     }
@@ -82,25 +99,12 @@ pub fn draw_seeds(r: &Report, stem: &Path) -> Result<Written> {
     }
     let envs = first_seen(r.envs.iter().map(|e| &e.env));
     let size = (360 * envs.len() as u32, 380);
-    let svg = stem.with_extension("svg");
-    {
-        let root = SVGBackend::new(&svg, size).into_drawing_area();
-        draw_seeds_on(&root, r, &envs)?;
-        root.present()
-            .map_err(|e| anyhow!("writing {}: {e}", svg.display()))?;
-    }
-    w.svg = Some(svg);
-    let png = stem.with_extension("png");
-    let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
-        draw_seeds_on(&root, r, &envs)?;
-        root.present()
-            .map_err(|e| anyhow!("drawing the PNG: {e}"))?;
-    }
-    write_png(&png, size, &rgb)?;
-    w.png = Some(png);
-    Ok(w)
+    render(
+        stem,
+        size,
+        |a| draw_seeds_on(a, r, &envs),
+        |a| draw_seeds_on(a, r, &envs),
+    )
 }
 
 fn draw_seeds_on<DB: DrawingBackend>(

@@ -81,42 +81,13 @@ mod tests {
             let x0 = channels_last(
                 &(Tensor::randn([n, c, side, side], (Kind::Float, Device::Cpu)) * 1.5 + 0.3),
             );
-            let w0 = Tensor::randn([c], (Kind::Float, Device::Cpu));
-            let b0 = Tensor::randn([c], (Kind::Float, Device::Cpu));
-            // A non-channels-last upstream gradient, as autograd may deliver.
-            let up = Tensor::randn([n, c, side, side], (Kind::Float, Device::Cpu));
-            let run = |f: &dyn Fn(&Tensor, &Tensor, &Tensor) -> Tensor| {
-                let (x, w, b) = (
-                    x0.detach().set_requires_grad(true),
-                    w0.detach().set_requires_grad(true),
-                    b0.detach().set_requires_grad(true),
-                );
-                let y = f(&x, &w, &b);
-                let g = Tensor::run_backward(
-                    &[(&y * &up).sum(Kind::Float)],
-                    &[&x, &w, &b],
-                    false,
-                    false,
-                );
-                (y.detach().contiguous(), g)
-            };
-            let (ya, ga) =
-                run(&|x, w, b| channel_norm_silu(x, w, b, LN_EPS).expect("kernel applies"));
-            let (yb, gb) = run(&composed);
-            assert!(ya.allclose(&yb, 1e-5, 1e-5, false), "value, C = {c}");
-            for (k, (a, b)) in ga.iter().zip(&gb).enumerate() {
-                assert!(
-                    a.allclose(b, 1e-4, 1e-4, false),
-                    "gradient {k}, C = {c}: {} vs {}",
-                    a.abs().max(),
-                    b.abs().max()
-                );
-            }
+            compare_on(&x0, &format!("C = {c}"));
         }
     }
 
-    /// Values and the three gradients of the kernel and of the composition on `x0`; NaN
-    /// where either has NaN must be NaN in both.
+    /// Values and the three gradients of the kernel and of the composition on `x0` (with a
+    /// non-channels-last upstream gradient, as autograd may deliver); NaN where either has NaN
+    /// must be NaN in both.
     fn compare_on(x0: &Tensor, what: &str) {
         let c = x0.size()[1];
         let w0 = Tensor::randn([c], (Kind::Float, Device::Cpu));

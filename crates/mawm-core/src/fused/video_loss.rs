@@ -79,6 +79,33 @@ pub fn video_loss(
 mod tests {
     use super::*;
 
+    /// The kernel's loss and gradient against the composition's on `pred0` (NaN where either
+    /// has one must be NaN in both).
+    fn compare(
+        pred0: &Tensor,
+        frames: &Tensor,
+        mask: &Tensor,
+        gate: &Tensor,
+        omega: f64,
+        what: &str,
+    ) {
+        let up = Tensor::randn(gate.size(), (Kind::Float, Device::Cpu));
+        let run = |op: &dyn Fn(&Tensor) -> Tensor| {
+            let pred = pred0.detach().set_requires_grad(true);
+            let l = op(&pred);
+            let g = Tensor::run_backward(&[(&l * &up).sum(Kind::Float)], &[&pred], false, false);
+            (l.detach(), g[0].shallow_clone())
+        };
+        let (la, ga) = run(&|p| video_loss(p, frames, mask, gate, omega).expect("applies"));
+        let target = frames.to_kind(Kind::Float) / 255.0;
+        let (lb, gb) = run(&|p| crate::losses::video_loss(p, &target, mask, gate, omega));
+        assert!(
+            la.allclose(&lb, 1e-4, 1e-4, true),
+            "loss, {what}: {la:?} vs {lb:?}"
+        );
+        assert!(ga.allclose(&gb, 1e-5, 1e-5, true), "gradient, {what}");
+    }
+
     #[test]
     fn fused_video_loss_equals_the_composition_with_gradients() {
         if crate::fused::kernels_missing(module_path!()) {
@@ -90,29 +117,20 @@ mod tests {
             (1, 2, 1, 5, 7, 0.3),
             (3, 1, 3, 64, 64, 1.0),
         ] {
-            let pred0 = Tensor::rand([b, t, c, h, w], opts);
+            let pred = Tensor::rand([b, t, c, h, w], opts);
             let frames = Tensor::randint(256, [b, t, c, h, w], (Kind::Uint8, Device::Cpu));
             let mask = Tensor::rand([b, t, h, w], opts)
                 .gt(0.7)
                 .to_kind(Kind::Float);
             let gate = Tensor::rand([b, t], opts).gt(0.3).to_kind(Kind::Float);
-            let up = Tensor::randn([b, t], opts);
-            let run = |op: &dyn Fn(&Tensor) -> Tensor| {
-                let pred = pred0.detach().set_requires_grad(true);
-                let l = op(&pred);
-                let g =
-                    Tensor::run_backward(&[(&l * &up).sum(Kind::Float)], &[&pred], false, false);
-                (l.detach(), g[0].shallow_clone())
-            };
-            let (la, ga) = run(&|p| video_loss(p, &frames, &mask, &gate, omega).expect("applies"));
-            let target = frames.to_kind(Kind::Float) / 255.0;
-            let (lb, gb) = run(&|p| crate::losses::video_loss(p, &target, &mask, &gate, omega));
-            let what = format!("({b}, {t}, {c}, {h}, {w}), ω {omega}");
-            assert!(
-                la.allclose(&lb, 1e-4, 1e-4, false),
-                "loss, {what}: {la:?} vs {lb:?}"
+            compare(
+                &pred,
+                &frames,
+                &mask,
+                &gate,
+                omega,
+                &format!("({b}, {t}, {c}, {h}, {w}), ω {omega}"),
             );
-            assert!(ga.allclose(&gb, 1e-5, 1e-5, false), "gradient, {what}");
         }
     }
 
@@ -125,38 +143,19 @@ mod tests {
         let (b, t, c, h, w) = (2, 3, 3, 9, 7);
         let frames = Tensor::randint(256, [b, t, c, h, w], (Kind::Uint8, Device::Cpu));
         let gate = Tensor::from_slice(&[1.0f32, 0.0, 1.0, 1.0, 1.0, 0.0]).view([b, t]);
-        let up = Tensor::randn([b, t], opts);
-        let compare = |pred0: &Tensor, mask: &Tensor, omega: f64, what: &str| {
-            let run = |op: &dyn Fn(&Tensor) -> Tensor| {
-                let pred = pred0.detach().set_requires_grad(true);
-                let l = op(&pred);
-                let g =
-                    Tensor::run_backward(&[(&l * &up).sum(Kind::Float)], &[&pred], false, false);
-                (l.detach(), g[0].shallow_clone())
-            };
-            let (la, ga) = run(&|p| video_loss(p, &frames, mask, &gate, omega).expect("applies"));
-            let target = frames.to_kind(Kind::Float) / 255.0;
-            let (lb, gb) = run(&|p| crate::losses::video_loss(p, &target, mask, &gate, omega));
-            assert!(
-                la.allclose(&lb, 1e-4, 1e-4, true),
-                "loss, {what}: {la:?} vs {lb:?}"
-            );
-            assert!(ga.allclose(&gb, 1e-5, 1e-5, true), "gradient, {what}");
-        };
         let pred = Tensor::rand([b, t, c, h, w], opts);
         for omega in [0.0, 0.5, 1.0] {
-            compare(
-                &pred,
-                &Tensor::zeros([b, t, h, w], opts),
-                omega,
-                &format!("mask all 0, ω {omega}"),
-            );
-            compare(
-                &pred,
-                &Tensor::ones([b, t, h, w], opts),
-                omega,
-                &format!("mask all 1, ω {omega}"),
-            );
+            for (fill, name) in [(0.0, "0"), (1.0, "1")] {
+                let mask = Tensor::full([b, t, h, w], fill, opts);
+                compare(
+                    &pred,
+                    &frames,
+                    &mask,
+                    &gate,
+                    omega,
+                    &format!("mask all {name}, ω {omega}"),
+                );
+            }
         }
         let mask = Tensor::rand([b, t, h, w], opts)
             .gt(0.6)
@@ -165,7 +164,14 @@ mod tests {
             let p = pred.copy();
             let _ = p.get(0).get(2).get(1).get(4).get(3).fill_(bad);
             let _ = p.get(1).get(1).get(0).get(0).get(0).fill_(bad);
-            compare(&p, &mask, 0.5, &format!("{bad} in two frames"));
+            compare(
+                &p,
+                &frames,
+                &mask,
+                &gate,
+                0.5,
+                &format!("{bad} in two frames"),
+            );
         }
     }
 
