@@ -2,7 +2,8 @@
 //! posterior (filtering real frames) and open-loop in imagination (real actions, no frames),
 //! and how much the encoder output and the posterior vary with the dot's position.
 //!
-//! `cargo run --release -p mawm-core --example probe_dot -- RUN_DIR/checkpoint [episodes]`
+//! `cargo run --release -p mawm-core --example probe_dot -- RUN_DIR/checkpoint [episodes] [task]`
+//! (task: a discrete dot task id, `dot` by default, e.g. `dot-texture`).
 
 use mawm_core::env::{Action, Env};
 use mawm_core::rng::Rng;
@@ -14,11 +15,16 @@ use tch::{Device, Kind, Tensor};
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let Some(dir) = args.get(1).map(std::path::PathBuf::from) else {
-        eprintln!("usage: probe_dot RUN_DIR/checkpoint [episodes]");
+        eprintln!("usage: probe_dot RUN_DIR/checkpoint [episodes] [task]");
         std::process::exit(2);
     };
     let episodes: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(30);
-    let mut env = DotEnv::new(DotKind::Dot, 777);
+    let task = args.get(3).map_or("dot", String::as_str);
+    let Some(kind) = DotKind::from_id(task).filter(|k| *k != DotKind::DotContinuous) else {
+        eprintln!("probe_dot: `{task}` is not a discrete dot task (dot, dot-scroll, dot-texture)");
+        std::process::exit(2);
+    };
+    let mut env = DotEnv::new(kind, 777);
     let space = env.action_space();
     let (agent, cfg, _) = load_agent(&dir, &space, Device::Cpu).expect("a dot checkpoint");
     let mut rng = Rng::new(5);
