@@ -93,17 +93,39 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
-/// The directory `checkpoint/latest` of run `run` names.
+/// The directory `checkpoint/latest` of run `run` names (its first line; the second is the
+/// name's checksum).
 fn latest(run: &Path) -> PathBuf {
-    let name = fs::read_to_string(run.join("checkpoint/latest")).unwrap();
-    run.join("checkpoint").join(name.trim())
+    let text = fs::read_to_string(run.join("checkpoint/latest")).unwrap();
+    run.join("checkpoint").join(text.lines().next().unwrap_or("").trim())
 }
 
-fn edit_manifest(run: &Path, f: impl FnOnce(&mut serde_json::Value)) {
-    let p = latest(run).join("manifest.json");
-    let mut m: serde_json::Value = serde_json::from_str(&fs::read_to_string(&p).unwrap()).unwrap();
-    f(&mut m);
-    fs::write(&p, serde_json::to_string_pretty(&m).unwrap()).unwrap();
+/// Every checkpoint of run `run` (a resume falls back over a damaged one, so a case that must
+/// fail damages them all).
+fn checkpoints(run: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = fs::read_dir(run.join("checkpoint"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir() && p.file_name().unwrap().to_string_lossy().starts_with("step-"))
+        .collect();
+    v.sort();
+    assert!(!v.is_empty());
+    v
+}
+
+/// Edits every checkpoint's manifest and seals it again with its own checksum, so the edit
+/// itself (not the checksum) is what the load must refuse.
+fn edit_manifest(run: &Path, f: impl Fn(&mut serde_json::Value)) {
+    for ck in checkpoints(run) {
+        let p = ck.join("manifest.json");
+        let mut m: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(&p).unwrap()).unwrap();
+        f(&mut m);
+        m["manifest_crc32c"] = mawm_core::checkpoint::checksum::SEAL_BLANK.into();
+        let text = serde_json::to_string_pretty(&m).unwrap();
+        let sealed = mawm_core::checkpoint::checksum::seal(&text).unwrap();
+        fs::write(&p, sealed).unwrap();
+    }
 }
 
 fn truncate(p: &Path, keep: usize) {
@@ -425,8 +447,12 @@ fn cases() -> Vec<Case> {
         ),
         // Checkpoints.
         c(
-            "truncated tensor file",
-            |d| truncate(&latest(&d.join("run")).join("tensors.safetensors"), 5000),
+            "truncated tensor files (every checkpoint)",
+            |d| {
+                for ck in checkpoints(&d.join("run")) {
+                    truncate(&ck.join("tensors.safetensors"), 5000)
+                }
+            },
             &[
                 "train",
                 "--resume",
@@ -440,8 +466,12 @@ fn cases() -> Vec<Case> {
             false,
         ),
         c(
-            "corrupted manifest",
-            |d| fs::write(latest(&d.join("run")).join("manifest.json"), "{ not json").unwrap(),
+            "corrupted manifests (every checkpoint)",
+            |d| {
+                for ck in checkpoints(&d.join("run")) {
+                    fs::write(ck.join("manifest.json"), "{ not json").unwrap()
+                }
+            },
             &[
                 "train",
                 "--resume",
@@ -455,14 +485,14 @@ fn cases() -> Vec<Case> {
             false,
         ),
         c(
-            "latest names a missing checkpoint",
+            "eval: latest names a missing checkpoint",
             |d| fs::write(d.join("run/checkpoint/latest"), "step-0099999\n").unwrap(),
             &[
-                "train",
-                "--resume",
+                "eval",
+                "--run",
                 "{dir}/run",
-                "--steps",
-                "40",
+                "--episodes",
+                "1",
                 "--device",
                 "cpu",
             ],

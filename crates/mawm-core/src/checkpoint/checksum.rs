@@ -16,8 +16,8 @@ pub fn of(bytes: &[u8]) -> String {
 
 /// The field of a manifest that holds its own checksum, and the value it has while that
 /// checksum is computed.
-pub(crate) const SEAL_KEY: &str = "\"manifest_crc32c\": \"";
-pub(crate) const SEAL_BLANK: &str = "crc32c:00000000";
+pub const SEAL_KEY: &str = "\"manifest_crc32c\": \"";
+pub const SEAL_BLANK: &str = "crc32c:00000000";
 
 /// Writes `bytes` to `path` and syncs it; returns their checksum.
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<String> {
@@ -54,7 +54,7 @@ pub fn verify(path: &Path, holds: &str, bytes: &[u8], expected: &str) -> Result<
 }
 
 /// `text` (a manifest with the seal field at [`SEAL_BLANK`]) with its own checksum filled in.
-pub(crate) fn seal(text: &str) -> Result<String> {
+pub fn seal(text: &str) -> Result<String> {
     let at = seal_at(text).ok_or_else(|| MawmError::Checkpoint {
         path: "manifest.json".into(),
         reason: "the manifest has no checksum field to fill".into(),
