@@ -155,9 +155,10 @@ fn resume_continues_exactly() {
         .unwrap();
     drop(t);
     // A checkpoint written before the trainer state held the counters (they were only the
-    // manifest's `counters`) resumes the same way.
+    // manifest's `counters`), and before checksums, resumes the same way (unverified).
     let latest = std::fs::read_to_string(ck.join("latest")).unwrap();
-    let path = ck.join(latest.trim()).join("manifest.json");
+    let name = latest.lines().next().unwrap().trim();
+    let path = ck.join(name).join("manifest.json");
     let mut m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     let c = m["extra"]
@@ -169,13 +170,19 @@ fn resume_continues_exactly() {
         m["counters"][k] = c[k].clone();
     }
     m["counters"]["pretrained"] = serde_json::json!(c["pretrained"].as_bool().unwrap() as u64);
+    let old = m.as_object_mut().unwrap();
+    old.remove("checksums");
+    old.remove("manifest_crc32c");
     std::fs::write(&path, m.to_string()).unwrap();
     let mut t = Trainer::resume(&ck, env(), masker(), Device::Cpu, Some(50)).unwrap();
     assert_eq!(t.counters().env_steps, 40);
+    let report = t.resume_report().unwrap();
+    assert!(!report.verified && report.skipped.is_empty(), "{report:?}");
     t.run(&mut split, None, &|| false, &mut |_| {}).unwrap();
     // The manifest stays small: the MOG2 model is in the tensor file.
     let latest = std::fs::read_to_string(ck.join("latest")).unwrap();
-    let manifest = std::fs::metadata(ck.join(latest.trim()).join("manifest.json")).unwrap();
+    let name = latest.lines().next().unwrap().trim();
+    let manifest = std::fs::metadata(ck.join(name).join("manifest.json")).unwrap();
     assert!(
         manifest.len() < 40_000,
         "manifest.json has {} bytes",

@@ -313,10 +313,11 @@ fn sigkill_leaves_a_usable_checkpoint_and_a_readable_log() {
 
 /// The manifest of the checkpoint `checkpoint/latest` of run `dir` names.
 fn latest_manifest(dir: &std::path::Path) -> serde_json::Value {
-    let name = std::fs::read_to_string(dir.join("checkpoint/latest")).unwrap();
+    // Its first line; the second is the name's checksum.
+    let text = std::fs::read_to_string(dir.join("checkpoint/latest")).unwrap();
     let path = dir
         .join("checkpoint")
-        .join(name.trim())
+        .join(text.lines().next().unwrap_or("").trim())
         .join("manifest.json");
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
