@@ -97,7 +97,8 @@ fn copy_dir(from: &Path, to: &Path) {
 /// name's checksum).
 fn latest(run: &Path) -> PathBuf {
     let text = fs::read_to_string(run.join("checkpoint/latest")).unwrap();
-    run.join("checkpoint").join(text.lines().next().unwrap_or("").trim())
+    run.join("checkpoint")
+        .join(text.lines().next().unwrap_or("").trim())
 }
 
 /// Every checkpoint of run `run` (a resume falls back over a damaged one, so a case that must
@@ -106,7 +107,13 @@ fn checkpoints(run: &Path) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = fs::read_dir(run.join("checkpoint"))
         .unwrap()
         .map(|e| e.unwrap().path())
-        .filter(|p| p.is_dir() && p.file_name().unwrap().to_string_lossy().starts_with("step-"))
+        .filter(|p| {
+            p.is_dir()
+                && p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with("step-")
+        })
         .collect();
     v.sort();
     assert!(!v.is_empty());

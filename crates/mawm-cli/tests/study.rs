@@ -187,10 +187,8 @@ fn a_study_stops_resumes_and_reports() {
             strip.contains("mawm") && strip.contains("dreamerv3"),
             "variants missing"
         );
-        assert!(
-            strip.contains(">0<") && strip.contains(">1<"),
-            "seed labels missing"
-        );
+        // One dot per finished run (2 seeds × 2 variants).
+        assert_eq!(strip.matches("<circle").count(), 4, "one dot per seed");
         let png = std::fs::read(out.join("seeds.png")).expect("seeds.png");
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
         let md = std::fs::read_to_string(out.join("report.md")).unwrap();
@@ -241,9 +239,10 @@ fn ray_available() -> bool {
 fn a_bad_study_file_starts_nothing() {
     let tmp = tempfile::tempdir().unwrap();
     let file = tmp.path().join("bad.toml");
-    let text = std::fs::read_to_string(study_file())
-        .unwrap()
-        .replace("wm.encoder.cbam=false", "wm.encoder.nokey=false");
+    let text = std::fs::read_to_string(study_file()).unwrap().replace(
+        "mode = \"dreamerv3\"",
+        "mode = \"dreamerv3\"\nset = [\"wm.encoder.nokey=false\"]",
+    );
     std::fs::write(&file, text).unwrap();
     let out = tmp.path().join("o");
     let r = mawm()
