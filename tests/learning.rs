@@ -27,9 +27,10 @@ fn alone() -> MutexGuard<'static, ()> {
 /// This test is the default demo: the `tiny` preset as `mawm train` runs it (5,000 steps,
 /// 4,551 updates on 16-step windows), seed 0 (`MAWM_DOT_SEED` another), one libtorch thread in
 /// `make test` — it logs the same evaluations as `MAWM_THREADS=1 mawm train --seed S`, value for
-/// value. Seeds 0–5 with the current code and recipe (one thread per run, two runs at a time, on
-/// this project's 2-core AMD EPYC machine): +43.0, +48.5, +50.4, +48.2, +44.5, +48.9 (seed 5
-/// began to use the dot after 4,000 steps); the two builds before (other float rounding) +43.6,
+/// value. With replay chunks that continue at an episode's first step (spec §2.5), seeds 0 and 1
+/// (the `dot-headline` study's runs: one thread each, two at a time, 2-core AMD EPYC) ended
+/// +40.3 and +48.5. Seeds 0–5 with the code before it (same procedure): +43.0, +48.5, +50.4,
+/// +48.2, +44.5, +48.9 (seed 5 began to use the dot after 4,000 steps); the two builds before (other float rounding) +43.6,
 /// +46.4, +47.6, +48.5, +45.5 and +45.4, +48.6, +50.9, +49.6, +46.9 with seed 5 at +27.3; with
 /// the recipe before (entropy bonus 3e-4) seeds 0–6 ended +45.3 to +50.2 there and seeds 0–4
 /// +29.7 to +50.3 on its Intel Xeon machine (README). So every seed measured clears this with ≥ 7
