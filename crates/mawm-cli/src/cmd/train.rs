@@ -293,6 +293,19 @@ fn build(plan: &TrainPlan) -> Result<Trainer> {
                 |saved| edit_config(saved, sets, *steps),
                 opts,
             )
+            .map_err(|e| {
+                // A damaged replay segment: say how to go on without its steps.
+                let replay = matches!(&e, mawm_core::MawmError::Damaged { holds, .. } if holds.starts_with("replay steps"));
+                let e = anyhow::Error::new(e);
+                if replay && !*allow_replay_loss {
+                    e.context(format!(
+                        "the replay cannot be restored whole; resume without those steps with `mawm train --resume {} --allow-replay-loss`",
+                        dir.display()
+                    ))
+                } else {
+                    e
+                }
+            })
             .with_context(|| format!("resuming {}", dir.display()))?
             .with_eval_env(eval);
             if let Some(r) = t.resume_report() {

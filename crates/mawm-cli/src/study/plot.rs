@@ -38,13 +38,8 @@ pub struct Written {
 /// Draws the curves of `r` to `stem.svg` and `stem.png`. Nothing is written when the report
 /// has no curve points.
 pub fn draw(r: &Report, stem: &Path) -> Result<Written> {
-    let mut w = Written::default();
     if r.curves.is_empty() {
-        return Ok(w);
-    }
-    if let Err(why) = register_font() {
-        w.skipped = Some(why);
-        return Ok(w);
+        return Ok(Written::default());
     }
     let envs = first_seen(r.curves.iter().map(|c| &c.env));
     let size = (520 * envs.len() as u32, 380);
@@ -57,7 +52,7 @@ pub fn draw(r: &Report, stem: &Path) -> Result<Written> {
 }
 
 /// Writes `stem.svg` and `stem.png` of `size`, drawn by `svg_draw` and `png_draw` (the same
-/// drawing on the two backends).
+/// drawing on the two backends); nothing, and the reason, without a font for the labels.
 fn render(
     stem: &Path,
     size: (u32, u32),
@@ -65,6 +60,10 @@ fn render(
     png_draw: impl FnOnce(&DrawingArea<BitMapBackend, Shift>) -> Result<()>,
 ) -> Result<Written> {
     let mut w = Written::default();
+    if let Err(why) = register_font() {
+        w.skipped = Some(why);
+        return Ok(w);
+    }
     let svg = stem.with_extension("svg");
     {
         let root = SVGBackend::new(&svg, size).into_drawing_area();
@@ -89,13 +88,8 @@ fn render(
 /// Draws the per-seed final scores of `r` to `stem.svg` and `stem.png`; nothing when no run
 /// has finished.
 pub fn draw_seeds(r: &Report, stem: &Path) -> Result<Written> {
-    let mut w = Written::default();
     if r.envs.is_empty() {
-        return Ok(w);
-    }
-    if let Err(why) = register_font() {
-        w.skipped = Some(why);
-        return Ok(w);
+        return Ok(Written::default());
     }
     let envs = first_seen(r.envs.iter().map(|e| &e.env));
     let size = (360 * envs.len() as u32, 380);

@@ -23,8 +23,8 @@ use tch::Device;
 use crate::checkpoint::files::{
     ck_err, read_checkpoint, read_manifest, sync_dir, write_checkpoint, Manifest, MANIFEST,
 };
-use crate::checkpoint::segments;
 use crate::checkpoint::tensors::Loaded;
+use crate::checkpoint::{checksum, segments};
 use crate::error::Result;
 use tch::Tensor;
 
@@ -265,17 +265,16 @@ pub fn verify_root(root: &Path) -> Result<Vec<FileCheck>> {
     let mut segments_seen: BTreeSet<String> = BTreeSet::new();
     for name in &names {
         let dir = root.join(name);
-        let manifest = read_manifest(&dir);
+        let manifest = read_manifest(&dir).map_err(why);
         out.push(FileCheck {
             file: format!("{name}/{MANIFEST}"),
             holds: "the checkpoint's manifest".into(),
-            status: status_of(match &manifest {
-                Ok(m) => Ok(m.verified()),
-                Err(e) => Err(match e {
-                    crate::error::MawmError::Damaged { reason, .. } => reason.clone(),
-                    e => e.to_string(),
-                }),
-            }),
+            status: status_of(
+                manifest
+                    .as_ref()
+                    .map(|m| m.verified())
+                    .map_err(Clone::clone),
+            ),
         });
         let Ok(m) = manifest else { continue };
         let tensors = crate::checkpoint::files::TENSORS;
@@ -283,9 +282,7 @@ pub fn verify_root(root: &Path) -> Result<Vec<FileCheck>> {
             .checksums
             .get(tensors)
             .map(|s| (crate::checkpoint::files::TENSORS_HOLD, s.as_str()));
-        let read = Loaded::read_checked(&dir.join(tensors), Device::Cpu, expect)
-            .map(|_| expect.is_some())
-            .map_err(why);
+        let read = check_file(&dir.join(tensors), expect).map_err(why);
         out.push(FileCheck {
             file: format!("{name}/{tensors}"),
             holds: crate::checkpoint::files::TENSORS_HOLD.into(),
@@ -297,9 +294,7 @@ pub fn verify_root(root: &Path) -> Result<Vec<FileCheck>> {
             }
             let holds = s.holds();
             let expect = s.crc32c.as_deref().map(|c| (holds.as_str(), c));
-            let read = Loaded::read_checked(&root.join(&s.file), Device::Cpu, expect)
-                .map(|_| expect.is_some())
-                .map_err(why);
+            let read = check_file(&root.join(&s.file), expect).map_err(why);
             out.push(FileCheck {
                 file: s.file.clone(),
                 holds,
@@ -308,6 +303,20 @@ pub fn verify_root(root: &Path) -> Result<Vec<FileCheck>> {
         }
     }
     Ok(out)
+}
+
+/// One tensor file against its checksum (`expect`: what it holds, the checksum): the bytes
+/// alone decide, nothing is parsed; without a checksum (written before them) it is parsed to
+/// see that it reads. `Ok(true)`: verified, `Ok(false)`: readable but unverified.
+fn check_file(path: &Path, expect: Option<(&str, &str)>) -> Result<bool> {
+    match expect {
+        Some((holds, sum)) => {
+            let bytes = fs::read(path)
+                .map_err(|e| checksum::damaged(path, holds, format!("cannot read it: {e}")))?;
+            checksum::verify(path, holds, &bytes, sum).map(|()| true)
+        }
+        None => Loaded::read(path, Device::Cpu).map(|_| false),
+    }
 }
 
 /// The agent step of the newest checkpoint under `root`, if one can be read.

@@ -311,15 +311,12 @@ impl Trainer {
         let mut lost = Vec::new();
         match &manifest.replay {
             Some(ix) => {
-                lost = segments::read_allowing_loss(&at.root, ix, &mut self.replay, opts.allow_replay_loss)
-                    .map_err(|e| match e {
-                        MawmError::Damaged { path, holds, reason } => MawmError::Damaged {
-                            path,
-                            holds,
-                            reason: format!("{reason}; the replay cannot be restored whole (resume without these steps with the allow_replay_loss option: `mawm train --resume RUN --allow-replay-loss`)"),
-                        },
-                        e => e,
-                    })?;
+                lost = segments::read_allowing_loss(
+                    &at.root,
+                    ix,
+                    &mut self.replay,
+                    opts.allow_replay_loss,
+                )?;
                 // After a loss the next checkpoint writes the replay afresh: no later index may
                 // list the lost segments.
                 self.saved_replay = lost.is_empty().then(|| (at.root.clone(), ix.clone()));
