@@ -1,8 +1,14 @@
 #!/usr/bin/env bash
 # `make lint` (and the first part of `make test`): formatting, clippy on every target and the
-# libraries' docs, all with warnings denied.
+# libraries' docs, all with warnings denied; and no dated note or issue number in the sources
+# (measurements live in docs/, history in git log).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+if grep -rnE '\b(19|20)[0-9]{2}-[01][0-9]-[0-3][0-9]\b|\b[Ii]ssues? #?[0-9]+\b' crates/*/src; then
+  echo "lint: the lines above carry a date or an issue number; say what and why in the code," >&2
+  echo "      put measurements in docs/ and history in the commit message" >&2
+  exit 1
+fi
 cargo fmt --all --check
 cargo clippy --workspace --all-targets -- -D warnings
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --lib

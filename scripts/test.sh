@@ -2,7 +2,7 @@
 # `make test`: lints, the whole test suite, the build without the Python bridge and the build as
 # a dependency outside the workspace — arranged so that a 2-core machine is kept busy.
 #
-# The `dot` learning test (tests/learning.rs, 4,551 updates: the longest test by far) runs in
+# The `dot` learning test (crates/mawm-core/tests/learning.rs, 4,551 updates: the longest test by far) runs in
 # the background while everything else runs beside it, every process on one libtorch thread: a
 # training on two threads gains only ~1.5x from the second core, and two-thread OpenMP regions
 # on a core that another process holds wait for each other, so one thread each finishes
@@ -88,7 +88,7 @@ elapsed "the rest of the suite finished; waiting for the dot learning test"
 
 dot_status=0
 wait "$dot" || dot_status=1
-echo "---- the dot learning test (tests/learning.rs, one libtorch thread) ----" >&2
+echo "---- the dot learning test (crates/mawm-core/tests/learning.rs, one libtorch thread) ----" >&2
 cat "$logs/dot" >&2
 if [ "$dot_status" -ne 0 ]; then
   echo "test.sh: the dot learning test failed (above)" >&2

@@ -6,23 +6,18 @@
 //! the logs (`mcap_log`, `tensorboard`, `csv_export`), benchmarks (`bench/`), studies
 //! (`study/`).
 
-mod bench;
 mod cmd;
 mod csv_export;
-mod doctor;
-mod layers;
 mod mcap_log;
 mod progress;
 mod registry;
-mod study;
 mod tensorboard;
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use cmd::{eval, export_policy, info, inspect, train};
+use cmd::{eval, export_policy, info, inspect, study, train};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -37,7 +32,8 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Train an agent. With no arguments: the synthetic `dot` environment, `tiny` preset, 5,000 steps (≈9–13 min on 2 CPU cores on a normal day, ~1.6× that on a slow one; seeds 0–5 each ended 43–50 above a random policy with the current code, in the runs README lists).
+    /// Train an agent. With no arguments: the synthetic `dot` environment, the `tiny` preset,
+    /// 5,000 steps (minutes on two CPU cores).
     Train(train::TrainArgs),
     /// Evaluate a trained agent (or a random policy) for some episodes.
     Eval(eval::EvalArgs),
@@ -48,43 +44,20 @@ enum Command {
     /// Measure what costs time: `mawm bench update` (one training update), `mawm bench logging` (the MCAP log), `mawm bench checkpoint` (a large replay's checkpoints), `mawm bench soak` (SIGKILLs and resumes).
     Bench(cmd::bench::BenchArgs),
     /// Write the acting part of a trained run (encoder, RSSM, actor; a few MB) to a directory
-    /// that `mawm_core::policy::Policy::load` reads without the training stack or Python.
-    ExportPolicy {
-        /// A run directory (its newest checkpoint) or a checkpoint directory.
-        run: PathBuf,
-        /// The directory to write; must not exist yet.
-        #[arg(long)]
-        out: PathBuf,
-    },
+    /// that `mawm_core::agent::policy::Policy::load` reads without the training stack or Python.
+    ExportPolicy(export_policy::ExportPolicyArgs),
     /// Verify a run directory: every checkpoint file and replay segment against its checksum,
     /// the `latest` pointer and the MCAP logs; a table, exit status 1 on damage.
-    Check {
-        /// The run directory.
-        run: PathBuf,
-        /// Print exactly one JSON object on stdout.
-        #[arg(long)]
-        json: bool,
-    },
+    Check(cmd::check::CheckArgs),
     /// Check this installation: libtorch and CUDA, the venv and its pins, the bridge's Python
     /// packages, Atari ROMs, headless DMC rendering, OpenCV MOG2, free disk; each ✔ or ✘ with
     /// the command that fixes it. Exit status 1 if a required check fails.
-    Doctor {
-        /// Where runs go (its free disk is checked).
-        #[arg(long, default_value = "runs")]
-        dir: PathBuf,
-        /// Print exactly one JSON object on stdout.
-        #[arg(long)]
-        json: bool,
-    },
+    Doctor(cmd::doctor::DoctorArgs),
     /// Studies: environments × variants × seeds (`mawm study run FILE`), and their report with
     /// bootstrap confidence intervals (`mawm study report DIR`).
     Study(study::StudyArgs),
     /// List the available environments.
-    Envs {
-        /// Print exactly one JSON object on stdout.
-        #[arg(long)]
-        json: bool,
-    },
+    Envs(cmd::envs::EnvsArgs),
 }
 
 /// Launchers may start us with SIGINT blocked (a Ray worker does, and a blocked mask survives
@@ -110,12 +83,12 @@ fn main() -> ExitCode {
         Command::Eval(a) => eval::eval(a),
         Command::Inspect(a) => inspect::inspect(a),
         Command::Info(a) => info::info(a),
-        Command::Envs { json } => info::envs(json),
+        Command::Envs(a) => cmd::envs::envs(a),
         Command::Bench(a) => cmd::bench::bench_cmd(a),
         Command::Study(a) => study::main(a),
-        Command::Doctor { dir, json } => cmd::doctor::doctor_cmd(&dir, json),
-        Command::Check { run, json } => cmd::check::check_cmd(&run, json),
-        Command::ExportPolicy { run, out } => export_policy::export_policy(&run, &out),
+        Command::Doctor(a) => cmd::doctor::doctor(a),
+        Command::Check(a) => cmd::check::check(a),
+        Command::ExportPolicy(a) => export_policy::export_policy(a),
     };
     match r {
         Ok(code) => code,

@@ -12,7 +12,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result};
 use base64::Engine;
-use mawm_core::recorder::{Image, Recorder};
+use mawm_core::trainer::recorder::{Image, Recorder};
 use serde_json::{json, Map, Value};
 
 /// JSON schema of foxglove.CompressedImage (JSON encoding: `data` is base64).
@@ -21,7 +21,7 @@ const COMPRESSED_IMAGE_SCHEMA: &str = r#"{"title":"foxglove.CompressedImage","ty
 pub struct McapRecorder {
     writer: Option<mcap::Writer<BufWriter<File>>>,
     channels: HashMap<String, u16>,
-    /// Schemas announced by the trainer's typed records (`mawm_core::metrics`), by topic.
+    /// Schemas announced by the trainer's typed records (`mawm_core::trainer::metrics`), by topic.
     announced: HashMap<String, Value>,
     sequence: u32,
     path: PathBuf,

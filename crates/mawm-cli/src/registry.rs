@@ -1,9 +1,9 @@
 //! Environment ids the CLI knows, and how to build them.
 
 use anyhow::{bail, Result};
+use mawm_core::env::motion::{Mog2, Mog2Config, MotionMasker};
+use mawm_core::env::synthetic::{DotEnv, DotKind};
 use mawm_core::env::Env;
-use mawm_core::motion::{Mog2, Mog2Config, MotionMasker};
-use mawm_core::synthetic::{DotEnv, DotKind};
 
 /// One row of `mawm envs`.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -31,7 +31,7 @@ pub fn list() -> Vec<EnvInfo> {
             }
         })
         .collect();
-    for (game, random, human) in mawm_core::scores::ATARI_100K {
+    for (game, random, human) in mawm_core::stats::scores::ATARI_100K {
         v.push(EnvInfo {
             id: format!("atari:{}", snake(game)),
             suite: "atari100k",
@@ -196,5 +196,5 @@ pub fn atari_game(id: &str) -> Option<&'static str> {
     let name = id
         .strip_prefix("atari:")
         .or_else(|| id.strip_prefix("ALE/").map(|s| s.trim_end_matches("-v5")))?;
-    mawm_core::scores::atari_game(name).map(|(g, _, _)| g)
+    mawm_core::stats::scores::atari_game(name).map(|(g, _, _)| g)
 }

@@ -33,7 +33,7 @@ fn decode(path: &Path) -> Vec<(String, String, serde_json::Value)> {
 
 /// Every channel of a typed record has that record's schema: its title and fields, plus `step`.
 fn check_schemas(path: &Path) {
-    use mawm_core::metrics::{
+    use mawm_core::trainer::metrics::{
         BehaviorRecord, EpisodeRecord, Record, StatsRecord, WorldModelRecord,
     };
     use mawm_core::trainer::EvalStats;

@@ -5,10 +5,11 @@
 //! `cargo run --release -p mawm-core --example probe_dot -- RUN_DIR/checkpoint [episodes] [task]`
 //! (task: a discrete dot task id, `dot` by default, e.g. `dot-texture`).
 
+use mawm_core::env::frame_tensor;
+use mawm_core::env::synthetic::{DotEnv, DotKind};
 use mawm_core::env::{Action, Env};
 use mawm_core::rng::Rng;
-use mawm_core::synthetic::{DotEnv, DotKind};
-use mawm_core::trainer::{frame_tensor, load_agent};
+use mawm_core::trainer::load_agent;
 use rand::{Rng as _, SeedableRng};
 use tch::{Device, Kind, Tensor};
 

@@ -7,24 +7,25 @@
 //! the versions cannot mismatch).
 //!
 //! ## The pieces, in the order data flows
-//! (The network modules are internal; their configuration is public in [`config`].)
-//! - [`env`](mod@env): the [`Env`] trait (64×64×3 u8 frames, [`Action`]s, [`ActionSpace`]) and
-//!   [`motion`]: per-pixel motion masks (a Rust MOG2 port, [`motion::Mog2`]);
+//! - [`env`](mod@env): the [`Env`] trait (64×64×3 u8 frames, [`Action`]s, [`ActionSpace`]), the
+//!   benchmark protocols, the synthetic tasks and per-pixel motion masks
+//!   ([`env::motion::Mog2`], a Rust MOG2 port);
 //! - [`replay`]: the step ring buffer and sequence sampling;
-//! - the [`world_model`] (`encoder` with CBAM → `rssm`, the latent dynamics → `decoder`s for
-//!   the next frame and the motion mask, and the reward and continue heads), with its
-//!   [`losses`] (harmonized, eq. 2) and [`optim`]iser;
-//! - behaviour learning in imagination (actor, critic, λ-returns, [`twohot`] values);
-//! - [`agent`]: world model + behaviour, one update and one acting step;
+//! - the [`world_model`] (encoder with CBAM → RSSM, the latent dynamics → decoders for the next
+//!   frame and the motion mask, and the reward and continue heads), with its
+//!   [`world_model::losses`] (harmonized, eq. 2) and [`optim`]iser, on the [`nn`] blocks;
+//! - [`behavior`]: learning in imagination (actor, critic, λ-returns, two-hot values);
+//! - [`agent`]: world model + behaviour, one update and one acting step, and the deployable
+//!   [`agent::policy::Policy`];
 //! - [`trainer`]: Algorithm 1 — collect, store, update, evaluate, log through a
-//!   [`recorder::Recorder`], [`checkpoint`] and resume exactly; [`builder`] is its embedding API;
-//! - [`policy`]: a trained agent's acting part, for deployment without the training stack;
-//! - [`config`] (every Table 8 value, validated), [`protocol`] (Atari 100k, DMC), [`stats`]
-//!   (bootstrap intervals for studies), [`error`].
+//!   [`trainer::recorder::Recorder`], [`checkpoint`] and resume exactly; [`trainer::builder`]
+//!   is its embedding API;
+//! - [`config`] (every Table 8 value, validated; each part's config lives beside its code),
+//!   [`runtime`] (devices, threads), [`stats`] (bootstrap intervals for studies), [`error`].
 //!
 //! ```
 //! use mawm_core::prelude::*;
-//! use mawm_core::synthetic::{DotEnv, DotKind};
+//! use mawm_core::env::synthetic::{DotEnv, DotKind};
 //!
 //! let mut cfg = Config::preset(Preset::Tiny);
 //! cfg.train.steps = 30; // CI size; the demo runs 5,000
@@ -42,89 +43,56 @@
 //! # Ok::<(), mawm_core::MawmError>(())
 //! ```
 
-pub(crate) mod acting;
-pub(crate) mod actor;
 pub mod agent;
-pub(crate) mod batch;
-pub(crate) mod behavior;
-pub mod builder;
-pub(crate) mod cbam;
+pub mod behavior;
 pub mod checkpoint;
 pub mod config;
-pub(crate) mod critic;
-pub(crate) mod decoder;
-pub mod device;
-pub(crate) mod dist;
-pub(crate) mod encoder;
 pub mod env;
 pub mod error;
-pub mod evaluation;
-pub(crate) mod finite;
 pub(crate) mod fused;
-pub(crate) mod harmonizer;
-pub(crate) mod heads;
-pub mod images;
-pub(crate) mod inference;
-pub(crate) mod layers;
-pub mod losses;
-pub mod metrics;
-pub mod motion;
+pub mod nn;
 pub mod optim;
-pub mod policy;
-pub mod protocol;
-pub(crate) mod readback;
-pub mod recorder;
 pub mod replay;
-pub(crate) mod returns;
 pub mod rng;
-pub(crate) mod rssm;
 pub mod runtime;
-pub mod schedule;
-pub mod scores;
-pub mod space;
-pub(crate) mod split_linear;
 pub mod stats;
-pub mod synthetic;
-pub(crate) mod train_config;
 pub mod trainer;
-pub(crate) mod two_cores;
-pub mod twohot;
-pub(crate) mod validate;
 pub mod world_model;
 
 pub use tch;
 
 pub use agent::Agent;
-pub use builder::{RunOptions, TrainerBuilder};
-pub use config::{Config, Mode, Preset, WorldModelConfig};
-pub use device::DeviceSpec;
+pub use config::{Config, Mode, Preset};
+pub use env::protocol::{Protocol, Suite};
+pub use env::space::ActionSpace;
 pub use env::{Action, Env, Step};
 pub use error::{MawmError, Result};
-pub use protocol::{Protocol, Suite};
-pub use space::ActionSpace;
+pub use runtime::device::DeviceSpec;
+pub use trainer::builder::{RunOptions, TrainerBuilder};
 pub use trainer::{TrainConfig, Trainer};
+pub use world_model::WorldModelConfig;
 pub use world_model::{Batch, WorldModel};
 
 /// Unstable building blocks that this repository's own benchmarks and diagnostics
 /// (`examples/`, `benches/`) reach into. Not part of the API: no semver promise.
 #[doc(hidden)]
 pub mod internals {
-    pub use crate::encoder::Encoder;
     pub use crate::fused::cpu_supported as fused_norm_supported;
     pub use crate::fused::{cbam_gate, conv_mid, deconv_mid, deconv_out};
-    pub use crate::layers::{channels_last, Norm};
+    pub use crate::nn::layers::{channels_last, Norm};
+    pub use crate::world_model::encoder::Encoder;
 }
 
 /// What an embedder needs: `use mawm_core::prelude::*`.
 pub mod prelude {
-    pub use crate::builder::{RunOptions, TrainerBuilder};
+    pub use crate::agent::policy::Policy;
     pub use crate::config::{Config, Mode, Preset};
+    pub use crate::env::motion::{Mog2, MotionMasker};
+    pub use crate::env::space::ActionSpace;
     pub use crate::env::{Action, Env, Step};
     pub use crate::error::{MawmError, Result};
-    pub use crate::motion::{Mog2, MotionMasker};
-    pub use crate::policy::Policy;
-    pub use crate::recorder::{MemoryRecorder, NullRecorder, Recorder};
-    pub use crate::space::ActionSpace;
+    pub use crate::trainer::builder::{RunOptions, TrainerBuilder};
+    pub use crate::trainer::recorder::{MemoryRecorder, NullRecorder, Recorder};
     pub use crate::trainer::{EvalStats, Summary, Trainer};
     pub use tch;
 }

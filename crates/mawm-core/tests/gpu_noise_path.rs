@@ -2,10 +2,10 @@
 //! (`rng::Rng::noise`). No GPU is needed to check that path: `with_hashed_noise` selects it on
 //! the CPU. Same seed → same run, and a resumed run continues exactly, as with host noise.
 
-use mawm_core::motion::{Mog2, Mog2Config};
-use mawm_core::recorder::MemoryRecorder;
+use mawm_core::env::motion::{Mog2, Mog2Config};
+use mawm_core::env::synthetic::{DotEnv, DotKind};
 use mawm_core::rng::with_hashed_noise;
-use mawm_core::synthetic::{DotEnv, DotKind};
+use mawm_core::trainer::recorder::MemoryRecorder;
 use mawm_core::{Config, Preset, Trainer};
 use tch::Device;
 

@@ -1,4 +1,4 @@
-//! `mawm::stats` against rliable (Agarwal et al., 2021), the independent implementation: the
+//! `mawm_core::stats` against rliable (Agarwal et al., 2021), the independent implementation: the
 //! fixture holds rliable 1.2.0's point estimates and 95 % stratified-bootstrap intervals
 //! (50,000 replicates) for three score sets, written by `scripts/rliable_fixture.py`.
 //!

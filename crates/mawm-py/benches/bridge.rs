@@ -8,9 +8,9 @@
 
 use std::time::Instant;
 
+use mawm_core::env::motion::MotionMasker;
+use mawm_core::env::space::ActionSpace;
 use mawm_core::env::{Action, Env, VecEnv};
-use mawm_core::motion::MotionMasker;
-use mawm_core::space::ActionSpace;
 use mawm_py::{CvMog2, PyEnv, PyVecEnv};
 use pyo3::prelude::*;
 
@@ -103,7 +103,7 @@ fn main() {
             "{id:>16}: MOG2 (cv2 through the bridge) {:.3} ms per 64×64 frame",
             per * 1e3
         );
-        let mut rust = mawm_core::motion::Mog2::new(Default::default());
+        let mut rust = mawm_core::env::motion::Mog2::new(Default::default());
         rust.reset(&frames[0]).expect("reset");
         let start = Instant::now();
         for f in &frames[1..] {

@@ -1,7 +1,7 @@
 //! Python-backed environments implementing the core [`Env`] trait.
 
+use mawm_core::env::space::ActionSpace;
 use mawm_core::env::{Action, Env, Step, FRAME_BYTES};
-use mawm_core::space::ActionSpace;
 use mawm_core::{MawmError, Result};
 use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;

@@ -1,7 +1,7 @@
 //! OpenCV's MOG2 through the bridge: the paper's motion masks.
 
+use mawm_core::env::motion::{MotionMasker, MASK_PIXELS};
 use mawm_core::env::{check_frame, FRAME_SIDE};
-use mawm_core::motion::{MotionMasker, MASK_PIXELS};
 use mawm_core::{MawmError, Result};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;

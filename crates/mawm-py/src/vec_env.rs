@@ -3,8 +3,8 @@
 //! single-environment protocol, so no GIL is shared between them, and the embedded
 //! interpreter releases its GIL while it waits on the workers' pipes.
 
+use mawm_core::env::space::ActionSpace;
 use mawm_core::env::{check_reset_args, check_step_args, Action, Step, VecEnv, FRAME_BYTES};
-use mawm_core::space::ActionSpace;
 use mawm_core::{MawmError, Result};
 use pyo3::prelude::*;
 

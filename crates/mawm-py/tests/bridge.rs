@@ -1,8 +1,8 @@
 //! The Python bridge against the real packages of the project venv.
 
+use mawm_core::env::motion::MotionMasker;
+use mawm_core::env::space::ActionSpace;
 use mawm_core::env::{Action, Env, VecEnv, FRAME_BYTES};
-use mawm_core::motion::MotionMasker;
-use mawm_core::space::ActionSpace;
 use mawm_py::masker::CvMog2Config;
 use mawm_py::{CvMog2, PyEnv, PyVecEnv};
 use pyo3::prelude::*;
@@ -184,7 +184,7 @@ fn static_scene_is_empty_and_a_moving_square_is_marked() {
 
 #[test]
 fn short_training_runs_on_atari_and_dmc() {
-    use mawm_core::recorder::MemoryRecorder;
+    use mawm_core::trainer::recorder::MemoryRecorder;
     use mawm_core::{Config, Preset, Trainer};
     for id in ["atari:pong", "dmc:cartpole_swingup"] {
         let mut cfg = Config::preset(Preset::Tiny);
@@ -225,7 +225,7 @@ fn rust_mog2_port_agrees_with_opencv() {
     let mut env = PyEnv::make("atari:breakout", 2).unwrap();
     let frames = run_episode_steps(&mut env, 60);
     let mut cv = CvMog2::new(CvMog2Config::default()).unwrap();
-    let mut rs = mawm_core::motion::Mog2::new(Default::default());
+    let mut rs = mawm_core::env::motion::Mog2::new(Default::default());
     cv.reset(&frames[0]).unwrap();
     rs.reset(&frames[0]).unwrap();
     let (mut same, mut total, mut fg_cv, mut fg_both) = (0usize, 0usize, 0usize, 0usize);

@@ -6,8 +6,18 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{bail, Result};
+use clap::Args;
 use mawm_core::checkpoint::store::{verify_root, FileCheck, FileStatus};
 use serde::Serialize;
+
+#[derive(Args, Debug)]
+pub(crate) struct CheckArgs {
+    /// The run directory.
+    run: PathBuf,
+    /// Print exactly one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
 
 /// What `mawm check` examines.
 #[derive(Debug)]
@@ -42,7 +52,8 @@ pub(crate) fn resolve(run: &Path, json: bool) -> Result<CheckPlan> {
     })
 }
 
-pub(crate) fn check_cmd(run: &Path, json: bool) -> Result<ExitCode> {
+pub(crate) fn check(a: CheckArgs) -> Result<ExitCode> {
+    let (run, json) = (a.run.as_path(), a.json);
     let plan = resolve(run, json)?;
     let report = execute(&plan)?;
     if plan.json {

@@ -5,9 +5,9 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use mawm_core::evaluation::{evaluate_agent, evaluate_policy, evaluate_random};
+use mawm_core::env::space::ActionSpace;
 use mawm_core::rng::Rng;
-use mawm_core::space::ActionSpace;
+use mawm_core::trainer::evaluation::{evaluate_agent, evaluate_policy, evaluate_random};
 use mawm_core::trainer::load_agent;
 use mawm_core::Agent;
 use serde_json::json;
@@ -130,7 +130,7 @@ pub(crate) fn execute(plan: EvalPlan) -> Result<ExitCode> {
         Player::Random => evaluate_random(env.as_mut(), plan.episodes, &mut rng)?,
         Player::Policy(dir) => {
             // The acting networks only.
-            let mut p = mawm_core::policy::Policy::load(dir, plan.device)
+            let mut p = mawm_core::agent::policy::Policy::load(dir, plan.device)
                 .with_context(|| format!("loading the policy {}", dir.display()))?
                 .with_seed(plan.seed);
             evaluate_policy(&mut p, env.as_mut(), plan.episodes, &mut rng)?
@@ -154,7 +154,7 @@ pub(crate) fn execute(plan: EvalPlan) -> Result<ExitCode> {
     };
     let env_id = &plan.env_id;
     let hns = registry::atari_game(env_id)
-        .and_then(|g| mawm_core::scores::human_normalized(g, stats.mean));
+        .and_then(|g| mawm_core::stats::scores::human_normalized(g, stats.mean));
     if plan.json {
         let mut v = json!({"env": env_id, "policy": name, "episodes": stats.episodes, "mean": stats.mean, "median": stats.median, "std": stats.std, "returns": stats.returns});
         if let Some(h) = hns {

@@ -4,6 +4,16 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
+use clap::Args;
+
+#[derive(Args, Debug)]
+pub(crate) struct ExportPolicyArgs {
+    /// A run directory (its newest checkpoint) or a checkpoint directory.
+    run: PathBuf,
+    /// The directory to write; must not exist yet.
+    #[arg(long)]
+    out: PathBuf,
+}
 
 /// Where the policy comes from and goes.
 #[derive(Debug, PartialEq)]
@@ -14,7 +24,8 @@ pub(crate) struct ExportPlan {
 }
 
 /// `mawm export-policy`: [`resolve`], then [`execute`].
-pub(crate) fn export_policy(run: &Path, out: &Path) -> Result<ExitCode> {
+pub(crate) fn export_policy(a: ExportPolicyArgs) -> Result<ExitCode> {
+    let (run, out) = (a.run.as_path(), a.out.as_path());
     execute(resolve(run, out)?)
 }
 
@@ -43,14 +54,14 @@ pub(crate) fn resolve(run: &Path, out: &Path) -> Result<ExportPlan> {
 /// Writes the policy and says how large it is.
 pub(crate) fn execute(plan: ExportPlan) -> Result<ExitCode> {
     let ExportPlan { from, out } = &plan;
-    let n = mawm_core::policy::export(from, out)
+    let n = mawm_core::agent::policy::export(from, out)
         .with_context(|| format!("exporting the policy of {}", from.display()))?;
     let bytes: u64 = std::fs::read_dir(out)?
         .filter_map(|e| e.ok()?.metadata().ok())
         .map(|m| m.len())
         .sum();
     println!(
-        "wrote {n} tensors ({:.1} MiB) to {}; load it with mawm_core::policy::Policy::load",
+        "wrote {n} tensors ({:.1} MiB) to {}; load it with mawm_core::agent::policy::Policy::load",
         bytes as f64 / 1048576.0,
         out.display()
     );

@@ -1,15 +1,15 @@
-//! `mawm info` (the resolved configuration and parameter counts) and `mawm envs`.
+//! `mawm info`: the resolved configuration and parameter counts.
 
 use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::Args;
-use mawm_core::space::ActionSpace;
+use mawm_core::env::space::ActionSpace;
 use mawm_core::{Agent, Config, DeviceSpec, Preset, Protocol};
 use serde_json::json;
 
 use super::{resolve_config, ConfigArgs};
-use crate::{layers, registry};
+use crate::registry;
 
 #[derive(Args, Debug)]
 pub(crate) struct InfoArgs {
@@ -46,7 +46,10 @@ pub(crate) fn info(a: InfoArgs) -> Result<ExitCode> {
 pub(crate) fn resolve(a: &InfoArgs) -> Result<InfoPlan> {
     let layered = resolve_config(&a.config, Preset::Paper, a.env.as_deref())?;
     layered.cfg.validate()?;
-    let protocol_note = a.env.as_deref().map(|e| layers::protocol_line(&layered, e));
+    let protocol_note = a
+        .env
+        .as_deref()
+        .map(|e| crate::cmd::protocol_line(&layered, e));
     let space = match &a.env {
         Some(id) => registry::make(id, 0)?.action_space(),
         None => ActionSpace::Discrete { n: 6 },
@@ -119,24 +122,6 @@ pub(crate) fn execute(plan: InfoPlan) -> Result<ExitCode> {
         "device: {device:?} (CUDA available: {})",
         tch::Cuda::is_available()
     );
-    Ok(ExitCode::SUCCESS)
-}
-
-/// `mawm envs`: the registry's environments (nothing to resolve).
-pub(crate) fn envs(json_out: bool) -> Result<ExitCode> {
-    let list = registry::list();
-    if json_out {
-        println!("{}", json!({"envs": list}));
-    } else {
-        for e in list {
-            let note = if e.available {
-                ""
-            } else {
-                "  [needs the Python bridge]"
-            };
-            println!("{:<28} {:<10} {}{note}", e.id, e.suite, e.description);
-        }
-    }
     Ok(ExitCode::SUCCESS)
 }
 

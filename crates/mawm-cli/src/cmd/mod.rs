@@ -4,19 +4,25 @@
 pub(crate) mod bench;
 pub(crate) mod check;
 pub(crate) mod doctor;
+pub(crate) mod envs;
 pub(crate) mod eval;
 pub(crate) mod export_policy;
 pub(crate) mod info;
 pub(crate) mod inspect;
+pub(crate) mod study;
 pub(crate) mod train;
+
+#[cfg(test)]
+mod tests;
 
 use std::path::{Path, PathBuf};
 
-use crate::layers;
+use crate::registry;
 use anyhow::{Context, Result};
 use clap::Args;
-use mawm_core::evaluation::EvalStats;
-use mawm_core::{DeviceSpec, Preset};
+use mawm_core::config::Layers;
+use mawm_core::trainer::evaluation::EvalStats;
+use mawm_core::{Config, DeviceSpec, Mode, Preset, Protocol};
 use serde::{Deserialize, Serialize};
 
 #[derive(Args, Debug, Clone)]
@@ -59,12 +65,75 @@ pub(crate) fn resolve_device(s: &str) -> Result<tch::Device> {
         .with_context(|| format!("selecting device `{spec}`"))
 }
 
-/// Preset, then the mode, then file, then `--set` overrides.
+/// The layered configuration and the protocol that was applied under the user's layers.
+#[derive(Debug, Clone)]
+pub struct Layered {
+    pub cfg: Config,
+    pub preset: Preset,
+    pub mode: Mode,
+    pub protocol: Option<Protocol>,
+}
+
+/// The configuration of a run in `env` ([`Config::layered`]): the preset, the environment's
+/// benchmark protocol (only under `paper`: the CPU presets keep their own schedules), the mode,
+/// the `--config` file (its path and text), then each `--set`.
+pub(crate) fn layer(
+    preset: Preset,
+    mode: Mode,
+    env: Option<&str>,
+    file: Option<(&Path, &str)>,
+    sets: &[String],
+) -> Result<Layered> {
+    let protocol = match (preset, env) {
+        (Preset::Paper, Some(id)) => registry::protocol_of(id),
+        _ => None,
+    };
+    let layers = Layers {
+        preset,
+        protocol,
+        mode,
+        file,
+        sets,
+    };
+    let cfg = Config::layered(&layers)?;
+    Ok(Layered {
+        cfg,
+        preset,
+        mode,
+        protocol,
+    })
+}
+
+/// What `mawm info` and `mawm train` say about the protocol of `env` under `l`.
+pub fn protocol_line(l: &Layered, env: &str) -> String {
+    match (&l.protocol, registry::protocol_of(env)) {
+        (Some(p), _) => {
+            let o = p.overridden(&l.cfg.train);
+            if o.is_empty() {
+                format!("protocol: {}, paper §4.1–4.2", p.describe())
+            } else {
+                format!(
+                    "protocol: {}, paper §4.1–4.2; overridden: {}",
+                    p.describe(),
+                    o.join(", ")
+                )
+            }
+        }
+        (None, Some(p)) => format!(
+            "protocol: none applied (the `{}` preset keeps its own schedule; the {} protocol applies to `paper`)",
+            l.preset,
+            p.name()
+        ),
+        (None, None) => format!("protocol: none ({env} belongs to no benchmark suite)"),
+    }
+}
+
+/// The config flags' layers: preset, protocol, mode, file, then `--set` overrides.
 pub(crate) fn resolve_config(
     args: &ConfigArgs,
     default: Preset,
     env: Option<&str>,
-) -> Result<layers::Layered> {
+) -> Result<Layered> {
     let preset = match &args.preset {
         Some(p) => p.parse::<Preset>().context("--preset")?,
         None => default,
@@ -77,7 +146,7 @@ pub(crate) fn resolve_config(
         None => None,
     };
     let file = args.config.as_deref().zip(text.as_deref());
-    layers::layer(preset, args.mode, env, file, &args.sets)
+    layer(preset, args.mode, env, file, &args.sets)
 }
 
 pub(crate) fn now_unix() -> u64 {

@@ -8,9 +8,9 @@ use std::sync::Arc;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use mawm_core::config::{non_schedule_change, RESUMABLE_KEYS};
-use mawm_core::evaluation::{eval_seed, evaluate_random};
-use mawm_core::recorder::{Recorder, Tee};
 use mawm_core::rng::Rng;
+use mawm_core::trainer::evaluation::{eval_seed, evaluate_random};
+use mawm_core::trainer::recorder::{Recorder, Tee};
 use mawm_core::trainer::Summary;
 use mawm_core::{Config, Preset, Trainer};
 use serde_json::json;
@@ -23,7 +23,7 @@ use super::{
     default_run_dir, now_unix, print_eval, read_run_info, resolve_config, resolve_device,
     write_json, ConfigArgs, RunInfo,
 };
-use crate::{layers, progress, registry};
+use crate::{progress, registry};
 
 #[derive(Args, Debug)]
 pub(crate) struct TrainArgs {
@@ -142,7 +142,7 @@ fn resolve_fresh(a: &TrainArgs, device: Device) -> Result<TrainPlan> {
     };
     Ok(TrainPlan {
         start: Start::Fresh {
-            protocol_line: layers::protocol_line(&layered, &env_id),
+            protocol_line: crate::cmd::protocol_line(&layered, &env_id),
             cfg: Box::new(layered.cfg),
             info,
         },

@@ -38,10 +38,10 @@ fn an_update_reads_back_once() {
     let cfg = Config::preset(Preset::Tiny);
     let mut a = Agent::new(&cfg, &ActionSpace::Discrete { n: 3 }, Device::Cpu, 0).unwrap();
     let batch = random_batch(&cfg, 3);
-    let before = crate::readback::reads();
+    let before = crate::runtime::readback::reads();
     let r = a.update(&batch, &mut Rng::new(0)).unwrap();
     assert_eq!(
-        crate::readback::reads() - before,
+        crate::runtime::readback::reads() - before,
         1,
         "one synchronisation per update"
     );

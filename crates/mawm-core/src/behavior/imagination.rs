@@ -3,11 +3,12 @@
 
 use tch::Tensor;
 
-use super::ActorCritic;
-use crate::inference::inference_mode;
+use super::{ActorCritic, Rollout};
+use crate::behavior::cost::{mlp_macs, prior_step_macs, ROW_ALIGN};
 use crate::rng::{Noise, Rng};
-use crate::rssm::RssmState;
-use crate::two_cores::join;
+use crate::runtime::inference::inference_mode;
+use crate::runtime::two_cores::join;
+use crate::world_model::rssm::RssmState;
 use crate::world_model::WorldModel;
 
 impl ActorCritic {
@@ -24,7 +25,7 @@ impl ActorCritic {
         let n = starts.deter.size()[0];
         let noise = self.rollout_noise(wm, n, rng, starts.deter.device());
         match self.row_halves(wm, n, starts.deter.device()) {
-            Some(m) if crate::inference::is_enabled() => {
+            Some(m) if crate::runtime::inference::is_enabled() => {
                 // SAFETY: each part reads the world model, the actor and its own rows of the
                 // starts and the tape, and makes its own tensors.
                 let (a, b) = unsafe {
@@ -66,7 +67,7 @@ impl ActorCritic {
     }
 
     /// Whether [`ActorCritic::imagine`] runs the rows of a rollout from `n` starts in two
-    /// parts, one per core ([`crate::two_cores`]), and if so the first part's rows: on the CPU
+    /// parts, one per core ([`crate::runtime::two_cores`]), and if so the first part's rows: on the CPU
     /// with two threads, where a step of imagination is at most [`ROW_HALVES_MAX_MACS`]. Each
     /// row's rollout reads only its row of the starts and of each noise piece
     /// ([`Noise::rows`]), and the first part is a multiple of [`ROW_ALIGN`] rows, so the parts
@@ -78,7 +79,7 @@ impl ActorCritic {
             && first > 0
             && first < n
             && macs <= self.row_halves_max_macs
-            && crate::two_cores::available())
+            && crate::runtime::two_cores::available())
         .then_some(first)
     }
 
@@ -168,7 +169,7 @@ impl ActorCritic {
             let (feats, reward, cont, entropy, log_prob) =
                 if self.trains_the_acting_forward(starts.deter.size()[0]) {
                     let (feats, actions, outputs) = self.imagine_reinforce(wm, starts, rng);
-                    let (reward, cont) = crate::inference::inference_mode(|| {
+                    let (reward, cont) = crate::runtime::inference::inference_mode(|| {
                         (wm.reward.predict(&feats), wm.cont.prob(&feats))
                     });
                     let policy = self.actor.policy_of(&outputs);
@@ -180,12 +181,13 @@ impl ActorCritic {
                         policy.log_prob(&actions),
                     )
                 } else {
-                    let (feats, actions, reward, cont) = crate::inference::inference_mode(|| {
-                        let (feats, actions) = self.imagine(wm, starts, rng);
-                        let reward = wm.reward.predict(&feats);
-                        let cont = wm.cont.prob(&feats);
-                        (feats, actions, reward, cont)
-                    });
+                    let (feats, actions, reward, cont) =
+                        crate::runtime::inference::inference_mode(|| {
+                            let (feats, actions) = self.imagine(wm, starts, rng);
+                            let reward = wm.reward.predict(&feats);
+                            let cont = wm.cont.prob(&feats);
+                            (feats, actions, reward, cont)
+                        });
                     // Inference tensors cannot be saved for a gradient: the critic's and the
                     // actor's graphs read normal copies (one copy each, the same values).
                     let (feats, actions) = (feats.copy(), actions.copy());
@@ -228,52 +230,4 @@ impl ActorCritic {
 /// The two parts of a rollout's rows, (H, m, …) and (H, n − m, …), as one (H, n, …).
 fn cat_rows(a: &Tensor, b: &Tensor) -> Tensor {
     Tensor::cat(&[a, b], 1)
-}
-
-/// Multiply–accumulates of an [`crate::layers::Mlp`] (`layers` hidden layers of `units`) for
-/// one row of `inp` features to `out` outputs.
-pub(super) fn mlp_macs(inp: i64, units: i64, layers: i64, out: i64) -> i64 {
-    inp * units + (layers - 1).max(0) * units * units + units * out
-}
-
-/// Multiply–accumulates of one prior step ([`crate::rssm::Rssm::prior_step`]) for one row:
-/// the input layer on [z ; a], the GRU on [u ; h], the prior's hidden layer and its logits.
-pub(super) fn prior_step_macs(wm: &WorldModel) -> i64 {
-    let r = wm.config().rssm;
-    let (st, d, hd) = (r.stoch_dim(), r.deter, r.hidden);
-    let a = wm.action_space().dim();
-    (st + a) * hd + (hd + d) * 3 * d + d * hd + hd * st
-}
-
-/// The first part's rows in [`ActorCritic::row_halves`] are a multiple of this: ATen's
-/// element-wise loops run whole vectors of 16 floats (two AVX2 registers; 32 would be two of
-/// AVX-512's) and the rest of a contiguous tensor with the scalar function, whose transcendental
-/// results (exp, tanh, the Gaussian noise's log and cos) can differ from the vector one's in the
-/// last bit. A first part of whole vectors leaves every element on the side it is on in the
-/// whole batch (the second part ends where the batch does).
-pub(super) const ROW_ALIGN: i64 = 32;
-
-/// See [`ActorCritic::row_halves`]. Each row's ops are the same in either case, so two parts
-/// share the arithmetic and each pays the whole per-op overhead, on its own core. Measured at two
-/// threads (AMD EPYC, 2 cores): `tiny`'s imagination (128 rows × 50k multiply–accumulates a
-/// step, 6.4M) 8.4 → 6.0 ms; `small`'s (512 × 789k, 404M; tried in REINFORCE's imagination
-/// that trains the acting forward) no faster, its products already split over both cores.
-pub(super) const ROW_HALVES_MAX_MACS: i64 = 32_000_000;
-
-/// See [`ActorCritic::trains_the_acting_forward`]: between `tiny`'s 1.6M and `small`'s 101M
-/// multiply–accumulates per imagination step.
-pub(super) const REUSE_MIN_MACS: i64 = 16_000_000;
-
-/// An imagined rollout of the actor in the world model (time-major, H states).
-pub(super) struct Rollout {
-    pub(super) feats: Tensor,
-    pub(super) reward: Tensor,
-    pub(super) cont: Tensor,
-    pub(super) value: Tensor,
-    /// The critic's logits of states 0…H−2, which its loss trains.
-    pub(super) critic_logits: Tensor,
-    /// The policy's entropy at states 0…H−2, with the actor's graph.
-    pub(super) entropy: Tensor,
-    /// REINFORCE: ln π of the actions drawn at states 0…H−2, with the actor's graph.
-    pub(super) log_prob: Option<Tensor>,
 }

@@ -155,7 +155,7 @@ fn the_acting_forward_is_trained_at_small_sizes_not_at_tiny() {
 
 #[test]
 fn imagination_in_two_row_halves_equals_the_whole_batch_bit_for_bit() {
-    use crate::inference::inference_mode;
+    use crate::runtime::inference::inference_mode;
     // Two intra-op threads (this test thread's own setting), so that the halves do run on two
     // cores where the build has the glue.
     crate::runtime::set_threads(2);

@@ -7,16 +7,17 @@
 //! half-written one, even if the process is killed.
 
 use std::collections::BTreeMap;
-use std::fs::{self, File};
+use std::fs;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use tch::{Device, Tensor};
 
 use crate::checkpoint::checksum;
+use crate::checkpoint::io::{ck_err, sync_dir};
 use crate::checkpoint::segments::ReplayIndex;
 use crate::checkpoint::tensors::Loaded;
-use crate::error::{MawmError, Result};
+use crate::error::Result;
 
 /// Version of the on-disk layout; bumped on incompatible changes. Format 1 (one directory,
 /// the replay inside the tensor file) is still read.
@@ -88,13 +89,6 @@ impl Manifest {
 /// What the tensor file of a checkpoint holds, for messages about it.
 pub(crate) const TENSORS_HOLD: &str = "the model, optimiser and trainer state";
 
-pub(crate) fn ck_err(path: &Path, reason: impl Into<String>) -> MawmError {
-    MawmError::Checkpoint {
-        path: path.to_path_buf(),
-        reason: reason.into(),
-    }
-}
-
 fn sibling(dir: &Path, tag: &str) -> Result<PathBuf> {
     let name = dir
         .file_name()
@@ -104,11 +98,6 @@ fn sibling(dir: &Path, tag: &str) -> Result<PathBuf> {
         name.to_string_lossy(),
         std::process::id()
     )))
-}
-
-pub(crate) fn sync_dir(dir: &Path) -> Result<()> {
-    File::open(dir)?.sync_all()?;
-    Ok(())
 }
 
 /// Writes `tensors` and `manifest` as the checkpoint directory `dir`, atomically replacing

@@ -1,4 +1,4 @@
-//! Checkpoints (issue 13): a run's `checkpoint/` directory holds versioned checkpoints
+//! Checkpoints: a run's `checkpoint/` directory holds versioned checkpoints
 //! `step-NNNNNNN/`, a `latest` pointer replaced atomically, and the replay as append-only
 //! segments in `replay/` that each checkpoint extends with only what is new.
 //!
@@ -12,6 +12,7 @@
 pub mod bulk;
 pub mod checksum;
 pub mod files;
+mod io;
 pub mod segments;
 pub mod store;
 pub mod tensors;

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use tch::Device;
 
 use crate::checkpoint::checksum;
-use crate::checkpoint::files::{ck_err, sync_dir};
+use crate::checkpoint::io::{ck_err, sync_dir};
 use crate::checkpoint::tensors::{serialize, Loaded};
 use crate::error::{MawmError, Result};
 use crate::replay::Replay;

@@ -21,8 +21,9 @@ use std::path::{Path, PathBuf};
 use tch::Device;
 
 use crate::checkpoint::files::{
-    ck_err, read_checkpoint, read_manifest, sync_dir, write_checkpoint, Manifest, MANIFEST,
+    read_checkpoint, read_manifest, write_checkpoint, Manifest, MANIFEST,
 };
+use crate::checkpoint::io::{ck_err, sync_dir};
 use crate::checkpoint::tensors::Loaded;
 use crate::checkpoint::{checksum, segments};
 use crate::error::Result;
@@ -449,8 +450,8 @@ fn prune(root: &Path, keep: usize) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::motion::MASK_PIXELS;
     use crate::env::FRAME_BYTES;
-    use crate::motion::MASK_PIXELS;
     use crate::replay::{Replay, ReplayConfig, Transition};
 
     fn add(r: &mut Replay, n: usize) {

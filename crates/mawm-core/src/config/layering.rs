@@ -1,10 +1,51 @@
-//! Layering: a TOML file and `key=value` overrides merged over a configuration, with unknown
-//! keys as errors that name them; and what a resumed run may change (the schedule).
+//! Layering: a run's configuration as layers, each over the last — the preset, the benchmark
+//! protocol, the mode, a TOML file, then `key=value` overrides — with unknown keys as errors that
+//! name them; and what a resumed run may change (the schedule).
 
-use super::Config;
+use std::path::Path;
+
+use super::{Config, Mode, Preset};
+use crate::env::protocol::Protocol;
 use crate::error::{MawmError, Result};
 
+/// The layers of a run's configuration, in the order [`Config::layered`] applies them.
+#[derive(Debug, Clone, Copy)]
+pub struct Layers<'a> {
+    pub preset: Preset,
+    /// The environment's benchmark protocol, applied to the training schedule under the
+    /// user's layers (so anything the user names overrides it).
+    pub protocol: Option<Protocol>,
+    /// MAWM or plain DreamerV3 ([`Mode::apply`]).
+    pub mode: Mode,
+    /// A TOML file: its path (for messages) and its text.
+    pub file: Option<(&'a Path, &'a str)>,
+    /// `key=value` overrides, applied in order.
+    pub sets: &'a [String],
+}
+
 impl Config {
+    /// The configuration the layers give: the preset, the protocol, the mode, the file, then
+    /// each override.
+    pub fn layered(l: &Layers) -> Result<Self> {
+        let mut cfg = Config::preset(l.preset);
+        if let Some(p) = &l.protocol {
+            p.apply(&mut cfg.train);
+        }
+        cfg = l.mode.apply(cfg);
+        if let Some((path, text)) = l.file {
+            cfg = cfg.merge_toml(text).map_err(|e| match e {
+                MawmError::Config(m) => {
+                    MawmError::Config(format!("in config file {}: {m}", path.display()))
+                }
+                other => other,
+            })?;
+        }
+        for s in l.sets {
+            cfg = cfg.set(s)?;
+        }
+        Ok(cfg)
+    }
+
     /// Merges a TOML document over this configuration (only the keys it names change).
     pub fn merge_toml(&self, text: &str) -> Result<Self> {
         let overlay: toml::Value =
@@ -146,7 +187,7 @@ fn legacy_key(key: &str) -> String {
 
 /// A loss term's name for its paper subscript (`o` → `video`), else `term` itself.
 fn term_name(term: &str) -> &str {
-    crate::losses::TERM_ALIASES
+    crate::world_model::losses::TERM_ALIASES
         .iter()
         .find(|(alias, _)| *alias == term)
         .map_or(term, |(_, name)| name)

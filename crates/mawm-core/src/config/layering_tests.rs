@@ -1,4 +1,5 @@
 use super::*;
+use crate::world_model::losses::AmasRule;
 
 #[test]
 fn the_papers_term_subscripts_still_name_the_loss_scales() {

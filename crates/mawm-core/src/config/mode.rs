@@ -63,7 +63,8 @@ impl fmt::Display for Mode {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{Preset, VideoTarget};
+    use crate::config::Preset;
+    use crate::world_model::VideoTarget;
 
     #[test]
     fn dreamerv3_switches_off_every_addition_and_nothing_else() {

@@ -6,8 +6,10 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Config, GateInit, WorldModelConfig};
+use super::Config;
 use crate::error::{MawmError, Result};
+use crate::world_model::cbam::GateInit;
+use crate::world_model::config::WorldModelConfig;
 
 /// Named configurations. `paper` is Table 8 exactly. [`Preset::world_model`] overrides only sizes,
 /// so every loss weight, switch and optimiser setting there stays the paper's; [`Config::preset`]
@@ -68,6 +70,12 @@ impl fmt::Display for Preset {
             Preset::Small => "small",
             Preset::Tiny => "tiny",
         })
+    }
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self::preset(Preset::Paper)
     }
 }
 

@@ -73,7 +73,7 @@ pub fn cbam_gate(f: &Tensor, g: &Tensor, w: &Tensor) -> Option<Tensor> {
 mod tests {
     use super::*;
     use crate::fused::reference::{assert_equal, Floats};
-    use crate::layers::channels_last;
+    use crate::nn::layers::channels_last;
 
     /// The composition [`cbam_gate`] replaces (`Cbam::spatial_attention` of f·g).
     fn gate_composed(f: &Tensor, g: &Tensor, w: &Tensor) -> Tensor {

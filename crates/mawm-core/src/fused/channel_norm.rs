@@ -61,7 +61,7 @@ pub fn channel_norm_silu(x: &Tensor, w: &Tensor, b: &Tensor, eps: f64) -> Option
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::layers::{channels_last, LN_EPS};
+    use crate::nn::layers::{channels_last, LN_EPS};
 
     /// The composition the kernel replaces: permute, LayerNorm with affine, permute, SiLU.
     fn composed(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {

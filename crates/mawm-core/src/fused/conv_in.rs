@@ -65,7 +65,7 @@ pub fn conv_in(x: &Tensor, w: &Tensor) -> Option<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::layers::channels_last;
+    use crate::nn::layers::channels_last;
 
     /// Values and the weight gradient equal the plain convolution's bit for bit; the input
     /// gradient up to float rounding.

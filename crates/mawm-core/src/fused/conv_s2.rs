@@ -155,7 +155,7 @@ fn pack(w: &Tensor) -> Tensor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::layers::channels_last;
+    use crate::nn::layers::channels_last;
 
     fn plain(x: &Tensor, w: &Tensor) -> Tensor {
         x.conv2d::<&Tensor>(w, None, [2, 2], [1, 1], [1, 1], 1)

@@ -118,7 +118,7 @@ pub fn conv_mid(x: &Tensor, w: &Tensor) -> Option<Tensor> {
 mod tests {
     use super::*;
     use crate::fused::reference::{assert_equal, Floats};
-    use crate::layers::channels_last;
+    use crate::nn::layers::channels_last;
 
     fn check_close(a: &Tensor, b: &Tensor, tol: f64, what: &str) {
         let err = (a - b).abs().max().double_value(&[]);

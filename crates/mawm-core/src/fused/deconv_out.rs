@@ -71,7 +71,7 @@ pub fn deconv_out(x: &Tensor, w: &Tensor, b: &Tensor) -> Option<Tensor> {
 mod tests {
     use super::*;
     use crate::fused::reference::{assert_equal, Floats};
-    use crate::layers::channels_last;
+    use crate::nn::layers::channels_last;
 
     #[test]
     fn fused_deconv_equals_conv_transpose2d_with_gradients() {

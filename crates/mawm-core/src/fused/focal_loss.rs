@@ -43,7 +43,7 @@ pub fn motion_loss_applies(logits: &Tensor, mask: &Tensor, gate: &Tensor, gamma:
         && !gate.requires_grad()
 }
 
-/// [`crate::losses::motion_loss`] per frame (B, T); `None` where it does not apply (see
+/// [`crate::world_model::losses::motion_loss`] per frame (B, T); `None` where it does not apply (see
 /// `motion_loss_applies`).
 pub fn motion_loss(
     logits: &Tensor,
@@ -105,7 +105,8 @@ mod tests {
                 (l.detach(), g[0].shallow_clone())
             };
             let (la, ga) = run(&|x| motion_loss(x, &mask, &gate, alpha, gamma).expect("applies"));
-            let (lb, gb) = run(&|x| crate::losses::motion_loss(x, &mask, &gate, alpha, gamma));
+            let (lb, gb) =
+                run(&|x| crate::world_model::losses::motion_loss(x, &mask, &gate, alpha, gamma));
             let what = format!("({b}, {t}, {h}, {w}), α {alpha}, γ {gamma}, spread {spread}");
             assert!(
                 la.allclose(&lb, 1e-4, 1e-4, false),

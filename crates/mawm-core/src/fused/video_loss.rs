@@ -45,7 +45,7 @@ pub fn video_loss_applies(pred: &Tensor, frames: &Tensor, mask: &Tensor, gate: &
         && !gate.requires_grad()
 }
 
-/// [`crate::losses::video_loss`] of `pred` against the u8 `frames` (targets frame / 255), per
+/// [`crate::world_model::losses::video_loss`] of `pred` against the u8 `frames` (targets frame / 255), per
 /// frame (B, T); `None` where it does not apply (see `video_loss_applies`).
 pub fn video_loss(
     pred: &Tensor,
@@ -98,7 +98,8 @@ mod tests {
         };
         let (la, ga) = run(&|p| video_loss(p, frames, mask, gate, omega).expect("applies"));
         let target = frames.to_kind(Kind::Float) / 255.0;
-        let (lb, gb) = run(&|p| crate::losses::video_loss(p, &target, mask, gate, omega));
+        let (lb, gb) =
+            run(&|p| crate::world_model::losses::video_loss(p, &target, mask, gate, omega));
         assert!(
             la.allclose(&lb, 1e-4, 1e-4, true),
             "loss, {what}: {la:?} vs {lb:?}"

@@ -3,9 +3,8 @@
 //! parameters' size; the kernel reads the gradient, the moments and each parameter once and
 //! writes them once, with the same float operations in the same order — ATen's own square
 //! root included — so the same values bit for bit (the tests compare it with the ATen ops).
-//! Measured (2 cores, 2026-12-22, alternating with the build before): at `tiny` and `small`
-//! the update no faster (the optimiser is ~1 % of it there); at `paper` the world-model step
-//! 1.04× (5 pairs, 0.97–1.07) and the bench's peak RSS 5 % lower (median; −12 % to +1 %).
+//! It pays at `paper`, where the optimiser's passes over the parameters are a visible share of
+//! the world-model step (`docs/speed.md`).
 //!
 //! [`AdamW::apply_in_place`]: super::AdamW
 

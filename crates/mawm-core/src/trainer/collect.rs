@@ -4,15 +4,16 @@
 
 use tch::Device;
 
-use super::{frame_tensor, Trainer};
+use super::Trainer;
+use crate::env::frame_tensor;
+use crate::env::motion::MASK_PIXELS;
+use crate::env::space::ActionSpace;
 use crate::env::Action;
 use crate::error::{MawmError, Result};
-use crate::images;
-use crate::metrics::{self, EpisodeRecord};
-use crate::motion::MASK_PIXELS;
-use crate::recorder::Recorder;
 use crate::replay::Transition;
-use crate::space::ActionSpace;
+use crate::trainer::images;
+use crate::trainer::metrics::{self, EpisodeRecord};
+use crate::trainer::recorder::Recorder;
 
 impl Trainer {
     pub(super) fn start_episode(&mut self) -> Result<()> {

@@ -2,46 +2,42 @@
 //! environment steps and updates at a configurable ratio, with periodic evaluation, metrics
 //! through a [`Recorder`], and checkpoints from which a run resumes exactly.
 
+pub mod builder;
+pub(crate) mod config;
+pub mod evaluation;
+pub mod images;
+pub mod metrics;
+pub mod recorder;
+pub mod schedule;
+
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
-use tch::{Device, Tensor};
+use tch::Device;
 
 use crate::agent::{ActCarry, Agent, UpdateReport};
 use crate::checkpoint::ReplayIndex;
 use crate::config::Config;
+use crate::env::motion::MotionMasker;
+use crate::env::space::ActionSpace;
 use crate::env::{Env, FRAME_SIDE};
 use crate::error::{MawmError, Result};
-pub use crate::evaluation::{eval_seed, evaluate_agent, evaluate_random, EvalStats};
-use crate::images::ImageSchedule;
-use crate::metrics::{self, BehaviorRecord, NonFiniteRecord, StatsRecord, WorldModelRecord};
-use crate::motion::MotionMasker;
-use crate::recorder::Recorder;
 use crate::replay::Replay;
 use crate::rng::Rng;
-use crate::schedule::UpdateSchedule;
-use crate::space::ActionSpace;
+pub use crate::trainer::evaluation::{eval_seed, evaluate_agent, evaluate_random, EvalStats};
+use crate::trainer::images::ImageSchedule;
+use crate::trainer::recorder::Recorder;
+use crate::trainer::schedule::UpdateSchedule;
+use metrics::{BehaviorRecord, NonFiniteRecord, StatsRecord, WorldModelRecord};
 
 mod collect;
+mod resume;
 mod state;
 
-pub use crate::train_config::TrainConfig;
-pub use state::{load_agent, ResumeOptions, ResumeReport, TrainerState};
-
-/// Progress counters.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-pub struct Counters {
-    /// Agent steps (each may repeat the action several frames).
-    pub env_steps: u64,
-    /// Updates applied (a skipped non-finite update does not count).
-    pub updates: u64,
-    pub episodes: u64,
-    pub pretrained: bool,
-    /// Updates skipped because a loss or gradient was not finite.
-    #[serde(default)]
-    pub skipped_updates: u64,
-}
+pub use crate::trainer::config::TrainConfig;
+pub use resume::load_agent;
+pub use state::{Counters, ResumeOptions, ResumeReport, TrainerState};
 
 /// A snapshot for progress displays.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -100,14 +96,6 @@ pub struct Trainer {
     /// resumed from.
     saved_at: Option<(PathBuf, u64)>,
     images: ImageSchedule,
-}
-
-/// One 64×64×3 HWC u8 frame as the (1, 3, 64, 64) u8 tensor the agent acts on.
-pub fn frame_tensor(frame: &[u8]) -> Tensor {
-    let s = FRAME_SIDE as i64;
-    Tensor::from_slice(frame)
-        .view([1, s, s, 3])
-        .permute([0, 3, 1, 2])
 }
 
 impl Trainer {

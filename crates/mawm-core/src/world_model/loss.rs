@@ -4,14 +4,16 @@
 use tch::{Kind, Tensor};
 
 use super::{WmStep, WorldModel};
-use crate::batch::Batch;
-use crate::config::VideoTarget;
-use crate::dist::bernoulli_log_prob;
 use crate::error::Result;
-use crate::losses::{amas, kl_balance, masked_mean, motion_loss, video_loss, LossReport, Terms};
+use crate::nn::dist::bernoulli_log_prob;
 use crate::optim::AdamW;
 use crate::rng::Rng;
-use crate::rssm::Observed;
+use crate::world_model::batch::Batch;
+use crate::world_model::config::VideoTarget;
+use crate::world_model::losses::{
+    amas, kl_balance, masked_mean, motion_loss, video_loss, LossReport, Terms,
+};
+use crate::world_model::rssm::Observed;
 
 impl WorldModel {
     /// The loss of eq. 2 on a batch, with every term by name (read back to the host); also
@@ -91,7 +93,7 @@ impl WorldModel {
         let share = lc.motion_guard.then_some(&amas_on);
         let total = self.harmonizers.total(&terms, &lc.scales, share);
 
-        let ent = |d: &crate::dist::OneHotCategorical| {
+        let ent = |d: &crate::nn::dist::OneHotCategorical| {
             d.entropy()
                 .sum_dim_intlist(-1, false, Kind::Float)
                 .mean(Kind::Float)
@@ -117,7 +119,7 @@ impl WorldModel {
         let mut all: Vec<&Tensor> = Vec::new();
         let _ = step.report.map(|t| all.push(t));
         all.extend([&step.grad_norm, &step.finite]);
-        let v = crate::readback::read_scalars(&all)?;
+        let v = crate::runtime::readback::read_scalars(&all)?;
         let mut it = v.into_iter();
         let mut next = || it.next().unwrap_or(f64::NAN);
         let report = step.report.map(|_| next());
@@ -130,7 +132,7 @@ impl WorldModel {
         };
         if step.finite == 0.0 {
             opt.uncount_step();
-            return Err(crate::finite::non_finite(
+            return Err(crate::nn::finite::non_finite(
                 "world-model",
                 &step.report,
                 Some(step.grad_norm),
@@ -237,7 +239,7 @@ pub(super) struct Weights {
 pub fn resolve_report(report: &LossReport<Tensor>) -> Result<LossReport> {
     let mut all: Vec<&Tensor> = Vec::new();
     let _ = report.map(|t| all.push(t));
-    let v = crate::readback::read_scalars(&all)?;
+    let v = crate::runtime::readback::read_scalars(&all)?;
     let mut it = v.into_iter();
     Ok(report.map(|_| it.next().unwrap_or(f64::NAN)))
 }

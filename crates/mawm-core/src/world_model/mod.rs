@@ -1,27 +1,43 @@
 //! The MAWM world model (§3, Fig. 2): CBAM encoder, RSSM, video predictor (next frame from the
 //! prior), motion predictor, reward and continue heads, and the harmonized loss of eq. 2.
 
+pub(crate) mod batch;
+pub(crate) mod cbam;
+pub(crate) mod config;
+pub(crate) mod decoder;
+pub(crate) mod encoder;
+pub(crate) mod harmonizer;
+pub(crate) mod heads;
+pub mod losses;
+pub(crate) mod rssm;
+
+pub use cbam::GateInit;
+pub use config::{HarmonizerSet, LossConfig, VideoTarget, WorldModelConfig};
+pub use decoder::DecoderConfig;
+pub use encoder::EncoderConfig;
+pub use heads::HeadConfig;
+pub use rssm::RssmConfig;
+
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
-use crate::config::{VideoTarget, WorldModelConfig};
-use crate::decoder::ConvDecoder;
-use crate::encoder::Encoder;
+use crate::env::space::ActionSpace;
 use crate::error::{MawmError, Result};
-use crate::harmonizer::Harmonizers;
-use crate::heads::{ContinueHead, RewardHead};
-use crate::layers::count_params;
-use crate::losses::LossReport;
+use crate::nn::layers::count_params;
 use crate::rng::Rng;
-use crate::rssm::Rssm;
+use crate::world_model::decoder::ConvDecoder;
+use crate::world_model::encoder::Encoder;
+use crate::world_model::harmonizer::Harmonizers;
+use crate::world_model::heads::{ContinueHead, RewardHead};
+use crate::world_model::losses::LossReport;
+use crate::world_model::rssm::Rssm;
 /// The latent states the world model hands out (posterior pass, imagination, acting).
-pub use crate::rssm::{Observed, RssmState};
-use crate::space::ActionSpace;
+pub use crate::world_model::rssm::{Observed, RssmState};
 
 mod loss;
 mod split;
 
-pub use crate::batch::Batch;
+pub use crate::world_model::batch::Batch;
 pub use loss::resolve_report;
 
 /// Per-step predictions of one posterior pass.

@@ -1,5 +1,5 @@
 //! The world-model update with the video and motion predictors on two cores at once
-//! ([`crate::two_cores`]): on the CPU with two or more threads, each predictor's forward and
+//! ([`crate::runtime::two_cores`]): on the CPU with two or more threads, each predictor's forward and
 //! backward run side by side, one core each; the encoder, the RSSM, the heads and the
 //! harmonizers keep both cores' intra-op threads as before.
 //!
@@ -14,16 +14,15 @@
 use tch::{Device, Kind, Tensor};
 
 use super::{WmStep, WorldModel};
-use crate::batch::Batch;
 use crate::error::{MawmError, Result};
 use crate::optim::AdamW;
 use crate::rng::Rng;
-use crate::two_cores::{self, join};
+use crate::runtime::two_cores::{self, join};
+use crate::world_model::batch::Batch;
 
-/// The largest video-predictor forward (multiply–accumulates per update) that is split. Measured
-/// on 2 cores (AMD EPYC, 2026-12-18), split against both predictors on two intra-op threads:
-/// `tiny` (0.27 G) world-model step ~1.03× faster; `small` (4.2 G) no faster, 10 % more peak
-/// memory; `paper` 11 % slower. Arithmetic-bound predictors run better on both cores each.
+/// The largest video-predictor forward (multiply–accumulates per update) that is split: small
+/// predictors gain from running side by side, arithmetic-bound ones run better on both cores
+/// each (`docs/speed.md`).
 const SPLIT_MAX_MACS: i64 = 1_000_000_000;
 
 /// Which part of the world model a parameter belongs to, for the three backward passes.
@@ -184,7 +183,7 @@ mod tests {
 
     use super::*;
     use crate::config::Preset;
-    use crate::space::ActionSpace;
+    use crate::env::space::ActionSpace;
 
     /// Two `tiny` world models with the same initial parameters, and their optimisers.
     fn twins() -> Vec<(nn::VarStore, WorldModel, AdamW)> {

@@ -185,7 +185,7 @@ fn ablation_switches_change_the_model() {
     // No AMAS: the gate is 1 everywhere.
     let mut no_amas = base;
     no_amas.loss.amas = false;
-    no_amas.loss.amas_rule = crate::config::AmasRule::Above;
+    no_amas.loss.amas_rule = crate::world_model::losses::AmasRule::Above;
     let vs = nn::VarStore::new(Device::Cpu);
     let wm = WorldModel::new(&vs.root(), &no_amas, &a).unwrap();
     assert_eq!(wm.loss(&batch, &mut Rng::new(0)).unwrap().1.amas_on, 1.0);

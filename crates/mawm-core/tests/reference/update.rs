@@ -37,7 +37,7 @@ pub fn compute(preset: Preset) -> serde_json::Value {
     let mut cfg = Config::preset(preset);
     // The fixtures predate the `tiny` recipe's zero-initialised CBAM spatial gates; they check
     // the code path of an update, so both sides start from spec §3.7's initialisation.
-    cfg.wm.encoder.cbam_spatial_init = mawm_core::config::GateInit::TruncNormal;
+    cfg.wm.encoder.cbam_spatial_init = mawm_core::world_model::GateInit::TruncNormal;
     // Nor the `tiny` recipe's actor entropy bonus of 1e-2: Table 8's 3e-4, as when they were
     // written.
     cfg.behavior.entropy = 3e-4;

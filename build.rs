@@ -1,3 +1,0 @@
-fn main() {
-    mawm_build::link_libtorch();
-}

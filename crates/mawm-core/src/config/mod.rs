@@ -1,0 +1,38 @@
+//! Configuration: every number of the paper's Table 8 is a named field with that default, every
+//! ablation of §4.3 / App. F is a switch, and presets are documented overrides of `paper`.
+//!
+//! Each part's config lives beside the code it configures
+//! ([`WorldModelConfig`], [`BehaviorConfig`], [`TrainConfig`], …); this module assembles them into one tree, with the
+//! presets ([`Preset`]), the modes ([`Mode`]), layering (a preset, then a file, then
+//! `key=value` overrides) and validation. `Default` of every struct is the paper's value.
+
+mod layering;
+mod mode;
+mod preset;
+pub(crate) mod validate;
+
+#[cfg(test)]
+mod layering_tests;
+#[cfg(test)]
+mod tests;
+
+use serde::{Deserialize, Serialize};
+
+use crate::behavior::BehaviorConfig;
+use crate::trainer::config::TrainConfig;
+use crate::world_model::config::WorldModelConfig;
+
+pub use layering::{first_difference, non_schedule_change, Layers, RESUMABLE_KEYS};
+pub use mode::Mode;
+pub use preset::Preset;
+
+/// Everything a run needs: the world model, behaviour learning and the training schedule.
+/// Layering for users: a preset, then a file, then `key=value` overrides ([`Config::set`]).
+/// `Config::default()` is the `paper` preset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub wm: WorldModelConfig,
+    pub behavior: BehaviorConfig,
+    pub train: TrainConfig,
+}

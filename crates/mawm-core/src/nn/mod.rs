@@ -1,0 +1,7 @@
+//! TODO doc
+
+pub(crate) mod dist;
+pub(crate) mod finite;
+pub(crate) mod layers;
+pub(crate) mod split_linear;
+pub mod twohot;

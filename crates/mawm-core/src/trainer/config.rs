@@ -1,0 +1,115 @@
+//! The training schedule's configuration (`[train]`): budget, replay ratio, batch, evaluation,
+//! logging and checkpoint intervals (Table 8 and \[T\]'s Atari 100k schedule).
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{MawmError, Result};
+use crate::replay::ReplayConfig;
+
+/// The training schedule. `Default` is \[T\]'s Atari 100k schedule with MAWM's one update per
+/// agent step (Table 8).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Agent-step budget, prefill included (Atari 100k: 100,000).
+    pub steps: u64,
+    /// Batch size B (16, Table 8) and sequence length T (64, Table 8).
+    pub batch_size: i64,
+    pub batch_length: i64,
+    /// Updates per agent step (Table 8: 1); fractions accumulate.
+    pub updates_per_step: f64,
+    /// Random-policy steps before training (2500) and updates right after them (100).
+    pub prefill: u64,
+    pub pretrain: u64,
+    pub replay: ReplayConfig,
+    /// Evaluate every this many agent steps (0: only at the end), with this many episodes.
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    /// Episodes of the evaluation at the end of training (0: `eval_episodes`); the suite
+    /// protocols set it (Atari 100k: 100, DMC: 10; see [`crate::env::protocol`]).
+    pub final_eval_episodes: usize,
+    /// Metrics every this many agent steps.
+    pub log_every: u64,
+    /// Images (see [`crate::trainer::images`]): clips of this many consecutive agent steps (0: no
+    /// images), one from the first step, one at the first update, then one at least every
+    /// `image_every_secs` seconds and every `image_every` updates (0: no such trigger).
+    pub image_clip: u64,
+    pub image_every_secs: f64,
+    pub image_every: u64,
+    /// Checkpoint every this many agent steps (0: only at the end).
+    pub checkpoint_every: u64,
+    /// Store the replay buffer in checkpoints (needed for an exact resume).
+    pub save_replay: bool,
+    /// Complete checkpoints kept in the run's `checkpoint/` directory (the newest K; ≥ 1).
+    pub keep_checkpoints: usize,
+    /// A non-finite loss or gradient skips its update; this many in a row stop the run (≥ 1).
+    pub max_nonfinite_updates: u32,
+    /// Seeds parameter initialisation, the policy, replay sampling and environment resets.
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            steps: 100_000,
+            batch_size: 16,
+            batch_length: 64,
+            updates_per_step: 1.0,
+            prefill: 2500,
+            pretrain: 100,
+            replay: ReplayConfig::default(),
+            eval_every: 10_000,
+            eval_episodes: 10,
+            final_eval_episodes: 0,
+            log_every: 1000,
+            image_clip: 8,
+            image_every_secs: 60.0,
+            image_every: 1000,
+            checkpoint_every: 10_000,
+            save_replay: true,
+            keep_checkpoints: 3,
+            max_nonfinite_updates: 10,
+            seed: 0,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Episodes of the final evaluation: `final_eval_episodes`, or `eval_episodes` when 0.
+    pub fn final_evaluation_episodes(&self) -> usize {
+        if self.final_eval_episodes > 0 {
+            self.final_eval_episodes
+        } else {
+            self.eval_episodes
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let bad = |k: &str, why: &str| Err(MawmError::Config(format!("train.{k}: {why}")));
+        if self.batch_size < 1 || self.batch_length < 2 {
+            return bad(
+                "batch_size/batch_length",
+                "need batch_size ≥ 1 and batch_length ≥ 2",
+            );
+        }
+        if !(self.updates_per_step >= 0.0 && self.updates_per_step.is_finite()) {
+            return bad("updates_per_step", "must be a finite number ≥ 0");
+        }
+        if self.replay.capacity < 2 {
+            return bad("replay.capacity", "must be at least 2");
+        }
+        if self.keep_checkpoints < 1 {
+            return bad("keep_checkpoints", "must be at least 1");
+        }
+        if !(self.image_every_secs >= 0.0 && self.image_every_secs.is_finite()) {
+            return bad(
+                "image_every_secs",
+                "must be a finite number ≥ 0 (0: no time trigger)",
+            );
+        }
+        if self.max_nonfinite_updates < 1 {
+            return bad("max_nonfinite_updates", "must be at least 1");
+        }
+        Ok(())
+    }
+}
