@@ -88,10 +88,9 @@ impl ActorCritic {
     /// states at once. The same function either way (the actor's values and log-probabilities
     /// at the same states; the weight gradient summed per step instead of in one product:
     /// rounding only), but H − 1 separate backward graphs cost per-op overhead where each
-    /// step's product is small: measured at two threads, the actor-critic step of `small`
-    /// (512 rows × 198k MACs a step) 1.07× faster that way (4 pairs) and of `paper` 1.13×, of
-    /// `tiny` (128 × 12.7k) 9 % slower (3 pairs). So: from [`REUSE_MIN_MACS`]
-    /// multiply–accumulates per imagination step.
+    /// step's product is small: it pays at `small` and `paper`, not at `tiny`
+    /// (`docs/speed.md`). So: from [`REUSE_MIN_MACS`] multiply–accumulates per imagination
+    /// step.
     pub(super) fn trains_the_acting_forward(&self, rows: i64) -> bool {
         rows * self.actor_macs_per_row() >= self.reuse_min_macs
     }

@@ -105,13 +105,13 @@ impl Config {
                 c.train.batch_length = 16;
                 c.train.prefill = 500;
                 c.train.pretrain = 50;
-                // The CPU recipe: Table 8's optimiser and video weight make a model this small
-                // take far longer than a CPU budget to encode a few-pixel object (measured on
-                // `dot`: the encoder's gradient collapses once the mean image is learned and
-                // Adam's β2 = 0.999 keeps its step tiny for thousands of updates). A 10× lr with
-                // β2 0.9 and the video term at 0.05 (so the motion and reward terms steer the
-                // shared latent) make the world model see the dot within ~1,250 updates; the
-                // actor and critic then need 10× the paper's lr to use it in this budget.
+                // The CPU recipe (a documented override; `docs/results/demo.md` has the runs):
+                // with Table 8's optimiser and video weight a model this small takes far longer
+                // than a CPU budget to encode a few-pixel object — the encoder's gradient
+                // collapses once the mean image is learned and β2 = 0.999 keeps Adam's step tiny.
+                // A 10× lr with β2 0.9 and the video term at 0.05 (so that the motion and reward
+                // terms steer the shared latent) let the world model see the dot early; the actor
+                // and critic then need 10× the paper's lr to use it in the budget.
                 c.wm.optim.lr = 1e-3;
                 c.wm.optim.beta2 = 0.9;
                 c.wm.loss.scales.video = 0.05;
@@ -119,34 +119,15 @@ impl Config {
                 c.behavior.critic_optim.lr = 3e-4;
                 // The actor's entropy bonus at 1e-2 (Table 8: 3e-4). With discrete actions the
                 // REINFORCE advantage is in raw return units (`reinforce_normalize_advantage` is
-                // off, as in [T]), so 3e-4 weighs nothing against it: on `dot` the policy's entropy
-                // fell to ~0.3 nats (of ln 6 ≈ 1.8) by 1,000 steps, its training returns to 0–4
-                // (below random's 6.5), and when it began to use the dot varied from ~2,000 to
-                // beyond 5,000 steps with the seed and the float rounding. Seed 0 with the fused
-                // focal-loss kernel (the late case, 1 thread): evaluations at 1,000–5,000 steps
-                // 1.8 / 2.3 / 8.3 / 2.0 / 16.4 at 3e-4 (+9.9); 4.6 / 3.3 / 24.0 / 38.4 / 51.9
-                // at 1e-2 (+45.4); a 4,000-step run at 3e-3 (evaluated every 500 steps) was at
-                // 5.5 at 3,000 and 55.2 at 4,000. 1e-2 leaves the learned policy's entropy at
-                // ~0.4 nats, and actor-mode evaluation does not sample it.
+                // off, as in [T]), so 3e-4 weighs nothing against it and the policy collapses to
+                // near-deterministic, below-random behaviour before the world model is useful.
                 c.behavior.entropy = 1e-2;
                 // Both CBAM spatial gates start at zero weights (σ = ½ everywhere) instead of
                 // spec §3.7's truncated normal: with two weights reading post-SiLU channel
-                // maxima, a normal draw can shut the output gate for good (`dot` seed 4:
-                // w = (−1.65, −0.93), embedding constant from step 1,250, return 8.4 vs random
-                // 7.5). See `encoder.cbam_spatial_init`.
+                // maxima, a normal draw can shut the output gate for good.
                 c.wm.encoder.cbam_spatial_init = GateInit::Zeros;
-                // 5,000 steps ≈ 4,550 updates. Measured on `dot` with this recipe and the current
-                // kernels (one libtorch thread per run, two runs at a time, this project's 2-core
-                // AMD EPYC machine; 50 evaluation episodes; random 3.7–7.5 on the seeds' evaluation
-                // streams, optimal ≈ 56.9): seeds 0–5 end +43.0, +48.5, +50.4, +48.2, +44.5,
-                // +48.9 over random; at 3,000 steps they were at 31.7, 14.9, 9.2, 43.6, 13.9,
-                // 6.1 (seed 5 still at 17.6 at 4,000). With the builds before (other float
-                // rounding) seeds 0–4 ended +43.6 to +48.5, and +45.4 to +50.9 with seed 5 at
-                // +27.3 (20.6 at 4,000): the policy begins to use the dot between ~2,000 and
-                // past ~4,000 steps, and shorter budgets leave a late seed no room. README's
-                // Status lists these and the earlier recipe's runs (entropy 3e-4, both CPUs);
-                // 8-step windows (`train.batch_length = 8`) halve an update but learned later
-                // there.
+                // 5,000 steps ≈ 4,550 updates: the policy begins to use the dot anywhere from
+                // about 2,000 to past 4,000 steps, so shorter budgets leave a late seed no room.
                 c.train.steps = 5_000;
                 c.train.eval_every = 1_000;
                 // Dot episodes are 64 steps: 50 of them cost seconds and give a usable mean

@@ -4,7 +4,7 @@
 //! the other waits. Here each core computes half of the output features, with the same
 //! libtorch kernel on its half of the weight's rows — the same dot product for every output
 //! as before, so the result is equal bit for bit (`tests`), and which core computes which half
-//! is fixed. Two cores read memory ~1.35× as fast as one on this project's machines.
+//! is fixed. Two cores read memory faster than one.
 
 use tch::{Device, Tensor};
 

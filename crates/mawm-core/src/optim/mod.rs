@@ -451,8 +451,8 @@ impl AdamW {
     /// [`AdamW::apply_guarded`] for a finite step that uses every parameter, with the same
     /// element-wise operations in the same order, in place: each element gets the same float
     /// result (the `where`s are identities here) in 27 passes over the flat buffers instead of
-    /// 41 and with fewer temporaries of their size (`paper`'s bench: peak RSS 4 % lower after
-    /// one round, 13–18 % after two); the clipping product runs only where it clips.
+    /// 41 and with fewer temporaries of their size (a lower peak memory at `paper`); the
+    /// clipping product runs only where it clips.
     fn apply_in_place(&mut self, g: &Tensor, used: &[bool], ok: &Tensor) {
         let (lr_bc1, bc2, decay_of) = self.step_factors(ok);
         let OptimConfig {

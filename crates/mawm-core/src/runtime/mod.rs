@@ -1,16 +1,14 @@
 //! Process-wide settings that decide how fast an update runs on a CPU, chosen by measurement
-//! (`mawm bench update`; the numbers are in the issue notes):
+//! (`mawm bench update`; the numbers are in `docs/speed.md`):
 //!
 //! - [`tune_allocator`]: glibc returns every freed block above 32 MiB (its default mmap
 //!   threshold grows only up to that) and trims the heap top, so each update's large activation
-//!   tensors are fresh mappings whose pages fault in again on first touch — 10–15 % of a `tiny`
-//!   update was kernel page-fault time. Raising the mmap threshold keeps that memory in the
-//!   process for reuse. Trimming is off altogether: a `paper` update's heap rises and falls by
-//!   more than a GiB, so a 1 GiB trim threshold still gave 6 GiB back to the OS in a two-round
-//!   `bench update` (about a GiB per world-model step), each faulted in again (kernel page
-//!   clearing and faults were ~5 % of the CPU time); the heap now stays at the update's
-//!   high-water mark, which the peak RSS already counts. `tiny` and `small` never reached the
-//!   old threshold: unchanged there.
+//!   tensors are fresh mappings whose pages fault in again on first touch (kernel page-fault
+//!   time was a visible share of a `tiny` update). Raising the mmap threshold keeps that memory
+//!   in the process for reuse. Trimming is off altogether: a `paper` update's heap rises and
+//!   falls by more than a GiB, so even a large trim threshold gives it back to the OS every
+//!   world-model step, to be faulted in again; the heap now stays at the update's high-water
+//!   mark, which the peak RSS already counts.
 //! - [`cpu_threads`]: libtorch's intra-op threads for a preset's sizes.
 //!
 //! [`crate::Trainer::new`] applies the allocator setting; the `mawm` binary applies both
@@ -56,8 +54,7 @@ pub fn tune_allocator() -> bool {
 }
 
 /// libtorch intra-op threads for a CPU run: `MAWM_THREADS` if set, else one per core (the
-/// update's convolutions and large element-wise ops split well: one thread was 1.4–1.7×
-/// slower at `tiny` and `small`). `None` for a GPU, where libtorch's choice stands.
+/// update's convolutions and large element-wise ops split well over cores). `None` for a GPU, where libtorch's choice stands.
 pub fn cpu_threads(device: Device) -> Option<i32> {
     if device != Device::Cpu {
         return None;

@@ -99,8 +99,8 @@ impl Cbam {
         let avg = f.mean_dim([1i64].as_slice(), true, Kind::Float);
         let max = f.amax([1i64].as_slice(), true);
         let pooled = Tensor::cat(&[avg, max], 1);
-        // A 2 → 1-channel convolution: channels-last is 5–11× faster from 2 images on (oneDNN's
-        // NCHW path for one output channel is slow), NCHW ~5× faster for a single image (acting).
+        // A 2 → 1-channel convolution: channels-last is much faster from 2 images on (oneDNN's
+        // NCHW path for one output channel is slow), NCHW for a single image (acting).
         let s = if pooled.size()[0] == 1 {
             self.spatial.forward_in_layout(&pooled)
         } else {
