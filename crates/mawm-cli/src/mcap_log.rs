@@ -12,7 +12,8 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result};
 use base64::Engine;
-use mawm_core::trainer::recorder::{Image, Recorder};
+use mawm_core::trainer::recorder::Image;
+use mawm_core::trainer::recorder::Recorder;
 use serde_json::{json, Map, Value};
 
 /// JSON schema of foxglove.CompressedImage (JSON encoding: `data` is base64).

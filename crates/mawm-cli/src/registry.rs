@@ -1,8 +1,11 @@
 //! Environment ids the CLI knows, and how to build them.
 
 use anyhow::{bail, Result};
-use mawm_core::env::motion::{Mog2, Mog2Config, MotionMasker};
-use mawm_core::env::synthetic::{DotEnv, DotKind};
+use mawm_core::env::motion::Mog2;
+use mawm_core::env::motion::Mog2Config;
+use mawm_core::env::motion::MotionMasker;
+use mawm_core::env::synthetic::DotEnv;
+use mawm_core::env::synthetic::DotKind;
 use mawm_core::env::Env;
 
 /// One row of `mawm envs`.
@@ -180,8 +183,9 @@ fn python_masker() -> Result<Box<dyn MotionMasker>> {
 }
 
 /// The benchmark protocol of an environment id (Atari 100k or DeepMind Control), if any.
-pub fn protocol_of(id: &str) -> Option<mawm_core::Protocol> {
-    use mawm_core::{Protocol, Suite};
+pub fn protocol_of(id: &str) -> Option<mawm_core::env::protocol::Protocol> {
+    use mawm_core::env::protocol::Protocol;
+    use mawm_core::env::protocol::Suite;
     if id.starts_with("atari:") || id.starts_with("ALE/") {
         Some(Protocol::of(Suite::Atari100k))
     } else if id.starts_with("dmc:") {

@@ -14,7 +14,8 @@ use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result};
-use mawm_core::trainer::recorder::{Image, Recorder};
+use mawm_core::trainer::recorder::Image;
+use mawm_core::trainer::recorder::Recorder;
 use prost::Message;
 use serde_json::Value;
 

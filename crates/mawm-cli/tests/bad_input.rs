@@ -128,9 +128,9 @@ fn edit_manifest(run: &Path, f: impl Fn(&mut serde_json::Value)) {
         let mut m: serde_json::Value =
             serde_json::from_str(&fs::read_to_string(&p).unwrap()).unwrap();
         f(&mut m);
-        m["manifest_crc32c"] = mawm_core::checkpoint::checksum::SEAL_BLANK.into();
+        m["manifest_crc32c"] = mawm_core::internals::SEAL_BLANK.into();
         let text = serde_json::to_string_pretty(&m).unwrap();
-        let sealed = mawm_core::checkpoint::checksum::seal(&text).unwrap();
+        let sealed = mawm_core::internals::seal(&text).unwrap();
         fs::write(&p, sealed).unwrap();
     }
 }

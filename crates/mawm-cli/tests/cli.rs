@@ -33,10 +33,12 @@ fn decode(path: &Path) -> Vec<(String, String, serde_json::Value)> {
 
 /// Every channel of a typed record has that record's schema: its title and fields, plus `step`.
 fn check_schemas(path: &Path) {
-    use mawm_core::trainer::metrics::{
-        BehaviorRecord, EpisodeRecord, Record, StatsRecord, WorldModelRecord,
-    };
-    use mawm_core::trainer::EvalStats;
+    use mawm_core::trainer::evaluation::EvalStats;
+    use mawm_core::trainer::metrics::BehaviorRecord;
+    use mawm_core::trainer::metrics::EpisodeRecord;
+    use mawm_core::trainer::metrics::Record;
+    use mawm_core::trainer::metrics::StatsRecord;
+    use mawm_core::trainer::metrics::WorldModelRecord;
     let bytes = std::fs::read(path).unwrap();
     let mut seen = std::collections::BTreeMap::new();
     for m in mcap::MessageStream::new(&bytes).unwrap() {

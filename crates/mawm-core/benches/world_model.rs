@@ -6,9 +6,14 @@
 
 use std::time::Instant;
 
-use mawm_core::optim::AdamW;
-use mawm_core::rng::{with_init_seed, Rng};
-use mawm_core::{ActionSpace, Batch, DeviceSpec, Preset, WorldModel};
+use mawm_core::config::Preset;
+use mawm_core::env::space::ActionSpace;
+use mawm_core::internals::with_init_seed;
+use mawm_core::internals::AdamW;
+use mawm_core::internals::Rng;
+use mawm_core::runtime::DeviceSpec;
+use mawm_core::world_model::Batch;
+use mawm_core::world_model::WorldModel;
 use tch::nn;
 
 /// [`Batch::random`] on `device`.

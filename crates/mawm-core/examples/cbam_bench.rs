@@ -6,7 +6,8 @@
 #[path = "common/timing.rs"]
 mod timing;
 
-use mawm_core::internals::{cbam_gate, channels_last};
+use mawm_core::internals::cbam_gate;
+use mawm_core::internals::channels_last;
 use tch::{Device, Kind, Tensor};
 
 /// `Cbam::spatial_attention` of f·g, as ATen ops.

@@ -5,7 +5,8 @@
 #[path = "common/timing.rs"]
 mod timing;
 
-use mawm_core::internals::{channels_last, deconv_out};
+use mawm_core::internals::channels_last;
+use mawm_core::internals::deconv_out;
 use tch::{Device, Kind, Tensor};
 
 fn main() {

@@ -1,12 +1,16 @@
 //! Reference point for the `dot` learning problem: how fast the tiny preset's encoder learns to
 //! localise the dot when a linear head regresses its position directly (random-policy frames,
 //! Adam lr 1e-3, batch 128). `cargo run --release -p mawm-core --example encoder_probe`
+use mawm_core::config::OptimConfig;
+use mawm_core::config::Preset;
 use mawm_core::env::frame_tensor;
-use mawm_core::env::synthetic::{DotEnv, DotKind};
-use mawm_core::env::{Action, Env};
+use mawm_core::env::synthetic::DotEnv;
+use mawm_core::env::synthetic::DotKind;
+use mawm_core::env::Action;
+use mawm_core::env::Env;
+use mawm_core::internals::AdamW;
 use mawm_core::internals::Encoder;
-use mawm_core::optim::{AdamW, OptimConfig};
-use mawm_core::{Preset, WorldModel};
+use mawm_core::world_model::WorldModel;
 use rand::{Rng as _, SeedableRng};
 use tch::{nn, nn::Module, Device, Kind, Tensor};
 fn main() {

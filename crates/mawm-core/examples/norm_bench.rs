@@ -4,7 +4,8 @@
 #[path = "common/timing.rs"]
 mod timing;
 
-use mawm_core::internals::{channels_last, Norm};
+use mawm_core::internals::channels_last;
+use mawm_core::internals::Norm;
 use tch::{nn, Device, Kind, Tensor};
 
 fn main() {

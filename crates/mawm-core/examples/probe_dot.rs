@@ -6,9 +6,11 @@
 //! (task: a discrete dot task id, `dot` by default, e.g. `dot-texture`).
 
 use mawm_core::env::frame_tensor;
-use mawm_core::env::synthetic::{DotEnv, DotKind};
-use mawm_core::env::{Action, Env};
-use mawm_core::rng::Rng;
+use mawm_core::env::synthetic::DotEnv;
+use mawm_core::env::synthetic::DotKind;
+use mawm_core::env::Action;
+use mawm_core::env::Env;
+use mawm_core::internals::Rng;
 use mawm_core::trainer::load_agent;
 use rand::{Rng as _, SeedableRng};
 use tch::{Device, Kind, Tensor};
@@ -71,12 +73,9 @@ fn main() {
                         .flatten(0, -1)
                         .unsqueeze(0),
                 );
-                all_embed.push(
-                    agent
-                        .world_model()
-                        .encoder()
-                        .forward(&mawm_core::WorldModel::preprocess(&frame_tensor(&frame))),
-                );
+                all_embed.push(agent.world_model().encoder().forward(
+                    &mawm_core::world_model::WorldModel::preprocess(&frame_tensor(&frame)),
+                ));
                 actions.push(onehot);
                 rewards.push(reward);
                 carry = Some(c);

@@ -15,7 +15,7 @@
 mod update;
 
 fn main() {
-    let preset: mawm_core::Preset = std::env::args()
+    let preset: mawm_core::config::Preset = std::env::args()
         .nth(1)
         .unwrap_or_else(|| "tiny".into())
         .parse()

@@ -3,14 +3,21 @@
 //! Also prints gradient norms per module and at the latent (post_stoch, deter, prior_stoch).
 //! `cargo run --release -p mawm-core --example wm_probe -- [updates] [key=value ...]` (keys as
 //! `mawm train --set`; the tiny preset with wm.optim.lr=1e-3 is the base).
+use mawm_core::config::Config;
+use mawm_core::config::Preset;
 use mawm_core::env::frame_tensor;
-use mawm_core::env::motion::{Mog2, MotionMasker};
-use mawm_core::env::synthetic::{DotEnv, DotKind};
-use mawm_core::env::{Action, Env};
-use mawm_core::optim::AdamW;
-use mawm_core::replay::{Replay, Transition};
-use mawm_core::rng::Rng;
-use mawm_core::{ActionSpace, Config, Preset, WorldModel};
+use mawm_core::env::motion::Mog2;
+use mawm_core::env::motion::MotionMasker;
+use mawm_core::env::space::ActionSpace;
+use mawm_core::env::synthetic::DotEnv;
+use mawm_core::env::synthetic::DotKind;
+use mawm_core::env::Action;
+use mawm_core::env::Env;
+use mawm_core::internals::AdamW;
+use mawm_core::internals::Replay;
+use mawm_core::internals::Rng;
+use mawm_core::internals::Transition;
+use mawm_core::world_model::WorldModel;
 use rand::{Rng as _, SeedableRng};
 use tch::{nn, Device, Kind, Tensor};
 

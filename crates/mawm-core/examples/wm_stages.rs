@@ -12,8 +12,12 @@
 #[path = "common/timing.rs"]
 mod timing;
 
-use mawm_core::rng::Rng;
-use mawm_core::{ActionSpace, Agent, Batch, Config, Preset};
+use mawm_core::agent::Agent;
+use mawm_core::config::Config;
+use mawm_core::config::Preset;
+use mawm_core::env::space::ActionSpace;
+use mawm_core::internals::Rng;
+use mawm_core::world_model::Batch;
 use tch::{Device, Kind, Tensor};
 
 /// Σ (out · r) for a fixed random r of each output's shape: a scalar whose gradient reaches

@@ -13,13 +13,21 @@ pub enum MawmError {
     Env(String),
     /// A checkpoint could not be written or read back.
     #[error("checkpoint {path}: {reason}")]
-    Checkpoint { path: PathBuf, reason: String },
+    Checkpoint {
+        /// The checkpoint directory or file.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
     /// A checkpoint file is not what was written (its checksum differs, it is truncated or
     /// missing): `holds` says what it held.
     #[error("damaged checkpoint file {path} ({holds}): {reason}")]
     Damaged {
+        /// The damaged file.
         path: PathBuf,
+        /// What it held (for the message).
         holds: String,
+        /// What is wrong with it.
         reason: String,
     },
     /// A tensor had an unexpected shape or dtype where user data enters.

@@ -1,3 +1,4 @@
+#![deny(missing_docs)]
 //! # mawm-core
 //!
 //! MAWM, the Motion-Aware World Model (DreamerV3 with a CBAM encoder, next-frame video
@@ -7,21 +8,26 @@
 //! the versions cannot mismatch).
 //!
 //! ## The pieces, in the order data flows
-//! - [`env`](mod@env): the [`Env`] trait (64×64×3 u8 frames, [`Action`]s, [`ActionSpace`]), the
-//!   benchmark protocols, the synthetic tasks and per-pixel motion masks
+//! - [`env`](mod@env): the [`Env`](env::Env) trait (64×64×3 u8 frames, actions, an action
+//!   space), the benchmark protocols, the synthetic tasks and per-pixel motion masks
 //!   ([`env::motion::Mog2`], a Rust MOG2 port);
-//! - [`replay`]: the step ring buffer and sequence sampling;
+//! - the replay: a step ring buffer and sequence sampling;
 //! - the [`world_model`] (encoder with CBAM → RSSM, the latent dynamics → decoders for the next
-//!   frame and the motion mask, and the reward and continue heads), with its
-//!   [`world_model::losses`] (harmonized, eq. 2) and [`optim`]iser, on the [`nn`] blocks;
-//! - [`behavior`]: learning in imagination (actor, critic, λ-returns, two-hot values);
+//!   frame and the motion mask, and the reward and continue heads), with its harmonized loss
+//!   (eq. 2) and AdamW;
+//! - behaviour learning in imagination (actor, critic, λ-returns, two-hot values);
 //! - [`agent`]: world model + behaviour, one update and one acting step, and the deployable
 //!   [`agent::policy::Policy`];
 //! - [`trainer`]: Algorithm 1 — collect, store, update, evaluate, log through a
 //!   [`trainer::recorder::Recorder`], [`checkpoint`] and resume exactly; [`trainer::builder`]
 //!   is its embedding API;
-//! - [`config`] (every Table 8 value, validated; each part's config lives beside its code),
-//!   [`runtime`] (devices, threads), [`stats`] (bootstrap intervals for studies), [`error`].
+//! - [`config`] (every Table 8 value, validated; every part's config is public there),
+//!   [`runtime`] (devices, threads), [`stats`] (bootstrap intervals for studies),
+//!   [`MawmError`].
+//!
+//! The networks, losses, optimiser, replay and random streams are internal: they are reached
+//! through [`agent::Agent`], [`world_model::WorldModel`] and [`agent::policy::Policy`], so they
+//! can change without breaking an embedder.
 //!
 //! ```
 //! use mawm_core::prelude::*;
@@ -44,42 +50,37 @@
 //! ```
 
 pub mod agent;
-pub mod behavior;
+pub(crate) mod behavior;
 pub mod checkpoint;
 pub mod config;
 pub mod env;
-pub mod error;
+pub(crate) mod error;
 pub(crate) mod fused;
-pub mod nn;
-pub mod optim;
-pub mod replay;
-pub mod rng;
+pub(crate) mod nn;
+pub(crate) mod optim;
+pub(crate) mod replay;
+pub(crate) mod rng;
 pub mod runtime;
 pub mod stats;
 pub mod trainer;
 pub mod world_model;
 
+pub use error::{MawmError, Result};
 pub use tch;
 
-pub use agent::Agent;
-pub use config::{Config, Mode, Preset};
-pub use env::protocol::{Protocol, Suite};
-pub use env::space::ActionSpace;
-pub use env::{Action, Env, Step};
-pub use error::{MawmError, Result};
-pub use runtime::device::DeviceSpec;
-pub use trainer::builder::{RunOptions, TrainerBuilder};
-pub use trainer::{TrainConfig, Trainer};
-pub use world_model::WorldModelConfig;
-pub use world_model::{Batch, WorldModel};
-
-/// Unstable building blocks that this repository's own benchmarks and diagnostics
-/// (`examples/`, `benches/`) reach into. Not part of the API: no semver promise.
+/// Unstable building blocks that this repository's own binary, benchmarks, tests and
+/// diagnostics reach into. Not part of the API: no semver promise.
 #[doc(hidden)]
 pub mod internals {
+    pub use crate::checkpoint::checksum::{seal, SEAL_BLANK};
+    pub use crate::checkpoint::segments::read as read_segments;
     pub use crate::fused::cpu_supported as fused_norm_supported;
     pub use crate::fused::{cbam_gate, conv_mid, deconv_mid, deconv_out};
     pub use crate::nn::layers::{channels_last, Norm};
+    pub use crate::nn::twohot::TwoHot;
+    pub use crate::optim::AdamW;
+    pub use crate::replay::{Replay, Transition};
+    pub use crate::rng::{with_hashed_noise, with_init_seed, Rng};
     pub use crate::world_model::encoder::Encoder;
 }
 
@@ -92,7 +93,8 @@ pub mod prelude {
     pub use crate::env::{Action, Env, Step};
     pub use crate::error::{MawmError, Result};
     pub use crate::trainer::builder::{RunOptions, TrainerBuilder};
+    pub use crate::trainer::evaluation::EvalStats;
     pub use crate::trainer::recorder::{MemoryRecorder, NullRecorder, Recorder};
-    pub use crate::trainer::{EvalStats, Summary, Trainer};
+    pub use crate::trainer::{Summary, Trainer};
     pub use tch;
 }

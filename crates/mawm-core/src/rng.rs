@@ -50,6 +50,7 @@ impl<'de> Deserialize<'de> for String128 {
 }
 
 impl Rng {
+    /// A stream seeded with `seed`.
     pub fn new(seed: u64) -> Self {
         Self {
             inner: ChaCha8Rng::seed_from_u64(seed),
@@ -62,6 +63,7 @@ impl Rng {
         Self::new(mix(self.seed, purpose))
     }
 
+    /// The stream's state, for checkpoints.
     pub fn state(&self) -> RngState {
         RngState {
             seed: self.seed,
@@ -70,6 +72,7 @@ impl Rng {
         }
     }
 
+    /// The stream at a saved state.
     pub fn from_state(s: &RngState) -> Self {
         let mut inner = ChaCha8Rng::seed_from_u64(s.seed);
         inner.set_stream(s.stream);

@@ -530,7 +530,11 @@ fn the_readme_layout_names_only_paths_that_exist() {
     }
     assert!(named > 30, "the layout table names only {named} paths");
     // The README is for users; measurements and the full reference live in docs/.
-    assert!(readme.len() <= 12 * 1024, "README.md is {} bytes, over 12 KB", readme.len());
+    assert!(
+        readme.len() <= 12 * 1024,
+        "README.md is {} bytes, over 12 KB",
+        readme.len()
+    );
     assert!(
         missing.is_empty(),
         "README's layout table names paths that do not exist: {missing:?}"

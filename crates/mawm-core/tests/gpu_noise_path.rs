@@ -2,11 +2,15 @@
 //! (`rng::Rng::noise`). No GPU is needed to check that path: `with_hashed_noise` selects it on
 //! the CPU. Same seed → same run, and a resumed run continues exactly, as with host noise.
 
-use mawm_core::env::motion::{Mog2, Mog2Config};
-use mawm_core::env::synthetic::{DotEnv, DotKind};
-use mawm_core::rng::with_hashed_noise;
+use mawm_core::config::Config;
+use mawm_core::config::Preset;
+use mawm_core::env::motion::Mog2;
+use mawm_core::env::motion::Mog2Config;
+use mawm_core::env::synthetic::DotEnv;
+use mawm_core::env::synthetic::DotKind;
+use mawm_core::internals::with_hashed_noise;
 use mawm_core::trainer::recorder::MemoryRecorder;
-use mawm_core::{Config, Preset, Trainer};
+use mawm_core::trainer::Trainer;
 use tch::Device;
 
 fn tiny(steps: u64) -> Config {

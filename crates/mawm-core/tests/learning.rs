@@ -4,12 +4,21 @@
 
 use std::sync::{Mutex, MutexGuard};
 
-use mawm_core::env::motion::{FrameDiff, Mog2, Mog2Config};
+use mawm_core::config::Config;
+use mawm_core::config::Preset;
+use mawm_core::env::motion::FrameDiff;
+use mawm_core::env::motion::Mog2;
+use mawm_core::env::motion::Mog2Config;
 use mawm_core::env::space::ActionSpace;
-use mawm_core::env::synthetic::{DotEnv, DotKind};
-use mawm_core::env::{Action, Env, Step, FRAME_BYTES};
-use mawm_core::trainer::recorder::{MemoryRecorder, NullRecorder};
-use mawm_core::{Config, Preset, Trainer};
+use mawm_core::env::synthetic::DotEnv;
+use mawm_core::env::synthetic::DotKind;
+use mawm_core::env::Action;
+use mawm_core::env::Env;
+use mawm_core::env::Step;
+use mawm_core::env::FRAME_BYTES;
+use mawm_core::trainer::recorder::MemoryRecorder;
+use mawm_core::trainer::recorder::NullRecorder;
+use mawm_core::trainer::Trainer;
 use tch::Device;
 
 /// Takes the one-at-a-time lock (a failed test does not poison it for the other) and sets the
@@ -142,7 +151,7 @@ fn learns_the_dot_task() {
         cfg.train.seed = seed;
     }
     let _alone = alone();
-    let eval_seed = mawm_core::trainer::eval_seed(cfg.train.seed);
+    let eval_seed = mawm_core::trainer::evaluation::eval_seed(cfg.train.seed);
     let episodes = 50;
     cfg.train.eval_episodes = episodes;
     cfg.train.checkpoint_every = 0;
@@ -155,10 +164,10 @@ fn learns_the_dot_task() {
     )
     .unwrap()
     .with_eval_env(Box::new(DotEnv::new(DotKind::Dot, eval_seed)));
-    let random = mawm_core::trainer::evaluate_random(
+    let random = mawm_core::trainer::evaluation::evaluate_random(
         &mut DotEnv::new(DotKind::Dot, eval_seed),
         episodes,
-        &mut mawm_core::rng::Rng::new(eval_seed),
+        &mut mawm_core::internals::Rng::new(eval_seed),
     )
     .unwrap();
     let mut rec = MemoryRecorder::default();
@@ -177,7 +186,8 @@ fn learns_the_dot_task() {
             );
         }
     };
-    let clears = |agent: &mawm_core::trainer::EvalStats| agent.mean > random.mean + MARGIN;
+    let clears =
+        |agent: &mawm_core::trainer::evaluation::EvalStats| agent.mean > random.mean + MARGIN;
     let mut s = t.run(&mut rec, None, &|| false, &mut progress).unwrap();
     let mut agent = s.final_eval.unwrap();
     if !clears(&agent) {

@@ -1,9 +1,13 @@
 //! The `tiny` world model memorises one fixed batch: video, motion and reward losses fall
 //! substantially within a few hundred updates on a CPU.
 
-use mawm_core::optim::AdamW;
-use mawm_core::rng::{with_init_seed, Rng};
-use mawm_core::{ActionSpace, Batch, Preset, WorldModel};
+use mawm_core::config::Preset;
+use mawm_core::env::space::ActionSpace;
+use mawm_core::internals::with_init_seed;
+use mawm_core::internals::AdamW;
+use mawm_core::internals::Rng;
+use mawm_core::world_model::Batch;
+use mawm_core::world_model::WorldModel;
 use tch::{nn, Device, Kind, Tensor};
 
 /// B sequences of T frames: a 3×3 white square moving one pixel per step (direction by
@@ -81,7 +85,7 @@ fn tiny_world_model_overfits_one_batch() {
     }
     let secs = start.elapsed().as_secs_f64();
     let avg = |range: std::ops::Range<usize>,
-               f: &dyn Fn(&mawm_core::world_model::losses::Terms<f64>) -> f64| {
+               f: &dyn Fn(&mawm_core::world_model::Terms<f64>) -> f64| {
         let n = range.len() as f64;
         history[range].iter().map(f).sum::<f64>() / n
     };
@@ -100,7 +104,7 @@ fn tiny_world_model_overfits_one_batch() {
     );
     eprintln!("{steps} updates in {secs:.1} s; video {:.2} → {:.2}, motion {:.3} → {:.3}, reward {:.3} → {:.3}", o.0, o.1, m.0, m.1, r.0, r.1);
     // The reward cross-entropy cannot go below the entropy of the two-hot targets themselves.
-    let th = mawm_core::nn::twohot::TwoHot::new(cfg.heads.two_hot, Device::Cpu);
+    let th = mawm_core::internals::TwoHot::new(cfg.heads.two_hot, Device::Cpu);
     let target = th.encode(&batch.rewards);
     let floor = -(&target * target.clamp_min(1e-12).log())
         .sum_dim_intlist(-1, false, Kind::Float)

@@ -1,15 +1,20 @@
 //! Issue 14: the deployable policy (loaded, exported, or copied from the agent in memory) acts
 //! exactly as the trained agent does.
 
-use mawm_core::agent::policy::{self, Policy};
+use mawm_core::agent::policy;
+use mawm_core::agent::policy::Policy;
 use mawm_core::checkpoint;
+use mawm_core::config::Config;
+use mawm_core::config::Preset;
 use mawm_core::env::frame_tensor;
 use mawm_core::env::motion::FrameDiff;
-use mawm_core::env::synthetic::{DotEnv, DotKind};
-use mawm_core::env::{Env, FRAME_BYTES};
-use mawm_core::rng::Rng;
+use mawm_core::env::synthetic::DotEnv;
+use mawm_core::env::synthetic::DotKind;
+use mawm_core::env::Env;
+use mawm_core::env::FRAME_BYTES;
+use mawm_core::internals::Rng;
 use mawm_core::trainer::recorder::NullRecorder;
-use mawm_core::{Config, Preset, Trainer};
+use mawm_core::trainer::Trainer;
 use std::path::Path;
 use tch::Device;
 

@@ -7,7 +7,10 @@
 //! moves by well under 1 % of the scores' range between seeds (this test also checks that on
 //! our side), and the tolerance is 1.5 % of the range.
 
-use mawm_core::stats::{Aggregate, Bootstrap, Interval, Scores};
+use mawm_core::stats::Aggregate;
+use mawm_core::stats::Bootstrap;
+use mawm_core::stats::Interval;
+use mawm_core::stats::Scores;
 use serde_json::Value;
 
 fn fixture() -> Value {

@@ -4,12 +4,21 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
-use mawm_core::env::motion::{FrameDiff, Mog2, Mog2Config};
+use mawm_core::config::Config;
+use mawm_core::config::Preset;
+use mawm_core::env::motion::FrameDiff;
+use mawm_core::env::motion::Mog2;
+use mawm_core::env::motion::Mog2Config;
 use mawm_core::env::space::ActionSpace;
-use mawm_core::env::synthetic::{DotEnv, DotKind};
-use mawm_core::env::{Action, Env, Step, FRAME_BYTES};
-use mawm_core::trainer::recorder::{MemoryRecorder, NullRecorder};
-use mawm_core::{Config, Preset, Trainer};
+use mawm_core::env::synthetic::DotEnv;
+use mawm_core::env::synthetic::DotKind;
+use mawm_core::env::Action;
+use mawm_core::env::Env;
+use mawm_core::env::Step;
+use mawm_core::env::FRAME_BYTES;
+use mawm_core::trainer::recorder::MemoryRecorder;
+use mawm_core::trainer::recorder::NullRecorder;
+use mawm_core::trainer::Trainer;
 use tch::Device;
 
 /// Episodes of fixed length with constant frames; counts its steps.
@@ -465,14 +474,18 @@ fn a_misbehaving_rust_env_is_an_error_naming_the_problem() {
             continue;
         }
         // The same environment in an evaluation.
-        let agent =
-            mawm_core::Agent::new(&tiny(30), &ActionSpace::Discrete { n: 2 }, Device::Cpu, 0)
-                .unwrap();
-        let e = mawm_core::trainer::evaluate_agent(
+        let agent = mawm_core::agent::Agent::new(
+            &tiny(30),
+            &ActionSpace::Discrete { n: 2 },
+            Device::Cpu,
+            0,
+        )
+        .unwrap();
+        let e = mawm_core::trainer::evaluation::evaluate_agent(
             &agent,
             env().as_mut(),
             1,
-            &mut mawm_core::rng::Rng::new(0),
+            &mut mawm_core::internals::Rng::new(0),
         )
         .unwrap_err()
         .to_string();

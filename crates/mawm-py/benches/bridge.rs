@@ -10,7 +10,9 @@ use std::time::Instant;
 
 use mawm_core::env::motion::MotionMasker;
 use mawm_core::env::space::ActionSpace;
-use mawm_core::env::{Action, Env, VecEnv};
+use mawm_core::env::Action;
+use mawm_core::env::Env;
+use mawm_core::env::VecEnv;
 use mawm_py::{CvMog2, PyEnv, PyVecEnv};
 use pyo3::prelude::*;
 

@@ -1,8 +1,12 @@
 //! Python-backed environments implementing the core [`Env`] trait.
 
 use mawm_core::env::space::ActionSpace;
-use mawm_core::env::{Action, Env, Step, FRAME_BYTES};
-use mawm_core::{MawmError, Result};
+use mawm_core::env::Action;
+use mawm_core::env::Env;
+use mawm_core::env::Step;
+use mawm_core::env::FRAME_BYTES;
+use mawm_core::MawmError;
+use mawm_core::Result;
 use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 

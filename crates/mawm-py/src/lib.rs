@@ -1,7 +1,7 @@
 //! # mawm-py
 //!
 //! The embedded-Python bridge of mawm: Atari 100k (gymnasium + ale-py), DeepMind Control
-//! (dm_control) and generic gymnasium environments as [`mawm_core::Env`]s ([`PyEnv`]), and
+//! (dm_control) and generic gymnasium environments as [`mawm_core::env::Env`]s ([`PyEnv`]), and
 //! OpenCV's MOG2 background subtractor as a [`mawm_core::env::motion::MotionMasker`] ([`CvMog2`]).
 //!
 //! The interpreter is the one linked into the binary (the project venv's base Python); on first

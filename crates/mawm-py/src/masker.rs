@@ -1,8 +1,11 @@
 //! OpenCV's MOG2 through the bridge: the paper's motion masks.
 
-use mawm_core::env::motion::{MotionMasker, MASK_PIXELS};
-use mawm_core::env::{check_frame, FRAME_SIDE};
-use mawm_core::{MawmError, Result};
+use mawm_core::env::check_frame;
+use mawm_core::env::motion::MotionMasker;
+use mawm_core::env::motion::MASK_PIXELS;
+use mawm_core::env::FRAME_SIDE;
+use mawm_core::MawmError;
+use mawm_core::Result;
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 

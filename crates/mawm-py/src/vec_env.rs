@@ -3,9 +3,15 @@
 //! single-environment protocol, so no GIL is shared between them, and the embedded
 //! interpreter releases its GIL while it waits on the workers' pipes.
 
+use mawm_core::env::check_reset_args;
+use mawm_core::env::check_step_args;
 use mawm_core::env::space::ActionSpace;
-use mawm_core::env::{check_reset_args, check_step_args, Action, Step, VecEnv, FRAME_BYTES};
-use mawm_core::{MawmError, Result};
+use mawm_core::env::Action;
+use mawm_core::env::Step;
+use mawm_core::env::VecEnv;
+use mawm_core::env::FRAME_BYTES;
+use mawm_core::MawmError;
+use mawm_core::Result;
 use pyo3::prelude::*;
 
 use crate::bridge::{bridge_module, env_err, project_python};

@@ -2,7 +2,10 @@
 
 use mawm_core::env::motion::MotionMasker;
 use mawm_core::env::space::ActionSpace;
-use mawm_core::env::{Action, Env, VecEnv, FRAME_BYTES};
+use mawm_core::env::Action;
+use mawm_core::env::Env;
+use mawm_core::env::VecEnv;
+use mawm_core::env::FRAME_BYTES;
 use mawm_py::masker::CvMog2Config;
 use mawm_py::{CvMog2, PyEnv, PyVecEnv};
 use pyo3::prelude::*;
@@ -184,8 +187,10 @@ fn static_scene_is_empty_and_a_moving_square_is_marked() {
 
 #[test]
 fn short_training_runs_on_atari_and_dmc() {
+    use mawm_core::config::Config;
+    use mawm_core::config::Preset;
     use mawm_core::trainer::recorder::MemoryRecorder;
-    use mawm_core::{Config, Preset, Trainer};
+    use mawm_core::trainer::Trainer;
     for id in ["atari:pong", "dmc:cartpole_swingup"] {
         let mut cfg = Config::preset(Preset::Tiny);
         cfg.train.steps = 200;

@@ -7,7 +7,9 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Result};
 use clap::Args;
-use mawm_core::checkpoint::store::{verify_root, FileCheck, FileStatus};
+use mawm_core::checkpoint::verify_root;
+use mawm_core::checkpoint::FileCheck;
+use mawm_core::checkpoint::FileStatus;
 use serde::Serialize;
 
 #[derive(Args, Debug)]
@@ -170,7 +172,8 @@ fn print_table(r: &CheckReport) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mawm_core::checkpoint::{commit, Manifest};
+    use mawm_core::checkpoint::commit;
+    use mawm_core::checkpoint::Manifest;
     use mawm_core::tch::Tensor;
 
     #[test]

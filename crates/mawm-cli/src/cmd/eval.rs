@@ -5,11 +5,13 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
+use mawm_core::agent::Agent;
 use mawm_core::env::space::ActionSpace;
-use mawm_core::rng::Rng;
-use mawm_core::trainer::evaluation::{evaluate_agent, evaluate_policy, evaluate_random};
+use mawm_core::internals::Rng;
+use mawm_core::trainer::evaluation::evaluate_agent;
+use mawm_core::trainer::evaluation::evaluate_policy;
+use mawm_core::trainer::evaluation::evaluate_random;
 use mawm_core::trainer::load_agent;
-use mawm_core::Agent;
 use serde_json::json;
 use tch::Device;
 

@@ -4,8 +4,12 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use clap::Args;
+use mawm_core::agent::Agent;
+use mawm_core::config::Config;
+use mawm_core::config::Preset;
+use mawm_core::env::protocol::Protocol;
 use mawm_core::env::space::ActionSpace;
-use mawm_core::{Agent, Config, DeviceSpec, Preset, Protocol};
+use mawm_core::runtime::DeviceSpec;
 use serde_json::json;
 
 use super::{resolve_config, ConfigArgs};
@@ -28,7 +32,7 @@ pub(crate) struct InfoArgs {
 pub(crate) struct InfoPlan {
     pub(crate) cfg: Config,
     pub(crate) preset: Preset,
-    pub(crate) mode: mawm_core::Mode,
+    pub(crate) mode: mawm_core::config::Mode,
     pub(crate) protocol: Option<Protocol>,
     /// What the protocol line says, when an environment was named.
     pub(crate) protocol_note: Option<String>,

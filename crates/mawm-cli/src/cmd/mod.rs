@@ -20,9 +20,13 @@ use std::path::{Path, PathBuf};
 use crate::registry;
 use anyhow::{Context, Result};
 use clap::Args;
+use mawm_core::config::Config;
 use mawm_core::config::Layers;
+use mawm_core::config::Mode;
+use mawm_core::config::Preset;
+use mawm_core::env::protocol::Protocol;
+use mawm_core::runtime::DeviceSpec;
 use mawm_core::trainer::evaluation::EvalStats;
-use mawm_core::{Config, DeviceSpec, Mode, Preset, Protocol};
 use serde::{Deserialize, Serialize};
 
 #[derive(Args, Debug, Clone)]
@@ -34,7 +38,7 @@ pub(crate) struct ConfigArgs {
     /// no motion predictor, reconstruction, no CBAM, no harmonizers, no AMAS, ω = 0), applied
     /// under the file and the --set overrides.
     #[arg(long, default_value = "mawm")]
-    pub(crate) mode: mawm_core::Mode,
+    pub(crate) mode: mawm_core::config::Mode,
     /// TOML file merged over the preset (only the keys it names change).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -51,10 +55,10 @@ pub(crate) struct RunInfo {
     seed: u64,
     /// The suite protocol applied under the user's settings (`paper` on Atari or DMC).
     #[serde(default)]
-    protocol: Option<mawm_core::Protocol>,
+    protocol: Option<mawm_core::env::protocol::Protocol>,
     /// MAWM or plain DreamerV3 (runs from before modes were recorded read as `mawm`).
     #[serde(default)]
-    mode: mawm_core::Mode,
+    mode: mawm_core::config::Mode,
     mawm_version: String,
     created_unix: u64,
 }

@@ -7,12 +7,17 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use mawm_core::config::{non_schedule_change, RESUMABLE_KEYS};
-use mawm_core::rng::Rng;
-use mawm_core::trainer::evaluation::{eval_seed, evaluate_random};
-use mawm_core::trainer::recorder::{Recorder, Tee};
+use mawm_core::config::non_schedule_change;
+use mawm_core::config::Config;
+use mawm_core::config::Preset;
+use mawm_core::config::RESUMABLE_KEYS;
+use mawm_core::internals::Rng;
+use mawm_core::trainer::evaluation::eval_seed;
+use mawm_core::trainer::evaluation::evaluate_random;
+use mawm_core::trainer::recorder::Recorder;
+use mawm_core::trainer::recorder::Tee;
 use mawm_core::trainer::Summary;
-use mawm_core::{Config, Preset, Trainer};
+use mawm_core::trainer::Trainer;
 use serde_json::json;
 use tch::Device;
 

@@ -1,4 +1,4 @@
-//! One acting step (spec §5.8), shared by the training agent ([`crate::Agent::act`]) and the
+//! One acting step (spec §5.8), shared by the training agent ([`crate::agent::Agent::act`]) and the
 //! deployable [`crate::agent::policy::Policy`]: encode o_t, filter with the sampled posterior from the
 //! carried state (reset where `is_first`), then sample the actor (`explore`) or take its mode.
 //! `is_first` is read on the host, so a step where no environment starts an episode skips the

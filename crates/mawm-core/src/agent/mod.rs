@@ -24,19 +24,25 @@ use crate::world_model::{Batch, WmParamCounts, WmStep, WorldModel};
 /// What one update (world model, then actor-critic) reports.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct UpdateReport {
+    /// The world model's loss terms, harmonizers and entropies.
     pub wm: LossReport,
+    /// The world model's global gradient norm before clipping.
     pub wm_grad_norm: f64,
+    /// The actor-critic's losses and imagined returns.
     pub ac: AcReport,
 }
 
 /// Floating-point operations of one update (see [`Agent::update_flops`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct UpdateFlops {
+    /// Seconds of the world-model step.
     pub world_model: f64,
+    /// Seconds of the actor-critic step.
     pub actor_critic: f64,
 }
 
 impl UpdateFlops {
+    /// Seconds of the whole update.
     pub fn total(&self) -> f64 {
         self.world_model + self.actor_critic
     }
@@ -45,8 +51,11 @@ impl UpdateFlops {
 /// Parameter counts of the whole agent.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ParamCounts {
+    /// The world model's parts.
     pub world_model: WmParamCounts,
+    /// The actor network.
     pub actor: i64,
+    /// The critic network (its slow copy not counted).
     pub critic: i64,
     /// The slow critic (an EMA copy, not trained; not in `total`).
     pub slow_critic: i64,
@@ -117,14 +126,17 @@ impl Agent {
         &self.vs
     }
 
+    /// The device the agent's tensors live on.
     pub fn device(&self) -> Device {
         self.vs.device()
     }
 
+    /// The environment's action space the agent acts in.
     pub fn action_space(&self) -> &ActionSpace {
         &self.space
     }
 
+    /// Trainable parameters of every part.
     pub fn param_counts(&self) -> ParamCounts {
         let world_model = self.wm.param_counts(&self.vs);
         let actor = count_params(&self.vs, "actor");

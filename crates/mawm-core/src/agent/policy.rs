@@ -149,10 +149,12 @@ impl Policy {
         self
     }
 
+    /// The action space it acts in.
     pub fn action_space(&self) -> &ActionSpace {
         &self.space
     }
 
+    /// The configuration of the run it came from.
     pub fn config(&self) -> &Config {
         &self.cfg
     }

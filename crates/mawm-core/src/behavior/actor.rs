@@ -15,11 +15,15 @@ use crate::rng::Rng;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActorConfig {
+    /// MLP units per hidden layer.
     pub units: i64,
+    /// Hidden layers.
     pub layers: i64,
     /// Unimix of the discrete policy (0.01).
     pub unimix: f64,
+    /// Lower bound of a continuous action's standard deviation.
     pub min_std: f64,
+    /// Upper bound of a continuous action's standard deviation.
     pub max_std: f64,
     /// Output-layer init scale (1.0).
     pub out_scale: f64,

@@ -11,7 +11,9 @@ use crate::world_model::heads::RewardHead;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CriticConfig {
+    /// MLP units per hidden layer.
     pub units: i64,
+    /// Hidden layers.
     pub layers: i64,
     /// Slow critic ψ_slow ← f·ψ + (1 − f)·ψ_slow before every update (0.02).
     pub slow_fraction: f64,

@@ -33,7 +33,9 @@ use crate::world_model::WorldModel;
 pub enum ActorGradient {
     /// REINFORCE for discrete actions, dynamics backpropagation for continuous ones.
     Auto,
+    /// REINFORCE with the normalised return advantage (discrete actions).
     Reinforce,
+    /// Backpropagation through the world model's dynamics (continuous actions).
     Dynamics,
 }
 
@@ -41,7 +43,9 @@ pub enum ActorGradient {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BehaviorConfig {
+    /// The actor network.
     pub actor: ActorConfig,
+    /// The critic network.
     pub critic: CriticConfig,
     /// Imagined states per start, the start included (15; Table 8 "imagination horizon").
     pub horizon: i64,
@@ -51,10 +55,13 @@ pub struct BehaviorConfig {
     pub lambda: f64,
     /// Entropy coefficient η (3e-4).
     pub entropy: f64,
+    /// The return normaliser (percentile scale).
     pub return_norm: ReturnNormConfig,
     /// Adam lr 3e-5, ε 1e-5, clipping 100, no weight decay (spec §5.7).
     pub actor_optim: OptimConfig,
+    /// The critic's optimiser.
     pub critic_optim: OptimConfig,
+    /// How the actor's gradient is estimated.
     pub actor_gradient: ActorGradient,
     /// Divide the REINFORCE advantage by the return scale S (the DreamerV3 paper; \[T\]: no).
     pub reinforce_normalize_advantage: bool,
@@ -79,7 +86,7 @@ impl Default for BehaviorConfig {
 }
 
 /// Metrics of one actor-critic update. `T` is `f64`, or a scalar tensor still on the device
-/// inside [`crate::Agent::update`].
+/// inside [`crate::agent::Agent::update`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AcReport<T = f64> {
     pub actor_loss: T,
@@ -288,7 +295,7 @@ impl ActorCritic {
 
     /// [`ActorCritic::train`] without reading anything back (see [`AcStep`]). Nothing changes
     /// (slow critic, actor, critic) unless the bool scalar `guard` holds and the update is
-    /// finite; [`crate::Agent::update`] passes "the world model's step was finite".
+    /// finite; [`crate::agent::Agent::update`] passes "the world model's step was finite".
     pub fn train_on_device(
         &mut self,
         wm: &WorldModel,

@@ -17,6 +17,7 @@ pub fn of(bytes: &[u8]) -> String {
 /// The field of a manifest that holds its own checksum, and the value it has while that
 /// checksum is computed.
 pub const SEAL_KEY: &str = "\"manifest_crc32c\": \"";
+/// The seal's value while the manifest's own checksum is computed.
 pub const SEAL_BLANK: &str = "crc32c:00000000";
 
 /// Writes `bytes` to `path` and syncs it; returns their checksum.

@@ -28,6 +28,7 @@ pub(crate) const MANIFEST: &str = "manifest.json";
 /// Everything about a checkpoint except its tensors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
+    /// The on-disk format version ([`FORMAT_VERSION`] when written).
     pub format: u32,
     /// Version of the `mawm-core` crate that wrote it.
     pub mawm_version: String,
@@ -51,7 +52,7 @@ pub struct Manifest {
     /// carry theirs in [`ReplayIndex`]); empty in checkpoints written before checksums.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub checksums: BTreeMap<String, String>,
-    /// The manifest's own checksum (see [`crate::checkpoint::checksum`]); `None` in
+    /// The manifest's own checksum (see `crate::checkpoint::checksum`); `None` in
     /// checkpoints written before checksums, which load unverified.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub manifest_crc32c: Option<String>,

@@ -28,9 +28,11 @@ pub const DIR: &str = "replay";
 pub struct Segment {
     /// Path relative to the checkpoint root (`replay/…`).
     pub file: String,
+    /// First step it holds.
     pub start: u64,
+    /// One past the last step it holds.
     pub end: u64,
-    /// Its checksum when written ([`crate::checkpoint::checksum`]); absent in segments
+    /// Its checksum when written (`crate::checkpoint::checksum`); absent in segments
     /// written before checksums.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub crc32c: Option<String>,
@@ -55,9 +57,13 @@ pub struct Lost {
 /// What a checkpoint's replay is: the last `stored` of `added` steps, held by `segments`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ReplayIndex {
+    /// Steps ever added to the replay.
     pub added: u64,
+    /// Steps it holds (the newest ones).
     pub stored: u64,
+    /// Width of the stored actions.
     pub action_dim: usize,
+    /// The segment files, oldest first.
     pub segments: Vec<Segment>,
 }
 

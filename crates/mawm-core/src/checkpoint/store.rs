@@ -227,6 +227,7 @@ pub struct FileCheck {
     pub file: String,
     /// What it holds.
     pub holds: String,
+    /// Whether it verified.
     pub status: FileStatus,
 }
 

@@ -120,6 +120,7 @@ impl Loaded {
         }
     }
 
+    /// The file the tensors were read from.
     pub fn file(&self) -> &Path {
         &self.file
     }
@@ -131,6 +132,7 @@ impl Loaded {
         n
     }
 
+    /// Whether a tensor of that name is in the file.
     pub fn contains(&self, name: &str) -> bool {
         self.map.contains_key(name)
     }

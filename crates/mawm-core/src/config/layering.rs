@@ -11,6 +11,7 @@ use crate::error::{MawmError, Result};
 /// The layers of a run's configuration, in the order [`Config::layered`] applies them.
 #[derive(Debug, Clone, Copy)]
 pub struct Layers<'a> {
+    /// The preset the layers start from.
     pub preset: Preset,
     /// The environment's benchmark protocol, applied to the training schedule under the
     /// user's layers (so anything the user names overrides it).

@@ -18,11 +18,24 @@ mod tests;
 
 use serde::{Deserialize, Serialize};
 
-use crate::behavior::BehaviorConfig;
-use crate::trainer::config::TrainConfig;
-use crate::world_model::config::WorldModelConfig;
+pub use crate::behavior::BehaviorConfig;
+pub use crate::trainer::config::TrainConfig;
+pub use crate::world_model::config::WorldModelConfig;
 
 pub use layering::{first_difference, non_schedule_change, Layers, RESUMABLE_KEYS};
+
+// Every part's config, each defined beside the code it configures: this is their public path.
+pub use crate::behavior::{ActorConfig, ActorGradient, CriticConfig, ReturnNormConfig};
+pub use crate::nn::twohot::TwoHotConfig;
+pub use crate::optim::OptimConfig;
+pub use crate::replay::ReplayConfig;
+pub use crate::world_model::cbam::GateInit;
+pub use crate::world_model::config::{HarmonizerSet, LossConfig, VideoTarget};
+pub use crate::world_model::decoder::DecoderConfig;
+pub use crate::world_model::encoder::EncoderConfig;
+pub use crate::world_model::heads::HeadConfig;
+pub use crate::world_model::losses::AmasRule;
+pub use crate::world_model::rssm::RssmConfig;
 pub use mode::Mode;
 pub use preset::Preset;
 
@@ -32,7 +45,10 @@ pub use preset::Preset;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
+    /// The world model.
     pub wm: WorldModelConfig,
+    /// Behaviour learning (actor, critic, imagination).
     pub behavior: BehaviorConfig,
+    /// The training schedule, replay, evaluation and logging.
     pub train: TrainConfig,
 }

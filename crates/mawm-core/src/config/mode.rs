@@ -23,6 +23,7 @@ pub enum Mode {
 }
 
 impl Mode {
+    /// Every mode, for listings.
     pub const ALL: [Mode; 2] = [Mode::Mawm, Mode::Dreamerv3];
 
     /// `cfg` as this mode trains it.
@@ -33,6 +34,7 @@ impl Mode {
         cfg
     }
 
+    /// The name flags and files use (`mawm`, `dreamerv3`).
     pub fn name(self) -> &'static str {
         match self {
             Mode::Mawm => "mawm",
@@ -64,7 +66,7 @@ impl fmt::Display for Mode {
 mod tests {
     use super::*;
     use crate::config::Preset;
-    use crate::world_model::VideoTarget;
+    use crate::config::VideoTarget;
 
     #[test]
     fn dreamerv3_switches_off_every_addition_and_nothing_else() {

@@ -28,6 +28,7 @@ pub enum Preset {
 }
 
 impl Preset {
+    /// Every preset, for listings.
     pub const ALL: [Preset; 3] = [Preset::Paper, Preset::Small, Preset::Tiny];
 
     /// The world-model configuration of this preset.

@@ -1,6 +1,6 @@
 use super::*;
+use crate::world_model::cbam::GateInit;
 use crate::world_model::losses::AmasRule;
-use crate::world_model::GateInit;
 
 #[test]
 fn paper_defaults_are_table_8() {

@@ -19,6 +19,7 @@ pub const FRAME_BYTES: usize = FRAME_SIDE * FRAME_SIDE * 3;
 /// An action for one environment.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Action {
+    /// One of the space's `n` actions.
     Discrete(usize),
     /// In [−1, 1]^A; the environment maps it onto its own bounds.
     Continuous(Vec<f32>),
@@ -81,6 +82,7 @@ pub fn frame_tensor(frame: &[u8]) -> Tensor {
 pub struct Step {
     /// The next frame, [`FRAME_BYTES`] bytes HWC.
     pub frame: Vec<u8>,
+    /// The reward of this step.
     pub reward: f32,
     /// The episode ended inside the environment (game over, failure).
     pub terminated: bool,
@@ -89,6 +91,7 @@ pub struct Step {
 }
 
 impl Step {
+    /// Whether the episode ended here (terminated or truncated).
     pub fn is_last(&self) -> bool {
         self.terminated || self.truncated
     }
@@ -187,6 +190,7 @@ pub struct TimeLimit<E> {
 }
 
 impl<E> TimeLimit<E> {
+    /// Wraps `inner` so that an episode is truncated after `limit` steps.
     pub fn new(inner: E, limit: usize) -> Self {
         Self {
             inner,
@@ -262,6 +266,7 @@ impl Env for Box<dyn Env> {
 /// bridge's subprocess workers (`mawm_py::PyVecEnv`) or [`SerialVecEnv`] for Rust environments.
 /// Episodes are not reset automatically: the caller resets the environments that finished.
 pub trait VecEnv: Send {
+    /// How many environments step together.
     fn num_envs(&self) -> usize;
     /// The action space every environment shares.
     fn action_space(&self) -> ActionSpace;
@@ -269,6 +274,7 @@ pub trait VecEnv: Send {
     fn reset(&mut self, which: &[usize], seeds: &[Option<u64>]) -> Result<Vec<Vec<u8>>>;
     /// Steps every environment with its action (`actions.len() == num_envs()`).
     fn step(&mut self, actions: &[Action]) -> Result<Vec<Step>>;
+    /// The environments' protocol (recorded with checkpoints).
     fn protocol(&self) -> serde_json::Value {
         serde_json::json!({})
     }
@@ -280,6 +286,7 @@ pub struct SerialVecEnv<E: Env> {
 }
 
 impl<E: Env> SerialVecEnv<E> {
+    /// Steps `envs` one after the other; they must share an action space.
     pub fn new(envs: Vec<E>) -> Result<Self> {
         if envs.is_empty() {
             return Err(MawmError::Env(

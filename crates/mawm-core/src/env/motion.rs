@@ -27,6 +27,7 @@ pub trait MotionMasker: Send {
     fn snapshot(&self) -> Option<serde_json::Value> {
         None
     }
+    /// Restores the state that `state` returned (the default keeps none).
     fn restore(&mut self, _state: &serde_json::Value) -> Result<()> {
         Err(MawmError::Env(
             "this motion masker cannot restore snapshots".into(),
@@ -50,7 +51,9 @@ pub struct Mog2Config {
     pub var_threshold_gen: f32,
     /// Initial, minimum and maximum component variance (15, 4, 75).
     pub var_init: f32,
+    /// Lower bound of a component's variance.
     pub var_min: f32,
+    /// Upper bound of a component's variance.
     pub var_max: f32,
     /// Cumulative weight T_B of the components that form the background (0.9).
     pub background_ratio: f32,
@@ -101,6 +104,7 @@ struct Mog2State {
 }
 
 impl Mog2 {
+    /// A subtractor with these settings and no history.
     pub fn new(cfg: Mog2Config) -> Self {
         Self {
             comps: vec![Component::default(); MASK_PIXELS * cfg.mixtures],
@@ -232,7 +236,7 @@ impl MotionMasker for Mog2 {
         serde_json::json!({ "kind": "mog2-rust", "params": self.cfg, "shadows": false })
     }
     /// The per-pixel model as flat arrays (5 values per component: weight, mean RGB,
-    /// variance), which a checkpoint stores as tensors (see [`crate::checkpoint::bulk`]).
+    /// variance), which a checkpoint stores as tensors (see `crate::checkpoint::bulk`).
     fn snapshot(&self) -> Option<serde_json::Value> {
         let comps: Vec<f32> = self
             .comps
@@ -272,6 +276,7 @@ pub struct FrameDiff {
 }
 
 impl FrameDiff {
+    /// A frame-difference masker: a pixel moves where a channel changed by more than `threshold`.
     pub fn new(threshold: u8) -> Self {
         Self {
             threshold,

@@ -5,19 +5,22 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::trainer::TrainConfig;
+use crate::trainer::config::TrainConfig;
 
 /// A benchmark suite with a protocol of its own.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Suite {
+    /// Atari 100k (paper §4.1).
     Atari100k,
+    /// The DeepMind Control Suite (paper §4.2).
     Dmc,
 }
 
 /// What a suite's protocol fixes: the agent-step budget and the final evaluation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Protocol {
+    /// The benchmark suite.
     pub suite: Suite,
     /// Agent steps, prefill included.
     pub steps: u64,
@@ -40,6 +43,7 @@ impl Protocol {
         final_eval_episodes: 10,
     };
 
+    /// The paper's protocol of `suite`.
     pub fn of(suite: Suite) -> Self {
         match suite {
             Suite::Atari100k => Self::ATARI_100K,

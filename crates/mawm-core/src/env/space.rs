@@ -7,10 +7,18 @@ use serde::{Deserialize, Serialize};
 #[serde(rename_all = "snake_case")]
 pub enum ActionSpace {
     /// `n` discrete actions, fed to the model one-hot (Atari: the minimal action set).
-    Discrete { n: usize },
+    Discrete {
+        /// How many actions there are.
+        n: usize,
+    },
     /// A box; the agent acts in [−1, 1]^dim and the environment maps that affinely onto
     /// [low, high] (DeepMind Control).
-    Continuous { low: Vec<f32>, high: Vec<f32> },
+    Continuous {
+        /// Each dimension's lower bound.
+        low: Vec<f32>,
+        /// Each dimension's upper bound.
+        high: Vec<f32>,
+    },
 }
 
 impl ActionSpace {
@@ -22,6 +30,7 @@ impl ActionSpace {
         }
     }
 
+    /// Whether actions are discrete.
     pub fn is_discrete(&self) -> bool {
         matches!(self, ActionSpace::Discrete { .. })
     }

@@ -55,6 +55,7 @@ pub enum DotKind {
 }
 
 impl DotKind {
+    /// Every task, for listings.
     pub const ALL: [DotKind; 4] = [
         DotKind::Dot,
         DotKind::DotScroll,
@@ -62,6 +63,7 @@ impl DotKind {
         DotKind::DotTexture,
     ];
 
+    /// Its environment id (`dot`, `dot-texture`, …).
     pub fn id(self) -> &'static str {
         match self {
             DotKind::Dot => "dot",
@@ -71,6 +73,7 @@ impl DotKind {
         }
     }
 
+    /// The task with environment id `id`.
     pub fn from_id(id: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|k| k.id() == id)
     }
@@ -187,6 +190,7 @@ impl DotEnv {
         }
     }
 
+    /// Which task this is.
     pub fn kind(&self) -> DotKind {
         self.kind
     }

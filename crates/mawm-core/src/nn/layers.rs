@@ -109,6 +109,7 @@ pub struct Norm {
 }
 
 impl Norm {
+    /// A norm over `dim` channels with learnable scale and shift.
     pub fn new(p: &nn::Path, dim: i64) -> Self {
         Self {
             weight: p.ones("weight", &[dim]),

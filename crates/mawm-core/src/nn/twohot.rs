@@ -18,8 +18,11 @@ pub fn symexp(x: &Tensor) -> Tensor {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TwoHotConfig {
+    /// Number of bins.
     pub bins: i64,
+    /// Lowest bin in symlog space.
     pub low: f64,
+    /// Highest bin in symlog space.
     pub high: f64,
 }
 
@@ -43,6 +46,7 @@ pub struct TwoHot {
 }
 
 impl TwoHot {
+    /// The bins of `cfg` on `device`.
     pub fn new(cfg: TwoHotConfig, device: Device) -> Self {
         // Computed in f64 so that the centre bin is exactly 0.
         let step = (cfg.high - cfg.low) / (cfg.bins - 1) as f64;

@@ -16,10 +16,15 @@ use crate::error::Result;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OptimConfig {
+    /// Learning rate.
     pub lr: f64,
+    /// Adam's ε.
     pub eps: f64,
+    /// Adam's β1.
     pub beta1: f64,
+    /// Adam's β2.
     pub beta2: f64,
+    /// Decoupled weight decay.
     pub weight_decay: f64,
     /// Global gradient-norm clipping threshold; `None` disables clipping (written `"off"` in
     /// TOML and JSON: `--set wm.optim.clip=off`).

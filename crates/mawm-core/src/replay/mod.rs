@@ -46,9 +46,13 @@ pub struct Transition<'a> {
     pub mask: &'a [u8],
     /// The action that led to this frame (zeros at an episode's first step).
     pub action: &'a [f32],
+    /// The reward received on arriving at this step.
     pub reward: f32,
+    /// The episode's first step.
     pub is_first: bool,
+    /// The episode ended here by the environment (no bootstrap).
     pub is_terminal: bool,
+    /// The episode's last step (terminated or truncated).
     pub is_last: bool,
 }
 
@@ -169,6 +173,7 @@ impl Rows {
 }
 
 impl Replay {
+    /// An empty replay of `cfg.capacity` steps with actions of width `action_dim`.
     pub fn new(cfg: ReplayConfig, action_dim: usize) -> Result<Self> {
         if cfg.capacity < 2 {
             return Err(MawmError::Config(
@@ -186,14 +191,17 @@ impl Replay {
         })
     }
 
+    /// Steps held.
     pub fn len(&self) -> usize {
         self.len
     }
 
+    /// Whether no step is held.
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
 
+    /// Steps it can hold.
     pub fn capacity(&self) -> usize {
         self.cfg.capacity
     }

@@ -15,6 +15,7 @@ pub enum DeviceSpec {
     /// The first CUDA device if one is usable, otherwise the CPU.
     #[default]
     Auto,
+    /// The CPU.
     Cpu,
     /// A CUDA device by index (`cuda` means `cuda:0`).
     Cuda(usize),

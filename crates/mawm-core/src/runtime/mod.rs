@@ -11,10 +11,12 @@
 //!   mark, which the peak RSS already counts.
 //! - [`cpu_threads`]: libtorch's intra-op threads for a preset's sizes.
 //!
-//! [`crate::Trainer::new`] applies the allocator setting; the `mawm` binary applies both
-//! ([`tune_process`]); an embedder that builds an [`crate::Agent`] directly can call either.
+//! [`crate::trainer::Trainer::new`] applies the allocator setting; the `mawm` binary applies both
+//! ([`tune_process`]); an embedder that builds an [`crate::agent::Agent`] directly can call either.
 
-pub mod device;
+pub(crate) mod device;
+
+pub use device::DeviceSpec;
 pub(crate) mod inference;
 pub(crate) mod readback;
 pub(crate) mod two_cores;

@@ -162,12 +162,17 @@ pub fn probability_of_improvement(x: &Scores, y: &Scores) -> Result<f64> {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Aggregate {
+    /// The mean over runs.
     Mean,
+    /// The median over runs.
     Median,
     /// [`run_median`]: the median over runs (for one task's row).
     RunMedian,
+    /// The interquartile mean.
     Iqm,
+    /// The optimality gap: the mean shortfall below `gamma`.
     OptimalityGap {
+        /// The normalised score counted as optimal.
         gamma: f64,
     },
 }
@@ -209,8 +214,11 @@ impl Aggregate {
 /// A point estimate with its confidence interval.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Interval {
+    /// The point estimate.
     pub point: f64,
+    /// The interval's lower end.
     pub lo: f64,
+    /// The interval's upper end.
     pub hi: f64,
 }
 

@@ -13,8 +13,9 @@ use crate::config::Config;
 use crate::env::motion::{Mog2, MotionMasker};
 use crate::env::Env;
 use crate::error::Result;
+use crate::trainer::evaluation::eval_seed;
 use crate::trainer::recorder::{NullRecorder, Recorder};
-use crate::trainer::{eval_seed, Progress, Summary, Trainer};
+use crate::trainer::{Progress, Summary, Trainer};
 
 /// Builds an environment from a seed.
 pub type EnvFactory = Box<dyn Fn(u64) -> Result<Box<dyn Env>>>;

@@ -15,26 +15,32 @@ pub struct TrainConfig {
     pub steps: u64,
     /// Batch size B (16, Table 8) and sequence length T (64, Table 8).
     pub batch_size: i64,
+    /// Steps per training sequence.
     pub batch_length: i64,
     /// Updates per agent step (Table 8: 1); fractions accumulate.
     pub updates_per_step: f64,
     /// Random-policy steps before training (2500) and updates right after them (100).
     pub prefill: u64,
+    /// Updates on the prefill before collection goes on.
     pub pretrain: u64,
+    /// The replay buffer.
     pub replay: ReplayConfig,
     /// Evaluate every this many agent steps (0: only at the end), with this many episodes.
     pub eval_every: u64,
+    /// Episodes of each periodic evaluation.
     pub eval_episodes: usize,
     /// Episodes of the evaluation at the end of training (0: `eval_episodes`); the suite
     /// protocols set it (Atari 100k: 100, DMC: 10; see [`crate::env::protocol`]).
     pub final_eval_episodes: usize,
     /// Metrics every this many agent steps.
     pub log_every: u64,
-    /// Images (see [`crate::trainer::images`]): clips of this many consecutive agent steps (0: no
+    /// Images (see `crate::trainer::images`): clips of this many consecutive agent steps (0: no
     /// images), one from the first step, one at the first update, then one at least every
     /// `image_every_secs` seconds and every `image_every` updates (0: no such trigger).
     pub image_clip: u64,
+    /// Seconds between logged image clips (at least one per interval).
     pub image_every_secs: f64,
+    /// Updates between logged image clips.
     pub image_every: u64,
     /// Checkpoint every this many agent steps (0: only at the end).
     pub checkpoint_every: u64,
@@ -84,6 +90,7 @@ impl TrainConfig {
         }
     }
 
+    /// Checks the schedule's values; the message names the key.
     pub fn validate(&self) -> Result<()> {
         let bad = |k: &str, why: &str| Err(MawmError::Config(format!("train.{k}: {why}")));
         if self.batch_size < 1 || self.batch_length < 2 {

@@ -17,14 +17,20 @@ use crate::rng::Rng;
 /// Returns of a set of evaluation episodes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct EvalStats {
+    /// Episodes evaluated.
     pub episodes: usize,
+    /// Mean return.
     pub mean: f64,
+    /// Median return.
     pub median: f64,
+    /// Standard deviation of the returns.
     pub std: f64,
+    /// Every episode's return.
     pub returns: Vec<f64>,
 }
 
 impl EvalStats {
+    /// The statistics of `returns`.
     pub fn from_returns(returns: Vec<f64>) -> Self {
         let n = returns.len().max(1) as f64;
         let mean = returns.iter().sum::<f64>() / n;

@@ -64,22 +64,36 @@ pub fn announce(rec: &mut dyn Recorder) {
 pub struct WorldModelRecord {
     /// L_WM of eq. 2.
     pub loss: f64,
+    /// Video prediction L_o (eq. 8), batch mean.
     pub video: f64,
+    /// Motion prediction L_m (eq. 6), batch mean.
     pub motion: f64,
+    /// Reward prediction loss, batch mean.
     pub reward: f64,
+    /// Continue prediction loss, batch mean.
     pub cont: f64,
     #[serde(rename = "dyn")]
+    /// Dynamics KL L_dyn (eq. 3), batch mean.
     pub dyn_: f64,
+    /// Representation KL L_rep (eq. 3), batch mean.
     pub rep: f64,
+    /// Harmonizer σ of the video term (eq. 2).
     pub sigma_video: f64,
+    /// Harmonizer σ of the motion term.
     pub sigma_motion: f64,
+    /// Harmonizer σ of the reward term.
     pub sigma_reward: f64,
+    /// Harmonizer σ of the continue term.
     pub sigma_cont: f64,
+    /// Harmonizer σ of the dynamics term.
     pub sigma_dyn: f64,
+    /// Harmonizer σ of the representation term.
     pub sigma_rep: f64,
     /// Mean unclipped KL[q ‖ p].
     pub kl: f64,
+    /// Mean entropy of the prior's latent categoricals.
     pub prior_entropy: f64,
+    /// Mean entropy of the posterior's latent categoricals.
     pub post_entropy: f64,
     /// Fraction of (b, t) where AMAS let the motion term in.
     pub amas_on: f64,
@@ -120,18 +134,23 @@ impl From<&UpdateReport> for WorldModelRecord {
 /// The actor-critic's last update in imagination.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, JsonSchema)]
 pub struct BehaviorRecord {
+    /// The actor's loss (REINFORCE or dynamics backpropagation, with the entropy bonus).
     pub actor_loss: f64,
+    /// The critic's two-hot loss against the λ-returns.
     pub critic_loss: f64,
     /// Mean policy entropy over imagined states.
     pub entropy: f64,
     /// Mean λ-return and reward of the imagined trajectories.
     pub imag_return: f64,
+    /// Mean imagined reward.
     pub imag_reward: f64,
     /// Mean critic value.
     pub value: f64,
     /// The return normaliser's scale S.
     pub return_scale: f64,
+    /// The actor's gradient norm before clipping.
     pub actor_grad_norm: f64,
+    /// The critic's gradient norm before clipping.
     pub critic_grad_norm: f64,
 }
 
@@ -159,15 +178,21 @@ impl From<&UpdateReport> for BehaviorRecord {
 /// Progress, throughput and the replay.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, JsonSchema)]
 pub struct StatsRecord {
+    /// Agent steps taken.
     pub env_steps: u64,
+    /// Updates applied.
     pub updates: u64,
+    /// Training episodes finished.
     pub episodes: u64,
     /// Updates skipped because a loss or gradient was not finite.
     pub skipped_updates: u64,
     /// Since this run (or resumed leg) started.
     pub env_steps_per_sec: f64,
+    /// Updates per second since this run (or resumed leg) started.
     pub updates_per_sec: f64,
+    /// Steps held in the replay.
     pub replay_steps: u64,
+    /// Bytes the replay's arrays take.
     pub replay_bytes: u64,
     /// Steps trained on per agent step so far.
     pub replay_ratio: f64,
@@ -184,6 +209,7 @@ impl Record for StatsRecord {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, JsonSchema)]
 pub struct EpisodeRecord {
     #[serde(rename = "return")]
+    /// The episode's return.
     pub return_: f64,
     /// Agent steps.
     pub length: u64,
@@ -205,7 +231,9 @@ impl Record for EvalStats {
 /// A skipped non-finite update.
 #[derive(Debug, Clone, PartialEq, Serialize, JsonSchema)]
 pub struct NonFiniteRecord {
+    /// Updates skipped so far.
     pub skipped_updates: u64,
+    /// Skipped updates in a row, this one included.
     pub in_a_row: u32,
     /// The terms that were not finite.
     pub reason: String,

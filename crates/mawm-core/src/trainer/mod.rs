@@ -5,10 +5,10 @@
 pub mod builder;
 pub(crate) mod config;
 pub mod evaluation;
-pub mod images;
+pub(crate) mod images;
 pub mod metrics;
 pub mod recorder;
-pub mod schedule;
+pub(crate) mod schedule;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -25,7 +25,7 @@ use crate::env::{Env, FRAME_SIDE};
 use crate::error::{MawmError, Result};
 use crate::replay::Replay;
 use crate::rng::Rng;
-pub use crate::trainer::evaluation::{eval_seed, evaluate_agent, evaluate_random, EvalStats};
+use crate::trainer::evaluation::{evaluate_agent, EvalStats};
 use crate::trainer::images::ImageSchedule;
 use crate::trainer::recorder::Recorder;
 use crate::trainer::schedule::UpdateSchedule;
@@ -35,30 +35,38 @@ mod collect;
 mod resume;
 mod state;
 
-pub use crate::trainer::config::TrainConfig;
 pub use resume::load_agent;
-pub use state::{Counters, ResumeOptions, ResumeReport, TrainerState};
+pub use state::{Counters, ResumeOptions, ResumeReport};
 
 /// A snapshot for progress displays.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Progress {
+    /// Agent steps taken.
     pub env_steps: u64,
+    /// The run's budget of agent steps.
     pub total_steps: u64,
+    /// Updates applied.
     pub updates: u64,
+    /// Training episodes finished.
     pub episodes: u64,
+    /// The last training episode's return.
     pub last_return: Option<f64>,
     /// Agent steps and updates per second since the run (or resume) started.
     pub env_steps_per_sec: f64,
+    /// Updates per second since the run (or resume) started.
     pub updates_per_sec: f64,
 }
 
 /// How a run ended.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
+    /// Agent steps, updates, episodes and skipped updates at the end.
     pub counters: Counters,
+    /// Wall-clock seconds of this run (or resumed leg).
     pub wall_secs: f64,
     /// Mean return of the last (up to) 10 training episodes.
     pub train_return: Option<f64>,
+    /// The final evaluation, if the budget reached it.
     pub final_eval: Option<EvalStats>,
     /// Stopped early by the caller (e.g. Ctrl-C).
     pub interrupted: bool,
@@ -198,6 +206,7 @@ impl Trainer {
         self.cfg.train.steps = steps;
     }
 
+    /// The environment's action space.
     pub fn action_space(&self) -> &ActionSpace {
         &self.space
     }
@@ -207,6 +216,7 @@ impl Trainer {
         self.env.protocol()
     }
 
+    /// The motion masker's description (its kind and settings), as recorded in `run.json`.
     pub fn masker_description(&self) -> serde_json::Value {
         self.masker.describe()
     }

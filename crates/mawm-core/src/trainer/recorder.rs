@@ -7,9 +7,13 @@ use crate::error::Result;
 /// An 8-bit image, row-major: `channels` = 3 (RGB) or 1 (mono).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Image {
+    /// Width in pixels.
     pub width: u32,
+    /// Height in pixels.
     pub height: u32,
+    /// Channels (3: RGB, 1: grey).
     pub channels: u32,
+    /// Row-major pixels, `channels` bytes each.
     pub data: Vec<u8>,
 }
 
@@ -46,8 +50,11 @@ pub type Scalars = Vec<(String, f64)>;
 /// Keeps everything in memory (for tests and notebooks).
 #[derive(Debug, Default)]
 pub struct MemoryRecorder {
+    /// Every scalar record: channel, step and values.
     pub scalars: Vec<(String, u64, Scalars)>,
+    /// Every image: channel, step and pixels.
     pub images: Vec<(String, u64, Image)>,
+    /// Every event: channel, step and JSON.
     pub events: Vec<(String, u64, serde_json::Value)>,
 }
 

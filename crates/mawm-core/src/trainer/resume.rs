@@ -54,7 +54,7 @@ impl Trainer {
     /// Writes a checkpoint of everything needed to continue — parameters, optimiser moments,
     /// return normaliser, counters, RNG states, the acting carry, the environment and masker
     /// state (when they support it) and, if configured, the replay — as a new `step-*`
-    /// checkpoint under `root` (see [`crate::checkpoint::store`]): of the replay only the steps
+    /// checkpoint under `root` (see `crate::checkpoint::store`): of the replay only the steps
     /// added since this run's last checkpoint in `root` are written. Returns its directory.
     pub fn save(&mut self, root: &Path) -> Result<PathBuf> {
         let mut tensors = self.agent.state_tensors();

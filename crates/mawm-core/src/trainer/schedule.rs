@@ -2,7 +2,7 @@
 //! random-policy steps, then `pretrain` updates at once, then `updates_per_step` per agent
 //! step, a fraction carried over as debt (0.5 → one update every second step).
 
-use crate::trainer::TrainConfig;
+use crate::trainer::config::TrainConfig;
 
 /// The update schedule's settings and its state (the state is checkpointed by the trainer).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -16,7 +16,9 @@ pub struct Counters {
     pub env_steps: u64,
     /// Updates applied (a skipped non-finite update does not count).
     pub updates: u64,
+    /// Training episodes finished.
     pub episodes: u64,
+    /// Whether the pretraining updates on the prefill have run.
     pub pretrained: bool,
     /// Updates skipped because a loss or gradient was not finite.
     #[serde(default)]

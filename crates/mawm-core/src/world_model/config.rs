@@ -36,6 +36,7 @@ pub enum VideoTarget {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LossConfig {
+    /// Table 8's β per term.
     pub scales: Terms<f64>,
     /// Free bits of KL balancing, on the KL summed over the latents (1 nat).
     pub free_bits: f64,
@@ -49,6 +50,7 @@ pub struct LossConfig {
     pub r_dizzy: f64,
     /// AMAS on; `false` is the "No AMAS" ablation (AMAS ≡ 1).
     pub amas: bool,
+    /// Which direction AMAS's indicator takes.
     pub amas_rule: AmasRule,
     /// Include is_first steps in the video loss (Table 8: false).
     pub first_frame_prediction: bool,
@@ -56,6 +58,7 @@ pub struct LossConfig {
     pub kl_on_first_step: bool,
     /// Learnable harmonizers on (Table 8: true).
     pub harmonizers: bool,
+    /// Which losses get a harmonizer.
     pub harmonizer_set: HarmonizerSet,
     /// Eq. 2 as printed (`false`, the paper): the motion term β_m·(L̄_m·e^{−s_m} + ln(1 + σ_m))
     /// on every batch, also one where AMAS switched motion off on every frame (then only its
@@ -92,14 +95,21 @@ impl Default for LossConfig {
 pub struct WorldModelConfig {
     /// Image side (64; frames are 64×64×3).
     pub image_size: i64,
+    /// Image channels (3).
     pub image_channels: i64,
+    /// The CBAM image encoder.
     pub encoder: EncoderConfig,
+    /// The RSSM.
     pub rssm: RssmConfig,
+    /// The video and motion predictors.
     pub decoder: DecoderConfig,
+    /// The reward and continue heads.
     pub heads: HeadConfig,
+    /// The loss settings.
     pub loss: LossConfig,
     /// Motion prediction (Table 8: true); `false` removes the motion head, L_m and its harmonizer.
     pub motion_predictor: bool,
+    /// What the video predictor predicts.
     pub video_target: VideoTarget,
     /// AdamW, lr 1e-4, ε 1e-8, betas (0.9, 0.999), gradient clipping 1000 (Table 8).
     pub optim: OptimConfig,

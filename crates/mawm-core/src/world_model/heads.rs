@@ -15,6 +15,7 @@ pub struct HeadConfig {
     pub units: i64,
     /// Hidden layers (2).
     pub layers: i64,
+    /// The reward head's two-hot bins.
     pub two_hot: TwoHotConfig,
 }
 

@@ -188,6 +188,7 @@ pub struct LossReport<T = f64> {
     pub kl: T,
     /// Mean entropy of the prior and of the posterior (summed over latents).
     pub prior_entropy: T,
+    /// Mean entropy of the posterior's latent categoricals.
     pub post_entropy: T,
     /// Fraction of (b, t) where AMAS was 1.
     pub amas_on: T,

@@ -8,15 +8,11 @@ pub(crate) mod decoder;
 pub(crate) mod encoder;
 pub(crate) mod harmonizer;
 pub(crate) mod heads;
-pub mod losses;
+pub(crate) mod losses;
 pub(crate) mod rssm;
 
-pub use cbam::GateInit;
-pub use config::{HarmonizerSet, LossConfig, VideoTarget, WorldModelConfig};
-pub use decoder::DecoderConfig;
-pub use encoder::EncoderConfig;
-pub use heads::HeadConfig;
-pub use rssm::RssmConfig;
+use config::{VideoTarget, WorldModelConfig};
+pub use losses::{LossReport, Terms};
 
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
@@ -29,7 +25,6 @@ use crate::world_model::decoder::ConvDecoder;
 use crate::world_model::encoder::Encoder;
 use crate::world_model::harmonizer::Harmonizers;
 use crate::world_model::heads::{ContinueHead, RewardHead};
-use crate::world_model::losses::LossReport;
 use crate::world_model::rssm::Rssm;
 /// The latent states the world model hands out (posterior pass, imagination, acting).
 pub use crate::world_model::rssm::{Observed, RssmState};
@@ -54,9 +49,10 @@ pub struct Predictions {
 }
 
 /// What one world-model update returns. `T` is `f64`, or a scalar tensor still on the device
-/// inside [`crate::Agent::update`].
+/// inside [`crate::agent::Agent::update`].
 #[derive(Debug)]
 pub struct WmStep<T = f64> {
+    /// The loss of eq. 2 with every term by name.
     pub report: LossReport<T>,
     /// Global gradient norm before clipping.
     pub grad_norm: T,
@@ -69,13 +65,21 @@ pub struct WmStep<T = f64> {
 /// Parameter counts per module (trainable variables).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct WmParamCounts {
+    /// The CBAM image encoder.
     pub encoder: i64,
+    /// The RSSM (sequence model, prior, posterior, initial state).
     pub rssm: i64,
+    /// The video predictor.
     pub video_predictor: i64,
+    /// The motion predictor (0 without it).
     pub motion_predictor: i64,
+    /// The reward head.
     pub reward_head: i64,
+    /// The continue head.
     pub continue_head: i64,
+    /// The learnable harmonizers (eq. 2).
     pub harmonizers: i64,
+    /// All of them.
     pub total: i64,
 }
 
@@ -146,6 +150,7 @@ impl WorldModel {
         })
     }
 
+    /// The configuration the world model was built with.
     pub fn config(&self) -> &WorldModelConfig {
         &self.cfg
     }
@@ -165,6 +170,7 @@ impl WorldModel {
         &self.reward
     }
 
+    /// The action space it predicts under.
     pub fn action_space(&self) -> &ActionSpace {
         &self.action_space
     }

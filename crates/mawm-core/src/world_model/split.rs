@@ -200,7 +200,7 @@ mod tests {
             .collect()
     }
 
-    fn batch(cfg: &crate::WorldModelConfig) -> Batch {
+    fn batch(cfg: &crate::config::WorldModelConfig) -> Batch {
         Batch::random(2, 5, 3, cfg.image_size, &mut Rng::new(11))
     }
 

@@ -5,8 +5,12 @@
 //! prints it. It uses only API that existed before the speed work (Agent::new, Agent::update,
 //! WorldModel::loss, Tensor::run_backward), so the same file runs against the older commit.
 
-use mawm_core::rng::Rng;
-use mawm_core::{ActionSpace, Agent, Batch, Config, Preset};
+use mawm_core::agent::Agent;
+use mawm_core::config::Config;
+use mawm_core::config::Preset;
+use mawm_core::env::space::ActionSpace;
+use mawm_core::internals::Rng;
+use mawm_core::world_model::Batch;
 use tch::{Device, Kind, Tensor};
 
 /// A batch drawn from the crate's own explicit RNG, so it is the same on every version.
@@ -37,7 +41,7 @@ pub fn compute(preset: Preset) -> serde_json::Value {
     let mut cfg = Config::preset(preset);
     // The fixtures predate the `tiny` recipe's zero-initialised CBAM spatial gates; they check
     // the code path of an update, so both sides start from spec §3.7's initialisation.
-    cfg.wm.encoder.cbam_spatial_init = mawm_core::world_model::GateInit::TruncNormal;
+    cfg.wm.encoder.cbam_spatial_init = mawm_core::config::GateInit::TruncNormal;
     // Nor the `tiny` recipe's actor entropy bonus of 1e-2: Table 8's 3e-4, as when they were
     // written.
     cfg.behavior.entropy = 3e-4;

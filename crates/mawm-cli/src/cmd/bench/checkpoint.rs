@@ -9,10 +9,14 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use mawm_core::checkpoint::{self, segments, Manifest};
+use mawm_core::checkpoint;
+use mawm_core::checkpoint::Manifest;
+use mawm_core::config::ReplayConfig;
 use mawm_core::env::motion::MASK_PIXELS;
 use mawm_core::env::FRAME_BYTES;
-use mawm_core::replay::{Replay, ReplayConfig, Transition};
+use mawm_core::internals::read_segments;
+use mawm_core::internals::Replay;
+use mawm_core::internals::Transition;
 use serde::Serialize;
 
 /// Bytes one stored step takes (frame, packed mask, one action value, reward, flags).
@@ -150,7 +154,7 @@ pub fn run(stored: u64, new: u64, dir: Option<PathBuf>) -> Result<Report> {
     eprintln!("reading it back…");
     let (back, s3, t3) = measure(|| {
         let mut b = Replay::new(ReplayConfig { capacity }, 1)?;
-        segments::read(&root, &ix, &mut b)?;
+        read_segments(&root, &ix, &mut b)?;
         Ok(b)
     })?;
     let again = probe(&back);

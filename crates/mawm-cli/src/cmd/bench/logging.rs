@@ -6,8 +6,11 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use mawm_core::trainer::recorder::{Image, NullRecorder, Recorder};
-use mawm_core::{Config, Trainer};
+use mawm_core::config::Config;
+use mawm_core::trainer::recorder::Image;
+use mawm_core::trainer::recorder::NullRecorder;
+use mawm_core::trainer::recorder::Recorder;
+use mawm_core::trainer::Trainer;
 use serde_json::json;
 
 use crate::mcap_log::McapRecorder;

@@ -5,7 +5,8 @@
 //! would show.
 
 use anyhow::Result;
-use mawm_core::{Config, Trainer};
+use mawm_core::config::Config;
+use mawm_core::trainer::Trainer;
 use serde::Serialize;
 
 use crate::mcap_log::McapRecorder;

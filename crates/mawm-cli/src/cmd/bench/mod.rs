@@ -20,7 +20,8 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Result};
 use clap::{Args, ValueEnum};
-use mawm_core::{Config, Preset};
+use mawm_core::config::Config;
+use mawm_core::config::Preset;
 
 use super::{resolve_config, resolve_device, ConfigArgs};
 use crate::registry;

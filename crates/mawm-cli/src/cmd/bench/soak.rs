@@ -27,7 +27,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use mawm_core::checkpoint;
-use mawm_core::rng::Rng;
+use mawm_core::internals::Rng;
 use serde::Serialize;
 use tch::Device;
 
@@ -298,7 +298,7 @@ pub fn run(plan: &Plan) -> Result<Report> {
 /// where it was killed before its first one (nothing to keep).
 fn resume_or_start(plan: &Plan, run: &Path) -> Result<Vec<String>> {
     let s = run.to_string_lossy().to_string();
-    if checkpoint::store::has_checkpoint(&run.join("checkpoint")) {
+    if checkpoint::has_checkpoint(&run.join("checkpoint")) {
         return Ok(train_args(&["--resume", &s], plan.steps, plan.seed));
     }
     if run.exists() {
@@ -375,7 +375,7 @@ fn kill_once(
     let no_pointer = !root.join("latest").exists();
     let (ck, ck_ok) = match newest(&root, damaged) {
         Some((step, _)) => (step, true),
-        None if checkpoint::store::has_checkpoint(&root) && !no_pointer => {
+        None if checkpoint::has_checkpoint(&root) && !no_pointer => {
             eprintln!("unreadable checkpoint after a kill");
             (0, false)
         }
@@ -411,21 +411,13 @@ fn newest(root: &Path, damaged: &BTreeSet<String>) -> Option<(u64, PathBuf)> {
         dir.file_name()
             .is_some_and(|n| damaged.contains(&n.to_string_lossy().to_string()))
     };
-    let dir = match checkpoint::store::locate(root) {
+    let dir = match checkpoint::locate(root) {
         Ok(loc) if !ours(&loc.dir) => loc.dir,
-        Ok(_) => {
-            checkpoint::store::open_newest_good(root, Device::Cpu)
-                .ok()?
-                .0
-                .dir
-        }
+        Ok(_) => checkpoint::open_newest_good(root, Device::Cpu).ok()?.0.dir,
         // The pointer, or the checkpoint it names, damaged by the soak (a deleted manifest
         // makes `locate` fail), or no pointer yet.
         Err(_) if !damaged.is_empty() || !root.join("latest").exists() => {
-            checkpoint::store::open_newest_good(root, Device::Cpu)
-                .ok()?
-                .0
-                .dir
+            checkpoint::open_newest_good(root, Device::Cpu).ok()?.0.dir
         }
         Err(_) => return None,
     };
@@ -439,15 +431,15 @@ fn newest(root: &Path, damaged: &BTreeSet<String>) -> Option<(u64, PathBuf)> {
 }
 
 /// Damages one random file of the newest checkpoint under `root` (see the module docs) and
-/// checks that [`checkpoint::store::verify_root`] reports it; `None` when there is no
+/// checks that [`checkpoint::verify_root`] reports it; `None` when there is no
 /// checkpoint yet.
 fn damage_once(
     root: &Path,
     rng: &mut Rng,
     damaged_steps: &mut BTreeSet<String>,
 ) -> Result<Option<Damage>> {
-    use checkpoint::store::FileStatus;
-    let Ok((at, manifest, _, _)) = checkpoint::store::open_newest_good(root, Device::Cpu) else {
+    use checkpoint::FileStatus;
+    let Ok((at, manifest, _, _)) = checkpoint::open_newest_good(root, Device::Cpu) else {
         return Ok(None);
     };
     let step = at
@@ -495,14 +487,14 @@ fn damage_once(
     if std::fs::read(&path).is_ok_and(|b| b == backup) {
         return Ok(None);
     }
-    let checks = checkpoint::store::verify_root(root)?;
+    let checks = checkpoint::verify_root(root)?;
     let reported = checks
         .iter()
         .any(|c| c.file == file && matches!(c.status, FileStatus::Damaged(_)));
     // Put back what no good checkpoint would survive: a replay segment (every checkpoint
     // lists it) or the only checkpoint that verifies.
-    let restore = file.starts_with("replay/")
-        || checkpoint::store::open_newest_good(root, Device::Cpu).is_err();
+    let restore =
+        file.starts_with("replay/") || checkpoint::open_newest_good(root, Device::Cpu).is_err();
     if restore {
         std::fs::write(&path, &backup)?;
     } else if file == "latest" {

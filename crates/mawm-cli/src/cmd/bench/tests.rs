@@ -25,7 +25,7 @@ fn update_takes_the_preset_mode_and_rounds() {
         panic!("not an update benchmark: {:?}", p.job)
     };
     assert_eq!(u.preset, "small");
-    assert_eq!(u.mode, mawm_core::Mode::Dreamerv3);
+    assert_eq!(u.mode, mawm_core::config::Mode::Dreamerv3);
     assert_eq!(u.rounds, 3);
     assert_eq!(u.cfg.train.eval_every, 0);
 }

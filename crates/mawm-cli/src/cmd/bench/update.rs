@@ -13,8 +13,12 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use mawm_core::agent::policy::Policy;
 use mawm_core::agent::ActCarry;
-use mawm_core::rng::Rng;
-use mawm_core::{ActionSpace, Agent, Batch, Config, Mode};
+use mawm_core::agent::Agent;
+use mawm_core::config::Config;
+use mawm_core::config::Mode;
+use mawm_core::env::space::ActionSpace;
+use mawm_core::internals::Rng;
+use mawm_core::world_model::Batch;
 use serde::Serialize;
 use tch::{Device, Kind, Tensor};
 

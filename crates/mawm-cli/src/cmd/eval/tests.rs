@@ -16,7 +16,7 @@ fn run_dir(root: &std::path::Path, env: &str) -> PathBuf {
         preset: "tiny".into(),
         seed: 0,
         protocol: None,
-        mode: mawm_core::Mode::Mawm,
+        mode: mawm_core::config::Mode::Mawm,
         mawm_version: "test".into(),
         created_unix: 0,
     };

@@ -39,7 +39,7 @@ fn the_dreamerv3_mode_shows_the_one_baseline_definition() {
         let mut want = Config::preset(preset.parse().unwrap());
         want.wm = want.wm.plain_dreamerv3();
         assert_eq!(p.cfg, want, "{preset}");
-        assert_eq!(p.mode, mawm_core::Mode::Dreamerv3);
+        assert_eq!(p.mode, mawm_core::config::Mode::Dreamerv3);
     }
     // The file and --set still layer over the mode.
     let p = plan(&["--mode", "dreamerv3", "--set", "wm.loss.motion_weight=0.25"]).unwrap();

@@ -65,7 +65,7 @@ pub enum Start {
 pub fn start_of(dir: &Path) -> Start {
     if dir.join("summary.json").exists() {
         Start::Finished
-    } else if mawm_core::checkpoint::store::has_checkpoint(&dir.join("checkpoint")) {
+    } else if mawm_core::checkpoint::has_checkpoint(&dir.join("checkpoint")) {
         Start::Resume
     } else {
         Start::Fresh

@@ -15,14 +15,16 @@
 //!
 //! [[variants]]
 //! name = "dreamerv3"
-//! mode = "dreamerv3"              # plain DreamerV3 at the same sizes (mawm_core::Mode)
+//! mode = "dreamerv3"              # plain DreamerV3 at the same sizes (mawm_core::config::Mode)
 //! ```
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use mawm_core::{Config, Mode, Preset};
+use mawm_core::config::Config;
+use mawm_core::config::Mode;
+use mawm_core::config::Preset;
 use serde::{Deserialize, Serialize};
 
 /// The study file as written.

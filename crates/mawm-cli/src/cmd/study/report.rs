@@ -8,7 +8,10 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use mawm_core::env::synthetic::DotKind;
-use mawm_core::stats::{Aggregate, Bootstrap, Interval, Scores};
+use mawm_core::stats::Aggregate;
+use mawm_core::stats::Bootstrap;
+use mawm_core::stats::Interval;
+use mawm_core::stats::Scores;
 use serde::Serialize;
 
 use super::plan::{Plan, RunSpec};

@@ -39,8 +39,14 @@ fn fresh(p: &TrainPlan) -> (&Config, &RunInfo) {
 fn no_flags_is_the_default_demo() {
     let p = plan(&[]).unwrap();
     let (cfg, info) = fresh(&p);
-    let want =
-        crate::cmd::layer(Preset::Tiny, mawm_core::Mode::Mawm, Some("dot"), None, &[]).unwrap();
+    let want = crate::cmd::layer(
+        Preset::Tiny,
+        mawm_core::config::Mode::Mawm,
+        Some("dot"),
+        None,
+        &[],
+    )
+    .unwrap();
     assert_eq!(*cfg, want.cfg);
     assert_eq!((p.env_id.as_str(), info.preset.as_str()), ("dot", "tiny"));
     assert_eq!(p.log_name, "log.mcap");

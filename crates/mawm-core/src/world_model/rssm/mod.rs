@@ -93,7 +93,7 @@ impl RssmState {
     }
 }
 
-/// Everything the posterior pass ([`crate::WorldModel::observe`]) computes over a (B, T) sequence.
+/// Everything the posterior pass ([`crate::world_model::WorldModel::observe`]) computes over a (B, T) sequence.
 #[derive(Debug)]
 pub struct Observed {
     /// h_t, (B, T, N_deter).
