@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# mawm-core as a library outside this workspace (issue 14): copies examples/embed to a temporary
+# mawm-core as a library outside this workspace: copies examples/embed to a temporary
 # directory, builds it there with only tch's libtorch settings (LIBTORCH, LIBTORCH_CXX11_ABI=1;
 # no .cargo/config.toml, no path into the workspace but the dependency itself) and runs it: its
 # own Env, a short training with a checkpoint, then a Policy loaded back. The binary runs without
@@ -20,7 +20,7 @@ rm "$tmp/Cargo.toml.in"
 # compiles to, and the example (examples/embed/Cargo.toml.in) stays without them. (mawm-core
 # and mawm-build are still compiled again here: outside the workspace cargo gives these path
 # dependencies other artifact names; mawm-core's fused kernels are not, their objects are reused
-# from the workspace's build by crates/mawm-core/build/kernel_cache.rs.)
+# from the workspace's build by crates/mawm-kernels/build/kernel_cache.rs.)
 # zstd-sys on both sides of the host/target split (crates/mawm-cli/Cargo.toml says why).
 zstd_pin='zstd-sys = { version = "2", default-features = false, features = ["zstdmt"] }'
 sed -i '/^mawm-core = /a num-complex = "0.4"\nnum-integer = "0.1"\nnum-traits = { version = "0.2", features = ["i128"] }\nserde_core = "1"\nflate2 = { version = "1", features = ["runtime_detection"] }\nsimd-adler32 = "0.3"\n'"$zstd_pin" "$tmp/Cargo.toml"

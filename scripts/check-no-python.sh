@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The CLI without the Python bridge (issue 14): `cargo build -p mawm-cli --no-default-features`
+# The CLI without the Python bridge: `cargo build -p mawm-cli --no-default-features`
 # builds with no pyo3 and no libpython, and trains, evaluates and inspects a Rust environment.
 set -euo pipefail
 cd "$(dirname "$0")/.."

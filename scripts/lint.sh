@@ -11,4 +11,6 @@ if grep -rnE '\b(19|20)[0-9]{2}-[01][0-9]-[0-3][0-9]\b|\b[Ii]ssues? #?[0-9]+\b' 
 fi
 cargo fmt --all --check
 cargo clippy --workspace --all-targets -- -D warnings
+# mawm-core without its fused kernels (everything on ATen) builds too.
+cargo clippy -p mawm-core --no-default-features --lib -- -D warnings
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --lib

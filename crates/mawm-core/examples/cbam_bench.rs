@@ -1,13 +1,13 @@
 //! Times CBAM's spatial gate on the encoder's input images (channel scaling, eq. 10's pooling,
 //! 2 → 1 convolution and sigmoid), forward and backward to the gate and the kernel, fused
-//! (`mawm_core::fused::cbam_gate`) against the ATen composition, for the B·T images of one
+//! (`mawm_kernels::cbam_gate`) against the ATen composition, for the B·T images of one
 //! update of each preset (3 × 64 × 64, k = 3).
 //! `cargo run --release -p mawm-core --example cbam_bench [threads]`
 #[path = "common/timing.rs"]
 mod timing;
 
-use mawm_core::internals::cbam_gate;
 use mawm_core::internals::channels_last;
+use mawm_kernels::cbam_gate;
 use tch::{Device, Kind, Tensor};
 
 /// `Cbam::spatial_attention` of f·g, as ATen ops.
@@ -29,7 +29,7 @@ fn main() {
     }
     println!(
         "fused kernels available: {}; {} threads; medians of {}",
-        mawm_core::internals::fused_norm_supported(),
+        mawm_kernels::cpu_supported(),
         tch::get_num_threads(),
         timing::TIMED
     );

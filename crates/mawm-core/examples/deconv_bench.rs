@@ -1,12 +1,12 @@
 //! Times the decoders' last layer (4×4 stride-2 transposed convolution with bias to 3 or 1
-//! channels), forward and backward, fused (`mawm_core::fused::deconv_out`) against ATen's
+//! channels), forward and backward, fused (`mawm_kernels::deconv_out`) against ATen's
 //! `conv_transpose2d` (oneDNN), for the B·T images of a `tiny` and a `small` update.
 //! `cargo run --release -p mawm-core --example deconv_bench [threads]`
 #[path = "common/timing.rs"]
 mod timing;
 
 use mawm_core::internals::channels_last;
-use mawm_core::internals::deconv_out;
+use mawm_kernels::deconv_out;
 use tch::{Device, Kind, Tensor};
 
 fn main() {

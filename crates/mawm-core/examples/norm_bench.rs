@@ -1,5 +1,5 @@
 //! Times the per-pixel channel LayerNorm + SiLU stage, forward and backward, fused
-//! (`mawm_core::fused`) against the ATen composition, at the conv-stage shapes of each preset.
+//! (`mawm_kernels`) against the ATen composition, at the conv-stage shapes of each preset.
 //! `cargo run --release -p mawm-core --example norm_bench [threads]`
 #[path = "common/timing.rs"]
 mod timing;
@@ -15,7 +15,7 @@ fn main() {
     }
     println!(
         "fused kernel available: {}; {} threads; medians of {}",
-        mawm_core::internals::fused_norm_supported(),
+        mawm_kernels::cpu_supported(),
         tch::get_num_threads(),
         timing::TIMED
     );

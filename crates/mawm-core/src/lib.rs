@@ -55,7 +55,6 @@ pub mod checkpoint;
 pub mod config;
 pub mod env;
 pub(crate) mod error;
-pub(crate) mod fused;
 pub(crate) mod nn;
 pub(crate) mod optim;
 pub(crate) mod replay;
@@ -74,8 +73,6 @@ pub use tch;
 pub mod internals {
     pub use crate::checkpoint::checksum::{seal, SEAL_BLANK};
     pub use crate::checkpoint::segments::read as read_segments;
-    pub use crate::fused::cpu_supported as fused_norm_supported;
-    pub use crate::fused::{cbam_gate, conv_mid, deconv_mid, deconv_out};
     pub use crate::nn::layers::{channels_last, Norm};
     pub use crate::nn::twohot::TwoHot;
     pub use crate::optim::AdamW;

@@ -169,7 +169,11 @@ fn imagination_in_two_row_halves_equals_the_whole_batch_bit_for_bit() {
         let mut run = |halves: bool| {
             ac.row_halves_max_macs = if halves { i64::MAX } else { 0 };
             let split = ac.row_halves(&wm, n, Device::Cpu);
-            assert_eq!(split.is_some(), halves && cfg!(mawm_kernels), "{space:?}");
+            assert_eq!(
+                split.is_some(),
+                halves && crate::nn::kernels::BUILT,
+                "{space:?}"
+            );
             let mut rng = Rng::new(9);
             let (feats, actions) = inference_mode(|| ac.imagine(&wm, &starts, &mut rng));
             (feats, actions, rng.state())
@@ -200,7 +204,7 @@ fn the_update_from_row_halves_is_the_same_numbers() {
     let mut run = |halves: bool| {
         ac.row_halves_max_macs = if halves { i64::MAX } else { 0 };
         let split = ac.row_halves(&wm, 64, Device::Cpu);
-        assert_eq!(split, (halves && cfg!(mawm_kernels)).then_some(32));
+        assert_eq!(split, (halves && crate::nn::kernels::BUILT).then_some(32));
         let mut rng = Rng::new(7);
         let l = ac.losses(&wm, &starts, &mut rng);
         let grads = |loss: &Tensor, vars: &[(String, Tensor)]| {
@@ -230,7 +234,7 @@ fn the_update_from_row_halves_is_the_same_numbers() {
 fn imagination_runs_in_row_halves_at_tiny_not_at_small() {
     crate::runtime::set_threads(2);
     for (preset, rows, expected) in [
-        (Preset::Tiny, 8 * 16, cfg!(mawm_kernels)),
+        (Preset::Tiny, 8 * 16, crate::nn::kernels::BUILT),
         (Preset::Small, 16 * 32, false),
     ] {
         let (_vs, wm, ac) = preset_models(preset);

@@ -149,10 +149,10 @@ impl Norm {
     }
 
     /// SiLU of [`Norm::forward_channels`], the stage every conv stack applies: one fused pass
-    /// on a CPU ([`crate::fused::channel_norm_silu`]), the composition elsewhere.
+    /// on a CPU ([`crate::nn::kernels::channel_norm_silu`]), the composition elsewhere.
     pub fn forward_channels_silu(&self, x: &Tensor) -> Tensor {
         let x = channels_last(x);
-        crate::fused::channel_norm_silu(&x, &self.weight, &self.bias, LN_EPS)
+        crate::nn::kernels::channel_norm_silu(&x, &self.weight, &self.bias, LN_EPS)
             .unwrap_or_else(|| self.forward_channels(&x).silu())
     }
 }
@@ -258,8 +258,8 @@ pub struct Conv {
     stride: i64,
     padding: i64,
     transposed: bool,
-    /// The weight packed for inference ([`crate::fused::PackedWeight`]).
-    packed: crate::fused::PackedWeight,
+    /// The weight packed for inference ([`crate::nn::kernels::PackedWeight`]).
+    packed: crate::nn::kernels::PackedWeight,
 }
 
 impl Conv {
@@ -304,30 +304,30 @@ impl Conv {
     /// (converted if it is not), the order oneDNN's CPU kernels run without reorders; the
     /// output comes in the same order — except for the decoders' last layer (4×4, stride 2,
     /// bias, ≤ 4 outputs) on a CPU, which runs as a fused kernel with a planar output
-    /// ([`crate::fused::deconv_out`]). The encoder's first layer (4×4, stride 2, no bias, ≤ 4
+    /// ([`crate::nn::kernels::deconv_out`]). The encoder's first layer (4×4, stride 2, no bias, ≤ 4
     /// inputs that need a gradient) takes its input gradient from the same kernel
-    /// ([`crate::fused::conv_in`]). The middle layers' transposed convolutions to 8 or 16
+    /// ([`crate::nn::kernels::conv_in`]). The middle layers' transposed convolutions to 8 or 16
     /// channels — the decoders' and the encoder's input gradients — are another kernel
-    /// ([`crate::fused::deconv_mid`], [`crate::fused::conv_mid`]). Without autograd and on a few
+    /// ([`crate::nn::kernels::deconv_mid`], [`crate::nn::kernels::conv_mid`]). Without autograd and on a few
     /// frames (acting, evaluation), the stride-2 convolutions run as
-    /// [`crate::fused::PackedWeight::conv`].
+    /// [`crate::nn::kernels::PackedWeight::conv`].
     pub fn forward(&self, x: &Tensor) -> Tensor {
         match (self.transposed, self.stride, self.padding, &self.bias) {
             (true, 2, 1, Some(b)) => {
-                if let Some(y) = crate::fused::deconv_out(x, &self.weight, b) {
+                if let Some(y) = crate::nn::kernels::deconv_out(x, &self.weight, b) {
                     return y;
                 }
             }
             (true, 2, 1, None) => {
-                if let Some(y) = crate::fused::deconv_mid(x, &self.weight) {
+                if let Some(y) = crate::nn::kernels::deconv_mid(x, &self.weight) {
                     return y;
                 }
             }
             (false, 2, 1, None) => {
-                if let Some(y) = crate::fused::conv_in(x, &self.weight) {
+                if let Some(y) = crate::nn::kernels::conv_in(x, &self.weight) {
                     return y;
                 }
-                if let Some(y) = crate::fused::conv_mid(x, &self.weight) {
+                if let Some(y) = crate::nn::kernels::conv_mid(x, &self.weight) {
                     return y;
                 }
                 if let Some(y) = self.packed.conv(x, &self.weight) {

@@ -61,7 +61,7 @@ mod tests {
         // Two intra-op threads (this test thread's own setting), so that the halves do run on
         // two cores where the build has the glue.
         crate::runtime::set_threads(2);
-        assert_eq!(two_cores::available(), cfg!(mawm_kernels));
+        assert_eq!(two_cores::available(), crate::nn::kernels::BUILT);
         let opts = (Kind::Float, Device::Cpu);
         // The acting step's layers at `paper` (RSSM input, GRU, posterior, its logits, the
         // actor's first layer) and two shapes with remainders.
@@ -79,7 +79,11 @@ mod tests {
             let b = bias.then(|| Tensor::randn([n], opts).set_requires_grad(true));
             let whole = tch::no_grad(|| x.linear(&w, b.as_ref()));
             let split = inference_mode(|| linear(&x, &w, b.as_ref()));
-            assert_eq!(split.is_some(), cfg!(mawm_kernels), "{rows}×{k}·{n}: taken");
+            assert_eq!(
+                split.is_some(),
+                crate::nn::kernels::BUILT,
+                "{rows}×{k}·{n}: taken"
+            );
             // The halves themselves, also where the build runs them in turn.
             let halves = inference_mode(|| halves(&x, &w, b.as_ref()));
             for got in split.iter().chain([&halves]) {

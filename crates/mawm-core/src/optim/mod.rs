@@ -149,7 +149,7 @@ pub struct AdamW {
     /// Whether a CPU step may run in place ([`AdamW::apply_in_place`]); tests turn it off to
     /// compare with the guarded path.
     pub(crate) in_place: bool,
-    /// Whether that step runs as one fused pass where the kernel applies ([`fused::step`]);
+    /// Whether that step runs as one fused pass where the kernel applies (`mawm_kernels::adamw::step`);
     /// tests turn it off to compare with the ATen ops.
     pub(crate) fused: bool,
     /// Parameters the next step leaves exactly as they are, moments included, where their
@@ -480,7 +480,7 @@ impl AdamW {
         self.apply_update(&update, used, decay_of, &[]);
     }
 
-    /// [`AdamW::apply_in_place`]'s arithmetic as one pass ([`fused::step`]); false where the
+    /// [`AdamW::apply_in_place`]'s arithmetic as one pass (`mawm_kernels::adamw::step`); false where the
     /// kernel does not apply (nothing changed).
     fn fused_step(&self, g: &Tensor, lr_bc1: f64, bc2: f64) -> bool {
         let OptimConfig {
@@ -505,14 +505,14 @@ impl AdamW {
             })
             .collect();
         let params: Vec<&Tensor> = self.slots.iter().map(|s| &s.param).collect();
-        let f = fused::Factors {
+        let f = crate::nn::kernels::adamw::Factors {
             lerp_weight: 1.0 - beta1,
             beta2,
             bc2,
             eps,
             lr_bc1,
         };
-        fused::step(&self.m, &self.v, g, &params, &scale, &decay, f)
+        crate::nn::kernels::adamw::step(&self.m, &self.v, g, &params, &scale, &decay, f)
     }
 
     /// Flat bool mask: true where a parameter received a gradient, is not held and the step
@@ -590,6 +590,5 @@ impl AdamW {
     }
 }
 
-mod fused;
 #[cfg(test)]
 mod tests;

@@ -442,7 +442,7 @@ fn load_state_rejects_missing_or_misshaped() {
 
 #[test]
 fn the_fused_step_equals_the_aten_ops_bit_for_bit() {
-    if crate::fused::kernels_missing(module_path!()) {
+    if mawm_kernels::kernels_missing(module_path!()) {
         return;
     }
     // Parameters whose lengths leave vector remainders, two of them longer than the kernel's
@@ -503,7 +503,7 @@ fn the_fused_step_equals_the_aten_ops_bit_for_bit() {
 
 #[test]
 fn the_fused_step_bumps_the_parameters_versions() {
-    if crate::fused::kernels_missing(module_path!()) {
+    if mawm_kernels::kernels_missing(module_path!()) {
         return;
     }
     // A graph that saved the parameter must see the in-place change, as with the ATen ops.

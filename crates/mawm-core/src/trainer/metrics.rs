@@ -10,7 +10,7 @@ use serde_json::Value;
 
 use crate::agent::UpdateReport;
 use crate::trainer::recorder::Recorder;
-use crate::trainer::EvalStats;
+use crate::trainer::evaluation::EvalStats;
 
 /// A record logged on one channel.
 pub trait Record: Serialize + JsonSchema {

@@ -112,10 +112,10 @@ impl Cbam {
 
     /// Channel attention, then spatial attention. On a CPU, for an `f` that needs no gradient
     /// (the encoder's input image), the scaling and the spatial gate run as one fused kernel
-    /// ([`crate::fused::cbam_gate`]; output channels-last); otherwise as the composition.
+    /// ([`crate::nn::kernels::cbam_gate`]; output channels-last); otherwise as the composition.
     pub fn forward(&self, f: &Tensor) -> Tensor {
         let g = self.channel_gate(f);
-        crate::fused::cbam_gate(f, &g, &self.spatial.weight)
+        crate::nn::kernels::cbam_gate(f, &g, &self.spatial.weight)
             .unwrap_or_else(|| self.spatial_attention(&scale(f, &g)))
     }
 }

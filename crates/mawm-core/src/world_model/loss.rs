@@ -177,7 +177,7 @@ impl WorldModel {
         let lc = &self.cfg.loss;
         let omega = lc.motion_weight;
         let (masks, gate) = (&w.masks, &w.gate);
-        let l_o = crate::fused::video_loss(video, &batch.frames, masks, gate, omega)
+        let l_o = crate::nn::kernels::video_loss(video, &batch.frames, masks, gate, omega)
             .unwrap_or_else(|| {
                 video_loss(video, &Self::preprocess(&batch.frames), masks, gate, omega)
             });
@@ -197,7 +197,7 @@ impl WorldModel {
         match logits {
             Some(logits) => {
                 let (a, g) = (lc.focal_alpha, lc.focal_gamma);
-                let l_m = crate::fused::motion_loss(logits, &w.masks, &w.gate, a, g)
+                let l_m = crate::nn::kernels::motion_loss(logits, &w.masks, &w.gate, a, g)
                     .unwrap_or_else(|| motion_loss(logits, &w.masks, &w.gate, a, g));
                 masked_mean(&l_m, &w.valid)
             }

@@ -9,6 +9,8 @@ pub(crate) mod encoder;
 pub(crate) mod harmonizer;
 pub(crate) mod heads;
 pub(crate) mod losses;
+#[cfg(all(test, feature = "cpu-kernels"))]
+mod losses_kernels;
 pub(crate) mod rssm;
 
 use config::{VideoTarget, WorldModelConfig};

@@ -209,13 +209,13 @@ mod tests {
         // Two intra-op threads (this test thread's own setting), so that the predictors do run
         // on two cores where the build has the glue.
         crate::runtime::set_threads(2);
-        assert_eq!(two_cores::available(), cfg!(mawm_kernels));
+        assert_eq!(two_cores::available(), crate::nn::kernels::BUILT);
         let mut w = twins();
         let batch = batch(w[0].1.config());
         let (_, wm, opt) = &mut w[0];
         assert_eq!(
             wm.splits(&batch),
-            cfg!(mawm_kernels),
+            crate::nn::kernels::BUILT,
             "tiny is split on two threads"
         );
         let (total, one_report, _) = wm.loss_on_device(&batch, &mut Rng::new(5)).unwrap();

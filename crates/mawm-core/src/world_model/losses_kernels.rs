@@ -1,83 +1,101 @@
-//! The motion-aware video loss (eq. 8) fused (`csrc/video_loss*.cpp`): as ATen ops it turns
-//! the u8 frames into targets (two passes), then difference, square, pixel weight, product and
-//! sum over every frame, and most of those again backward. One pass forward, one backward.
+//! The fused loss kernels (crate `mawm-kernels`) against this module's compositions: the same
+//! values and gradients, on random inputs and at the edges.
 
-#[cfg(mawm_kernels)]
-use std::ffi::c_char;
+mod focal_loss {
+    use mawm_kernels::{cpu_supported, kernels_missing, motion_loss, motion_loss_applies};
+    use tch::{Device, Kind, Tensor};
 
-use tch::{Device, Kind, Tensor};
-#[cfg(mawm_kernels)]
-use torch_sys::C_tensor;
-
-#[cfg(mawm_kernels)]
-use super::call_kernel;
-use super::cpu_supported;
-
-#[cfg(mawm_kernels)]
-extern "C" {
-    fn mawm_video_loss(
-        pred: *const C_tensor,
-        frames: *const C_tensor,
-        mask: *const C_tensor,
-        gate: *const C_tensor,
-        omega: f64,
-        out: *mut *mut C_tensor,
-    ) -> *mut c_char;
-}
-
-/// Whether [`video_loss`] takes its inputs: on a CPU with AVX2 and FMA, `pred` float
-/// (B, T, C, H, W), `frames` u8 of the same shape, `mask` float (B, T, H, W), `gate` float
-/// (B, T), and no gradient needed but `pred`'s.
-pub fn video_loss_applies(pred: &Tensor, frames: &Tensor, mask: &Tensor, gate: &Tensor) -> bool {
-    let s = pred.size();
-    let cpu = |t: &Tensor, k: Kind| t.device() == Device::Cpu && t.kind() == k;
-    cpu_supported()
-        && cpu(pred, Kind::Float)
-        && cpu(frames, Kind::Uint8)
-        && cpu(mask, Kind::Float)
-        && cpu(gate, Kind::Float)
-        && s.len() == 5
-        && frames.size() == s
-        && mask.size() == [s[0], s[1], s[3], s[4]]
-        && gate.size() == s[..2]
-        && !frames.requires_grad()
-        && !mask.requires_grad()
-        && !gate.requires_grad()
-}
-
-/// [`crate::world_model::losses::video_loss`] of `pred` against the u8 `frames` (targets frame / 255), per
-/// frame (B, T); `None` where it does not apply (see `video_loss_applies`).
-pub fn video_loss(
-    pred: &Tensor,
-    frames: &Tensor,
-    mask: &Tensor,
-    gate: &Tensor,
-    omega: f64,
-) -> Option<Tensor> {
-    if !video_loss_applies(pred, frames, mask, gate) {
-        return None;
-    }
-    #[cfg(mawm_kernels)]
-    {
-        // SAFETY: the four handles are live tch tensors for the whole call; the kernel only
-        // reads them and hands over a new handle or an error message.
-        unsafe {
-            call_kernel("video_loss", |out| {
-                let (p, f) = (pred.as_ptr(), frames.as_ptr());
-                mawm_video_loss(p, f, mask.as_ptr(), gate.as_ptr(), omega, out)
-            })
+    #[test]
+    fn fused_motion_loss_equals_the_composition_with_gradients() {
+        if kernels_missing(module_path!()) {
+            return;
+        }
+        let opts = (Kind::Float, Device::Cpu);
+        // The default (α 0.15, γ 4), γ = 0 (plain weighted BCE), γ = 1, a fractional γ, and
+        // logits from near zero to ±30 (where e^{−|x|} underflows 1 + e).
+        for (b, t, h, w, alpha, gamma, spread) in [
+            (2, 3, 8, 8, 0.15, 4.0, 3.0),
+            (1, 2, 5, 7, 0.5, 0.0, 3.0),
+            (2, 2, 6, 6, 0.25, 1.0, 1.0),
+            (2, 1, 9, 4, 0.15, 2.5, 5.0),
+            (3, 1, 64, 64, 0.15, 4.0, 30.0),
+        ] {
+            let logits0 = Tensor::randn([b, t, h, w], opts) * spread;
+            let mask = Tensor::rand([b, t, h, w], opts)
+                .gt(0.7)
+                .to_kind(Kind::Float);
+            let gate = Tensor::rand([b, t], opts).gt(0.3).to_kind(Kind::Float);
+            let up = Tensor::randn([b, t], opts);
+            let run = |op: &dyn Fn(&Tensor) -> Tensor| {
+                let x = logits0.detach().set_requires_grad(true);
+                let l = op(&x);
+                let g = Tensor::run_backward(&[(&l * &up).sum(Kind::Float)], &[&x], false, false);
+                (l.detach(), g[0].shallow_clone())
+            };
+            let (la, ga) = run(&|x| motion_loss(x, &mask, &gate, alpha, gamma).expect("applies"));
+            let (lb, gb) =
+                run(&|x| crate::world_model::losses::motion_loss(x, &mask, &gate, alpha, gamma));
+            let what = format!("({b}, {t}, {h}, {w}), α {alpha}, γ {gamma}, spread {spread}");
+            assert!(
+                la.allclose(&lb, 1e-4, 1e-4, false),
+                "loss, {what}: {la:?} vs {lb:?}"
+            );
+            let gdiff = (&ga - &gb).abs().max().double_value(&[]);
+            assert!(
+                ga.allclose(&gb, 1e-4, 1e-6, false),
+                "gradient, {what}: max |diff| {gdiff}"
+            );
         }
     }
-    #[cfg(not(mawm_kernels))]
-    {
-        let _ = omega;
-        None
+
+    #[test]
+    fn a_non_finite_logit_makes_its_frame_non_finite() {
+        if kernels_missing(module_path!()) {
+            return;
+        }
+        let opts = (Kind::Float, Device::Cpu);
+        let mask = Tensor::rand([1, 3, 4, 4], opts)
+            .gt(0.5)
+            .to_kind(Kind::Float);
+        let gate = Tensor::ones([1, 3], opts);
+        let logits = Tensor::randn([1, 3, 4, 4], opts);
+        let _ = logits.get(0).get(0).get(1).get(2).fill_(f64::NAN);
+        let _ = logits.get(0).get(1).get(3).get(0).fill_(f64::INFINITY);
+        let l = motion_loss(&logits, &mask, &gate, 0.15, 4.0).expect("applies");
+        let finite: Vec<bool> = (0..3)
+            .map(|t| l.double_value(&[0, t]).is_finite())
+            .collect();
+        assert_eq!(finite, [false, false, true], "{l:?}");
+    }
+
+    #[test]
+    fn motion_loss_refuses_what_it_does_not_compute() {
+        let opts = (Kind::Float, Device::Cpu);
+        let logits = Tensor::randn([2, 3, 4, 4], opts);
+        let mask = Tensor::zeros([2, 3, 4, 4], opts);
+        let gate = Tensor::ones([2, 3], opts);
+        assert_eq!(
+            motion_loss_applies(&logits, &mask, &gate, 4.0),
+            cpu_supported()
+        );
+        let byte_mask = mask.to_kind(Kind::Uint8);
+        assert!(
+            motion_loss(&logits, &byte_mask, &gate, 0.15, 4.0).is_none(),
+            "u8 mask"
+        );
+        assert!(motion_loss(&logits, &mask.narrow(3, 0, 2), &gate, 0.15, 4.0).is_none());
+        assert!(
+            motion_loss(&logits, &mask, &gate, 0.15, -1.0).is_none(),
+            "γ < 0"
+        );
+        let learnt_gate = gate.set_requires_grad(true);
+        assert!(motion_loss(&logits, &mask, &learnt_gate, 0.15, 4.0).is_none());
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
+mod video_loss {
+    use mawm_kernels::{cpu_supported, kernels_missing, video_loss, video_loss_applies};
+    use tch::{Device, Kind, Tensor};
 
     /// The kernel's loss and gradient against the composition's on `pred0` (NaN where either
     /// has one must be NaN in both).
@@ -109,7 +127,7 @@ mod tests {
 
     #[test]
     fn fused_video_loss_equals_the_composition_with_gradients() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);
@@ -137,7 +155,7 @@ mod tests {
 
     #[test]
     fn fused_video_loss_on_empty_and_full_masks_and_non_finite_predictions() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);

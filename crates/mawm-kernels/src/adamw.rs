@@ -1,4 +1,4 @@
-//! AdamW's in-place CPU step in one pass (`csrc/adamw*.cpp`): [`AdamW::apply_in_place`]'s
+//! AdamW's in-place CPU step in one pass (`csrc/adamw*.cpp`): `mawm_core`'s `AdamW::apply_in_place`'s
 //! ATen ops pass over the flat buffers ~27 times a step and allocate two temporaries of the
 //! parameters' size; the kernel reads the gradient, the moments and each parameter once and
 //! writes them once, with the same float operations in the same order — ATen's own square
@@ -6,7 +6,6 @@
 //! It pays at `paper`, where the optimiser's passes over the parameters are a visible share of
 //! the world-model step (`docs/speed.md`).
 //!
-//! [`AdamW::apply_in_place`]: super::AdamW
 
 #[cfg(mawm_kernels)]
 use std::ffi::c_char;
@@ -38,7 +37,7 @@ extern "C" {
 /// converts a double scalar to the tensor's float).
 #[derive(Debug, Clone, Copy)]
 #[cfg_attr(not(mawm_kernels), allow(dead_code))]
-pub(super) struct Factors {
+pub struct Factors {
     /// `lerp_`'s weight, 1 − β1.
     pub lerp_weight: f64,
     pub beta2: f64,
@@ -52,7 +51,7 @@ pub(super) struct Factors {
 /// factor `decay`) and the flat moments `m`, `v` from the flat gradient `g`, and returns true;
 /// false (nothing changed) where the kernel does not apply: no kernels in this build or on
 /// this CPU, or a tensor that is not a contiguous float CPU tensor of the right size.
-pub(super) fn step(
+pub fn step(
     m: &Tensor,
     v: &Tensor,
     g: &Tensor,
@@ -63,7 +62,7 @@ pub(super) fn step(
 ) -> bool {
     let fits =
         |t: &Tensor| t.device() == Device::Cpu && t.kind() == Kind::Float && t.is_contiguous();
-    if !crate::fused::cpu_supported()
+    if !crate::cpu_supported()
         || scale.len() != params.len()
         || decay.len() != params.len()
         || ![m, v, g]
@@ -96,7 +95,7 @@ pub(super) fn step(
             )
         };
         // SAFETY: `err` is the kernel's result, read once.
-        unsafe { crate::fused::kernel_succeeded("the AdamW kernel", err) }
+        unsafe { crate::kernel_succeeded("the AdamW kernel", err) }
     }
     #[cfg(not(mawm_kernels))]
     {

@@ -1,4 +1,9 @@
-//! Fused CPU kernels (C++ in `csrc/`, compiled by the build script against libtorch).
+//! # mawm-kernels
+//!
+//! Fused CPU kernels for mawm (C++ in `csrc/`, compiled by the build script against the libtorch
+//! that `torch-sys` links), and the C++ glue for libtorch's inference mode and for running two
+//! closures on two cores. `mawm-core` uses them behind its default `cpu-kernels` feature;
+//! without it everything runs on ATen.
 //!
 //! A `tiny`/`small` update is bound by memory passes over full-resolution maps, not by
 //! arithmetic. Each kernel here does in one pass forward and one backward, as a libtorch
@@ -25,6 +30,7 @@ use tch::Tensor;
 #[cfg(mawm_kernels)]
 use torch_sys::C_tensor;
 
+pub mod adamw;
 mod cbam_gate;
 mod channel_norm;
 mod conv_in;
@@ -32,8 +38,10 @@ mod conv_s2;
 mod deconv_mid;
 mod deconv_out;
 mod focal_loss;
-#[cfg(test)]
-mod reference;
+pub mod inference;
+#[doc(hidden)]
+pub mod reference;
+pub mod two_cores;
 mod video_loss;
 
 pub use cbam_gate::cbam_gate;
@@ -42,13 +50,16 @@ pub use conv_in::conv_in;
 pub use conv_s2::PackedWeight;
 pub use deconv_mid::{conv_mid, deconv_mid};
 pub use deconv_out::deconv_out;
-pub use focal_loss::motion_loss;
-pub use video_loss::video_loss;
+pub use focal_loss::{motion_loss, motion_loss_applies};
+pub use video_loss::{video_loss, video_loss_applies};
 
 #[cfg(mawm_kernels)]
 extern "C" {
     fn mawm_free_error(e: *mut c_char);
 }
+
+/// Whether this build compiled the C++ (the build script found libtorch's headers).
+pub const BUILT: bool = cfg!(mawm_kernels);
 
 /// Whether this build has the kernels and this CPU runs them (they are compiled for AVX2 +
 /// FMA).
@@ -65,15 +76,14 @@ pub fn cpu_supported() -> bool {
 
 /// The variable that makes a missing kernel fail its tests (and the build) instead of
 /// skipping them; `make test` sets it.
-#[cfg(test)]
 const REQUIRE_KERNELS: &str = "MAWM_REQUIRE_KERNELS";
 
 /// For the kernels' tests: true where this build or CPU has no kernels, so there is nothing
 /// to compare, after one line on the process's stderr (written past the test harness's
 /// capture, so that a skip is seen). Panics instead, naming `what`, where
 /// [`REQUIRE_KERNELS`] is set.
-#[cfg(test)]
-pub(crate) fn kernels_missing(what: &str) -> bool {
+#[doc(hidden)]
+pub fn kernels_missing(what: &str) -> bool {
     use std::io::Write;
     if cpu_supported() {
         return false;
@@ -116,7 +126,7 @@ unsafe fn call_kernel(
 /// # Safety
 /// `err` is null or a message allocated by a `csrc/` entry point, not freed yet.
 #[cfg(mawm_kernels)]
-pub(crate) unsafe fn kernel_succeeded(what: &str, err: *mut c_char) -> bool {
+unsafe fn kernel_succeeded(what: &str, err: *mut c_char) -> bool {
     if err.is_null() {
         return true;
     }

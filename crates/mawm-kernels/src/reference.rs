@@ -1,4 +1,4 @@
-//! Test support for the kernels' reference loops: a tensor's floats with (i, j) reads that are
+//! Test support (for this crate's tests and mawm-core's): the kernels' reference loops get a tensor's floats with (i, j) reads that are
 //! zero outside the map, and the bit-for-bit check of a kernel against its reference.
 
 use tch::Tensor;
@@ -35,4 +35,14 @@ impl Floats {
 pub fn assert_equal(got: &Tensor, want: &Tensor, what: &str) {
     let diff = (got - want).abs().max().double_value(&[]);
     assert!(got.equal(want), "{what}: off by up to {diff}");
+}
+
+/// `x` with channels-last strides (NHWC in memory, NCHW in shape), as the kernels take it.
+pub fn channels_last(x: &Tensor) -> Tensor {
+    let nhwc = x.permute([0, 2, 3, 1]);
+    if nhwc.is_contiguous() {
+        x.shallow_clone()
+    } else {
+        nhwc.contiguous().permute([0, 3, 1, 2])
+    }
 }

@@ -70,12 +70,12 @@ pub fn deconv_out(x: &Tensor, w: &Tensor, b: &Tensor) -> Option<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fused::reference::{assert_equal, Floats};
-    use crate::nn::layers::channels_last;
+    use crate::reference::channels_last;
+    use crate::reference::{assert_equal, Floats};
 
     #[test]
     fn fused_deconv_equals_conv_transpose2d_with_gradients() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);
@@ -174,7 +174,7 @@ mod tests {
 
     #[test]
     fn the_forward_is_its_float_operations_in_their_order() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);
@@ -251,11 +251,11 @@ mod tests {
 
     #[test]
     fn the_backward_is_its_float_operations_in_their_order() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         // One thread: the images' dw sums are then added in image order.
-        crate::runtime::set_threads(1);
+        tch::set_num_threads(1);
         let opts = (Kind::Float, Device::Cpu);
         // The presets' shapes and an odd width (the single-pixel tail of the weight gradient).
         for (n, cin, cout, h, w) in [

@@ -65,13 +65,13 @@ pub fn conv_in(x: &Tensor, w: &Tensor) -> Option<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::layers::channels_last;
+    use crate::reference::channels_last;
 
     /// Values and the weight gradient equal the plain convolution's bit for bit; the input
     /// gradient up to float rounding.
     #[test]
     fn fused_conv_in_equals_conv2d_with_gradients() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);

@@ -91,7 +91,7 @@ pub struct PackedWeight {
 }
 
 impl PackedWeight {
-    /// `x.conv2d(w, None, stride 2, padding 1)` for a 4×4 kernel (see [`conv_s2_applies`]);
+    /// `x.conv2d(w, None, stride 2, padding 1)` for a 4×4 kernel (see `conv_s2_applies`);
     /// `None` where it does not apply. Output channels-last.
     pub fn conv(&self, x: &Tensor, w: &Tensor) -> Option<Tensor> {
         if !conv_s2_applies(x, w) {
@@ -155,7 +155,7 @@ fn pack(w: &Tensor) -> Tensor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::layers::channels_last;
+    use crate::reference::channels_last;
 
     fn plain(x: &Tensor, w: &Tensor) -> Tensor {
         x.conv2d::<&Tensor>(w, None, [2, 2], [1, 1], [1, 1], 1)
@@ -165,7 +165,7 @@ mod tests {
     /// same values as the plain convolution up to float rounding, in channels-last order.
     #[test]
     fn conv_s2_equals_conv2d() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);
@@ -208,7 +208,7 @@ mod tests {
     /// repacked before the next call.
     #[test]
     fn conv_s2_repacks_a_changed_weight() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);

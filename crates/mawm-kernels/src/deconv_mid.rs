@@ -117,8 +117,8 @@ pub fn conv_mid(x: &Tensor, w: &Tensor) -> Option<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fused::reference::{assert_equal, Floats};
-    use crate::nn::layers::channels_last;
+    use crate::reference::channels_last;
+    use crate::reference::{assert_equal, Floats};
 
     fn check_close(a: &Tensor, b: &Tensor, tol: f64, what: &str) {
         let err = (a - b).abs().max().double_value(&[]);
@@ -158,7 +158,7 @@ mod tests {
 
     #[test]
     fn fused_deconv_equals_conv_transpose2d_with_gradients() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);
@@ -213,7 +213,7 @@ mod tests {
 
     #[test]
     fn the_forward_is_its_float_operations_in_their_order() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);
@@ -230,7 +230,7 @@ mod tests {
     /// gradient up to float rounding.
     #[test]
     fn fused_conv_equals_conv2d_with_gradients() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         let opts = (Kind::Float, Device::Cpu);

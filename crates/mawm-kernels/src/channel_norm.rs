@@ -34,7 +34,7 @@ pub fn applies(x: &Tensor) -> bool {
         && x.permute([0, 2, 3, 1]).is_contiguous()
 }
 
-/// SiLU(LayerNorm_C(x)·w + b) per pixel, for `x` (N, C, H, W) channels-last (see [`applies`]);
+/// SiLU(LayerNorm_C(x)·w + b) per pixel, for `x` (N, C, H, W) channels-last (see `applies`);
 /// `None` if the kernel refused (the caller then composes the ops). Output channels-last.
 pub fn channel_norm_silu(x: &Tensor, w: &Tensor, b: &Tensor, eps: f64) -> Option<Tensor> {
     if !applies(x) {
@@ -61,7 +61,9 @@ pub fn channel_norm_silu(x: &Tensor, w: &Tensor, b: &Tensor, eps: f64) -> Option
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::layers::{channels_last, LN_EPS};
+    use crate::reference::channels_last;
+    /// The conv stages' LayerNorm ε (mawm-core's `LN_EPS`).
+    const LN_EPS: f64 = 1e-3;
 
     /// The composition the kernel replaces: permute, LayerNorm with affine, permute, SiLU.
     fn composed(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
@@ -74,7 +76,7 @@ mod tests {
 
     #[test]
     fn fused_norm_silu_equals_the_composition_with_gradients() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         for (n, c, side) in [(3, 8, 5), (2, 16, 7), (4, 3, 4), (2, 64, 3), (5, 32, 16)] {
@@ -120,7 +122,7 @@ mod tests {
 
     #[test]
     fn fused_norm_silu_on_zero_variance_and_non_finite_pixels() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         for c in [3, 8, 16] {

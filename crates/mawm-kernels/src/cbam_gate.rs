@@ -72,8 +72,8 @@ pub fn cbam_gate(f: &Tensor, g: &Tensor, w: &Tensor) -> Option<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fused::reference::{assert_equal, Floats};
-    use crate::nn::layers::channels_last;
+    use crate::reference::channels_last;
+    use crate::reference::{assert_equal, Floats};
 
     /// The composition [`cbam_gate`] replaces (`Cbam::spatial_attention` of f·g).
     fn gate_composed(f: &Tensor, g: &Tensor, w: &Tensor) -> Tensor {
@@ -107,7 +107,7 @@ mod tests {
 
     #[test]
     fn fused_cbam_gate_equals_the_composition_with_gradients() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         let cases = [
@@ -221,7 +221,7 @@ mod tests {
 
     #[test]
     fn the_forward_is_its_float_operations_in_their_order() {
-        if crate::fused::kernels_missing(module_path!()) {
+        if crate::kernels_missing(module_path!()) {
             return;
         }
         // The encoder's input gate (3 channels at 64 × 64, k 7), widths with vector
