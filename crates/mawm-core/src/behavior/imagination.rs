@@ -79,7 +79,8 @@ impl ActorCritic {
             && first > 0
             && first < n
             && macs <= self.row_halves_max_macs
-            && crate::runtime::two_cores::available())
+            && crate::runtime::two_cores::available()
+            && crate::runtime::speed_paths::is_on(crate::runtime::SpeedPath::RowHalves))
         .then_some(first)
     }
 
@@ -93,6 +94,7 @@ impl ActorCritic {
     /// step.
     pub(super) fn trains_the_acting_forward(&self, rows: i64) -> bool {
         rows * self.actor_macs_per_row() >= self.reuse_min_macs
+            && crate::runtime::speed_paths::is_on(crate::runtime::SpeedPath::ReinforceReuse)
     }
 
     /// Multiply–accumulates of one actor forward for one feature row.

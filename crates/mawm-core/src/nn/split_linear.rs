@@ -32,7 +32,8 @@ pub(crate) fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Option<Tenso
         && x.size()[0] <= MAX_ROWS
         && w.size()[0] >= 2 * ALIGN
         && x.device() == Device::Cpu
-        && two_cores::available();
+        && two_cores::available()
+        && crate::runtime::speed_paths::is_on(crate::runtime::SpeedPath::SplitLinear);
     worth.then(|| halves(x, w, b))
 }
 

@@ -10,6 +10,7 @@ use tch::{nn::VarStore, Kind, Tensor};
 
 use crate::checkpoint::Loaded;
 use crate::error::Result;
+use crate::runtime::speed_paths::{is_on, SpeedPath};
 
 /// Optimiser settings. `Default` is the world model's (Table 8: AdamW, lr 1e-4, ε 1e-8,
 /// betas (0.9, 0.999), clipping 1000; weight decay 0.01 as spec §4.7 resolves).
@@ -367,7 +368,8 @@ impl AdamW {
     /// loss. `None`: take the guarded path (a GPU, where nothing is read back; or some
     /// parameter without a gradient).
     fn in_place_plan(&self, used: &[bool], ok: &Tensor, coef: Option<&Tensor>) -> Option<InPlace> {
-        if !self.in_place || self.m.device() != tch::Device::Cpu || !used.iter().all(|u| *u) {
+        let on = self.in_place && is_on(SpeedPath::AdamwInPlace);
+        if !on || self.m.device() != tch::Device::Cpu || !used.iter().all(|u| *u) {
             return None;
         }
         if !bool::try_from(ok).ok()? {

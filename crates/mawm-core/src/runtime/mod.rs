@@ -17,8 +17,10 @@
 pub(crate) mod device;
 
 pub use device::DeviceSpec;
+pub use speed_paths::SpeedPath;
 pub(crate) mod inference;
 pub(crate) mod readback;
+pub mod speed_paths;
 pub(crate) mod two_cores;
 
 use std::sync::OnceLock;

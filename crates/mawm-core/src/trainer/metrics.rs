@@ -9,8 +9,8 @@ use serde::Serialize;
 use serde_json::Value;
 
 use crate::agent::UpdateReport;
-use crate::trainer::recorder::Recorder;
 use crate::trainer::evaluation::EvalStats;
+use crate::trainer::recorder::Recorder;
 
 /// A record logged on one channel.
 pub trait Record: Serialize + JsonSchema {

@@ -186,9 +186,9 @@ pub struct LossReport<T = f64> {
     pub sigma: Terms<T>,
     /// Mean unclipped KL[q ‖ p] over the batch.
     pub kl: T,
-    /// Mean entropy of the prior and of the posterior (summed over latents).
+    /// Mean entropy of the prior's latent categoricals (summed over latents).
     pub prior_entropy: T,
-    /// Mean entropy of the posterior's latent categoricals.
+    /// Mean entropy of the posterior's latent categoricals (summed over latents).
     pub post_entropy: T,
     /// Fraction of (b, t) where AMAS was 1.
     pub amas_on: T,

@@ -45,6 +45,7 @@ impl WorldModel {
             && batch.frames.device() == Device::Cpu
             && macs <= SPLIT_MAX_MACS
             && two_cores::available()
+            && crate::runtime::speed_paths::is_on(crate::runtime::SpeedPath::PredictorSplit)
     }
 
     /// [`WorldModel::train_step_on_device`] with the two predictors on two cores (see the

@@ -18,10 +18,11 @@ pub mod update;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use mawm_core::config::Config;
 use mawm_core::config::Preset;
+use mawm_core::runtime::SpeedPath;
 
 use super::{resolve_config, resolve_device, ConfigArgs};
 use crate::registry;
@@ -92,6 +93,10 @@ pub(crate) struct BenchArgs {
     /// Print exactly one JSON object on stdout.
     #[arg(long)]
     json: bool,
+    /// CPU speed paths to switch off, comma-separated (`--without help` lists them): the same
+    /// function computed the plain way, to measure what each path gains.
+    #[arg(long, value_delimiter = ',')]
+    without: Vec<String>,
 }
 
 /// What `mawm bench` measures, resolved from its flags.
@@ -122,6 +127,8 @@ pub(crate) struct BenchPlan {
     pub(crate) device: tch::Device,
     /// libtorch intra-op threads, when `--threads` sets them.
     pub(crate) threads: Option<i32>,
+    /// The speed paths switched off.
+    pub(crate) without: Vec<SpeedPath>,
     pub(crate) json: bool,
 }
 
@@ -184,10 +191,17 @@ pub(crate) fn resolve(a: &BenchArgs) -> Result<BenchPlan> {
             })
         }
     };
+    let without = a
+        .without
+        .iter()
+        .map(|s| s.trim().parse::<SpeedPath>())
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .context("--without")?;
     Ok(BenchPlan {
         job,
         device,
         threads: a.threads,
+        without,
         json: a.json,
     })
 }
@@ -209,6 +223,7 @@ pub(crate) fn execute(plan: BenchPlan) -> Result<ExitCode> {
     if let Some(n) = plan.threads {
         mawm_core::runtime::set_threads(n);
     }
+    mawm_core::runtime::speed_paths::switch_off(&plan.without);
     let (device, json) = (plan.device, plan.json);
     match plan.job {
         Job::Logging { cfg, env } => logging::logging(cfg, &env, device, json)?,
@@ -228,7 +243,7 @@ pub(crate) fn execute(plan: BenchPlan) -> Result<ExitCode> {
             emit(json, &report, crate::cmd::bench::checkpoint::print)?;
         }
         Job::Update(p) => {
-            let report = update::run(&p)?;
+            let report = update::run(&p, &plan.without)?;
             emit(json, &report, update::print)?;
         }
     }

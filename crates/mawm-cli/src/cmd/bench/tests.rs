@@ -59,8 +59,16 @@ fn impossible_settings_are_refused_before_anything_runs() {
             "unknown environment",
         ),
         (&["update", "--device", "tpu"][..], "--device"),
+        (&["update", "--without", "deconv"][..], "deconv-out"),
     ] {
         let e = plan(args).unwrap_err();
         assert!(format!("{e:#}").contains(says), "{args:?}: {e:#}");
     }
+}
+
+#[test]
+fn without_names_the_speed_paths_to_switch_off() {
+    let p = plan(&["update", "--without", "deconv-out,row-halves"]).unwrap();
+    assert_eq!(p.without, vec![SpeedPath::DeconvOut, SpeedPath::RowHalves]);
+    assert!(plan(&["update"]).unwrap().without.is_empty());
 }

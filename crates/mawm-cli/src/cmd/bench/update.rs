@@ -18,6 +18,7 @@ use mawm_core::config::Config;
 use mawm_core::config::Mode;
 use mawm_core::env::space::ActionSpace;
 use mawm_core::internals::Rng;
+use mawm_core::runtime::SpeedPath;
 use mawm_core::world_model::Batch;
 use serde::Serialize;
 use tch::{Device, Kind, Tensor};
@@ -88,6 +89,8 @@ pub struct Report {
     /// Achieved world-model GFLOP/s as a fraction of the matmul rate.
     pub world_model_fraction_of_matmul: f64,
     pub peak_rss_mib: Option<f64>,
+    /// The speed paths switched off for this run (`--without`).
+    pub without: Vec<String>,
 }
 
 fn sync(device: Device) {
@@ -158,7 +161,7 @@ fn warm_up(
 }
 
 /// Runs the measurement.
-pub fn run(plan: &Plan) -> Result<Report> {
+pub fn run(plan: &Plan, without: &[SpeedPath]) -> Result<Report> {
     // The mode is already applied: `plan.cfg` comes from the layering (`--mode`).
     let cfg = plan.cfg.clone();
     cfg.validate()?;
@@ -226,6 +229,7 @@ pub fn run(plan: &Plan) -> Result<Report> {
         matmul_gflops: matmul,
         world_model_fraction_of_matmul: gflops_wm / matmul,
         peak_rss_mib: peak_rss_mib(),
+        without: without.iter().map(|p| p.name().to_string()).collect(),
     })
 }
 
@@ -292,6 +296,9 @@ pub fn print(r: &Report) {
         r.batch_size * r.batch_length,
         r.action_dim
     );
+    if !r.without.is_empty() {
+        println!("  speed paths switched off: {}", r.without.join(", "));
+    }
     println!(
         "parameters: world model {}, trained total {}; median of {} rounds",
         r.params_world_model, r.params_total, r.rounds

@@ -14,7 +14,10 @@ use tch::{Device, Kind, Tensor};
 /// The one-hot draw (…, K) for probabilities `probs` (…, K) and uniforms `u` (…): the loop
 /// below for float CPU tensors, the ATen composition for anything else.
 pub(super) fn one_hot_draw(probs: &Tensor, u: &Tensor) -> Tensor {
-    cpu_draw(probs, u).unwrap_or_else(|| composed(probs, u))
+    let on = crate::runtime::speed_paths::is_on(crate::runtime::SpeedPath::OneHotDraw);
+    on.then(|| cpu_draw(probs, u))
+        .flatten()
+        .unwrap_or_else(|| composed(probs, u))
 }
 
 /// The ATen ops the loop replaces (other devices and dtypes still run them).
