@@ -1,8 +1,8 @@
 //! The encoder's first convolution with a fused input gradient (`csrc/conv_in.cpp`): 4×4,
 //! stride 2, padding 1, no bias, from the 1–4 image channels. The forward and the weight
 //! gradient are ATen's (the same values as the plain convolution); the input gradient — a
-//! transposed convolution back to the few image channels at full size, which oneDNN ran at
-//! ~15–20 GFLOP/s here (7 ms of a `tiny` update, 40 ms of a `small` one) — is the decoders'
+//! transposed convolution back to the few image channels at full size, a shape oneDNN runs
+//! slowly — is the decoders'
 //! [`super::deconv_out`] forward loop. It only matters when the input needs a gradient (CBAM-in
 //! before it), so it applies only then.
 

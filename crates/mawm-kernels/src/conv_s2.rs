@@ -1,8 +1,7 @@
 //! The encoder's 4×4, stride-2, padding-1 convolutions for inference (`csrc/conv_s2.cpp`):
 //! acting and evaluation on a few frames, where no gradient is taken. At one frame each of
-//! these convolutions is 0.4–2 M multiply-adds, which oneDNN runs in 10–30 µs, but ATen's call
-//! around it (primitive descriptor, weight and layout reorders, allocation) took 70–170 µs: the
-//! four of them were about a third of an acting step. The kernel reads the weight packed in
+//! these convolutions is a small product, and ATen's call around it (primitive descriptor,
+//! weight and layout reorders, allocation) costs several times the product itself. The kernel reads the weight packed in
 //! blocks of 16 output channels, (ky, kx, C_in, 16) each, which [`PackedWeight`] keeps and
 //! repacks only when the weight changed (an optimiser step or a checkpoint load bumps the
 //! tensor's version counter).

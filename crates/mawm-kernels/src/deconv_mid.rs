@@ -1,8 +1,7 @@
 //! The conv stacks' middle resampling layers (`csrc/deconv_mid*.cpp`): a 4×4 stride-2
 //! transposed convolution without bias to 8 or 16 channels, register-blocked over output pixels
-//! and channels. oneDNN ran the `tiny` decoders' 16 → 8-channel layer at ~27 GFLOP/s
-//! and its 32 → 16 one at ~46 (one thread; 70–90 for the encoder's convolutions), and the same
-//! shape is the input gradient of the encoder's convolutions:
+//! and channels (oneDNN runs these few-channel shapes far below its rate for the encoder's
+//! convolutions), and the same shape is the input gradient of the encoder's convolutions:
 //! - [`deconv_mid`]: a decoder stage; the backward is ATen's.
 //! - [`conv_mid`]: an encoder stage (forward and weight gradient ATen's, bit for bit), whose input
 //!   gradient `conv_transpose2d(dy, w)` is the kernel (`csrc/conv_in.cpp`'s autograd function,
@@ -33,8 +32,8 @@ extern "C" {
     ) -> *mut c_char;
 }
 
-/// The most output channels of the transposed convolution the kernel takes: with 32 or more
-/// oneDNN was as fast (measured at the `tiny` and `small` shapes).
+/// The most output channels of the transposed convolution the kernel takes: from 32 on oneDNN
+/// is as fast.
 pub const MAX_OUT_CHANNELS: i64 = 16;
 
 /// Float CPU tensors on a CPU with AVX2 and FMA, `x` a non-empty (N, C, H, W), `w` 4×4 with

@@ -1,6 +1,6 @@
 //! The motion predictor's focal loss (eqs. 4 and 6) fused (`csrc/focal_loss*.cpp`): as ATen ops
-//! it is the mask's α_t, the binary cross-entropy, e^{−bce}, 1 − p_t, (1 − p_t)^γ (a `pow` pass
-//! at γ = 4 that alone took 4 ms of a `tiny` update's 10 ms focal loss), two products, the sum
+//! it is the mask's α_t, the binary cross-entropy, e^{−bce}, 1 − p_t, (1 − p_t)^γ (an expensive
+//! `pow` pass), two products, the sum
 //! over every frame and the gate, most of them again backward. One pass forward, one backward.
 
 #[cfg(mawm_kernels)]
