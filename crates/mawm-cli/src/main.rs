@@ -2,16 +2,14 @@
 //!
 //! Flags are first turned into a resolved plan (merged config, device, paths), then run: each
 //! subcommand is one file of `cmd/` (`cmd/train.rs`: `resolve` → `TrainPlan` → `execute`).
-//! What they use lives beside it: the environments (`registry`), config layering (`layers`),
-//! the logs (`mcap_log`, `tensorboard`, `csv_export`), benchmarks (`bench/`), studies
-//! (`study/`).
+//! What they share lives beside `cmd/`: the environments (`registry`), the logs (`logs/`: MCAP,
+//! TensorBoard, CSV) and the progress display (`progress`); benchmarks and studies are
+//! `cmd/bench/` and `cmd/study/`.
 
 mod cmd;
-mod csv_export;
-mod mcap_log;
+mod logs;
 mod progress;
 mod registry;
-mod tensorboard;
 
 use std::process::ExitCode;
 

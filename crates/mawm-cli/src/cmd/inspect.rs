@@ -6,9 +6,9 @@ use std::process::ExitCode;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 
-use crate::mcap_log::{read_log, LogSummary};
+use crate::logs::mcap::{read_log, LogSummary};
 
-use crate::{csv_export, tensorboard};
+use crate::logs::{csv, tensorboard};
 
 #[derive(Args, Debug)]
 pub(crate) struct InspectArgs {
@@ -89,13 +89,13 @@ pub(crate) fn execute(plan: InspectPlan) -> Result<ExitCode> {
     let s = read_log(&plan.file, plan.csv.is_some())?;
     match &plan.csv {
         Some(CsvOut::Stdout) => {
-            csv_export::write(&s, std::io::stdout().lock())?;
+            csv::write(&s, std::io::stdout().lock())?;
             return Ok(ExitCode::SUCCESS);
         }
         Some(CsvOut::File(csv)) => {
             let file = std::fs::File::create(csv)
                 .with_context(|| format!("creating {}", csv.display()))?;
-            csv_export::write(&s, std::io::BufWriter::new(file))
+            csv::write(&s, std::io::BufWriter::new(file))
                 .with_context(|| format!("writing {}", csv.display()))?;
         }
         None => {}

@@ -21,8 +21,8 @@ use mawm_core::trainer::Trainer;
 use serde_json::json;
 use tch::Device;
 
-use crate::mcap_log::McapRecorder;
-use crate::tensorboard::TensorBoardRecorder;
+use crate::logs::mcap::McapRecorder;
+use crate::logs::tensorboard::TensorBoardRecorder;
 
 use super::{
     default_run_dir, now_unix, print_eval, read_run_info, resolve_config, resolve_device,

@@ -13,7 +13,7 @@ use mawm_core::trainer::recorder::Recorder;
 use mawm_core::trainer::Trainer;
 use serde_json::json;
 
-use crate::mcap_log::McapRecorder;
+use crate::logs::mcap::McapRecorder;
 use crate::registry;
 
 /// Forwards to a recorder and adds up the time spent in it.

@@ -9,7 +9,7 @@ use mawm_core::config::Config;
 use mawm_core::trainer::Trainer;
 use serde::Serialize;
 
-use crate::mcap_log::McapRecorder;
+use crate::logs::mcap::McapRecorder;
 use crate::registry;
 
 /// A `/proc/self/status` memory field (`VmRSS:`, `VmHWM:`) in MiB; `None` without /proc.

@@ -174,7 +174,7 @@ fn logs_open(run: &Path) -> (usize, usize) {
     for e in std::fs::read_dir(run).into_iter().flatten().flatten() {
         let p = e.path();
         if p.extension().is_some_and(|x| x == "mcap") {
-            match crate::mcap_log::read_log(&p, false) {
+            match crate::logs::mcap::read_log(&p, false) {
                 Ok(_) => ok += 1,
                 Err(_) => bad += 1,
             }

@@ -170,7 +170,7 @@ fn read_run(dir: &Path, r: &RunSpec) -> Result<RunResult> {
     for log in logs.iter().filter(|p| p.exists()) {
         // A killed run's log is readable up to its last complete chunk; a log that cannot be
         // read at all only loses its part of the curve.
-        if let Ok(l) = crate::mcap_log::read_log(log, true) {
+        if let Ok(l) = crate::logs::mcap::read_log(log, true) {
             if let Some(ch) = l.channels.get("/eval") {
                 for row in &ch.rows {
                     if let (Some(s), Some(m)) = (row["step"].as_u64(), row["mean"].as_f64()) {

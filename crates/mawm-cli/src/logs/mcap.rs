@@ -205,7 +205,7 @@ impl Recorder for McapRecorder {
         else {
             return;
         };
-        let png = match crate::tensorboard::png(image) {
+        let png = match crate::logs::tensorboard::png(image) {
             Ok(p) => p,
             Err(e) => {
                 self.error

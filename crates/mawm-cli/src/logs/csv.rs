@@ -9,7 +9,7 @@ use std::io::Write;
 use anyhow::{Context, Result};
 use serde_json::Value;
 
-use crate::mcap_log::LogSummary;
+use crate::logs::mcap::LogSummary;
 
 /// One row: a step and its values by column.
 pub type Row = (u64, BTreeMap<String, f64>);
