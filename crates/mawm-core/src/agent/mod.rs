@@ -35,14 +35,14 @@ pub struct UpdateReport {
 /// Floating-point operations of one update (see [`Agent::update_flops`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct UpdateFlops {
-    /// Seconds of the world-model step.
+    /// FLOPs of the world-model step.
     pub world_model: f64,
-    /// Seconds of the actor-critic step.
+    /// FLOPs of the actor-critic step (imagination and both networks' updates).
     pub actor_critic: f64,
 }
 
 impl UpdateFlops {
-    /// Seconds of the whole update.
+    /// FLOPs of the whole update.
     pub fn total(&self) -> f64 {
         self.world_model + self.actor_critic
     }

@@ -33,7 +33,7 @@ use crate::world_model::WorldModel;
 pub enum ActorGradient {
     /// REINFORCE for discrete actions, dynamics backpropagation for continuous ones.
     Auto,
-    /// REINFORCE with the normalised return advantage (discrete actions).
+    /// REINFORCE: the score-function gradient (DreamerV3's choice for discrete actions).
     Reinforce,
     /// Backpropagation through the world model's dynamics (continuous actions).
     Dynamics,

@@ -227,7 +227,7 @@ pub struct FileCheck {
     pub file: String,
     /// What it holds.
     pub holds: String,
-    /// Whether it verified.
+    /// What reading it back found.
     pub status: FileStatus,
 }
 

@@ -274,7 +274,7 @@ pub trait VecEnv: Send {
     fn reset(&mut self, which: &[usize], seeds: &[Option<u64>]) -> Result<Vec<Vec<u8>>>;
     /// Steps every environment with its action (`actions.len() == num_envs()`).
     fn step(&mut self, actions: &[Action]) -> Result<Vec<Step>>;
-    /// The environments' protocol (recorded with checkpoints).
+    /// A description of the environments and their protocol for logs.
     fn protocol(&self) -> serde_json::Value {
         serde_json::json!({})
     }

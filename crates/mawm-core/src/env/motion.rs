@@ -27,7 +27,7 @@ pub trait MotionMasker: Send {
     fn snapshot(&self) -> Option<serde_json::Value> {
         None
     }
-    /// Restores the state that `state` returned (the default keeps none).
+    /// Restores a state that [`MotionMasker::snapshot`] returned (the default cannot).
     fn restore(&mut self, _state: &serde_json::Value) -> Result<()> {
         Err(MawmError::Env(
             "this motion masker cannot restore snapshots".into(),

@@ -92,29 +92,6 @@ mod present {
             .then(|| mawm_kernels::video_loss(p, f, m, g, w))
             .flatten()
     }
-
-    /// AdamW's fused step, where its path is on.
-    pub(crate) mod adamw {
-        use tch::Tensor;
-
-        pub(crate) use mawm_kernels::adamw::Factors;
-
-        use crate::runtime::speed_paths::{is_on, SpeedPath};
-
-        /// [`mawm_kernels::adamw::step`], where its path is on.
-        pub(crate) fn step(
-            m: &Tensor,
-            v: &Tensor,
-            g: &Tensor,
-            params: &[&Tensor],
-            scale: &[f32],
-            decay: &[f32],
-            f: Factors,
-        ) -> bool {
-            is_on(SpeedPath::AdamwKernel)
-                && mawm_kernels::adamw::step(m, v, g, params, scale, decay, f)
-        }
-    }
 }
 
 #[cfg(not(feature = "cpu-kernels"))]
@@ -188,33 +165,5 @@ mod absent {
         _w: f64,
     ) -> Option<Tensor> {
         None
-    }
-
-    /// AdamW's fused step, never applying.
-    pub(crate) mod adamw {
-        use tch::Tensor;
-
-        /// The step's scalars.
-        #[derive(Debug, Clone, Copy)]
-        pub(crate) struct Factors {
-            pub lerp_weight: f64,
-            pub beta2: f64,
-            pub bc2: f64,
-            pub eps: f64,
-            pub lr_bc1: f64,
-        }
-
-        /// Never applies.
-        pub(crate) fn step(
-            _m: &Tensor,
-            _v: &Tensor,
-            _g: &Tensor,
-            _p: &[&Tensor],
-            _s: &[f32],
-            _d: &[f32],
-            _f: Factors,
-        ) -> bool {
-            false
-        }
     }
 }

@@ -152,6 +152,7 @@ pub struct AdamW {
     pub(crate) in_place: bool,
     /// Whether that step runs as one fused pass where the kernel applies (`mawm_kernels::adamw::step`);
     /// tests turn it off to compare with the ATen ops.
+    #[cfg_attr(not(feature = "cpu-kernels"), allow(dead_code))]
     pub(crate) fused: bool,
     /// Parameters the next step leaves exactly as they are, moments included, where their
     /// bool scalar holds ([`AdamW::hold_next`]).
@@ -465,7 +466,8 @@ impl AdamW {
         let OptimConfig {
             eps, beta1, beta2, ..
         } = self.cfg;
-        if self.fused && self.fused_step(g, lr_bc1, bc2) {
+        #[cfg(feature = "cpu-kernels")]
+        if self.fused && is_on(SpeedPath::AdamwKernel) && self.fused_step(g, lr_bc1, bc2) {
             return;
         }
         let _ = self.m.lerp_(g, 1.0 - beta1);
@@ -484,6 +486,7 @@ impl AdamW {
 
     /// [`AdamW::apply_in_place`]'s arithmetic as one pass (`mawm_kernels::adamw::step`); false where the
     /// kernel does not apply (nothing changed).
+    #[cfg(feature = "cpu-kernels")]
     fn fused_step(&self, g: &Tensor, lr_bc1: f64, bc2: f64) -> bool {
         let OptimConfig {
             eps,
@@ -507,14 +510,14 @@ impl AdamW {
             })
             .collect();
         let params: Vec<&Tensor> = self.slots.iter().map(|s| &s.param).collect();
-        let f = crate::nn::kernels::adamw::Factors {
+        let f = mawm_kernels::adamw::Factors {
             lerp_weight: 1.0 - beta1,
             beta2,
             bc2,
             eps,
             lr_bc1,
         };
-        crate::nn::kernels::adamw::step(&self.m, &self.v, g, &params, &scale, &decay, f)
+        mawm_kernels::adamw::step(&self.m, &self.v, g, &params, &scale, &decay, f)
     }
 
     /// Flat bool mask: true where a parameter received a gradient, is not held and the step

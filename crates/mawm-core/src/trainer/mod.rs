@@ -216,7 +216,7 @@ impl Trainer {
         self.env.protocol()
     }
 
-    /// The motion masker's description (its kind and settings), as recorded in `run.json`.
+    /// The motion masker's description (its kind and settings), as the MCAP log's metadata records it.
     pub fn masker_description(&self) -> serde_json::Value {
         self.masker.describe()
     }
