@@ -95,19 +95,8 @@ impl WorldModel {
         let dterm = Tensor::run_backward(&[&total], &[&o_cut, &m_cut], true, false);
         let parts: Vec<Part> = opt.named_params().map(|(n, _)| self.part_of(n)).collect();
         let params: Vec<&Tensor> = opt.named_params().map(|(_, p)| p).collect();
-        let select = |part: Part| -> Vec<&Tensor> {
-            params
-                .iter()
-                .zip(&parts)
-                .filter(|(_, q)| **q == part)
-                .map(|(p, _)| *p)
-                .collect()
-        };
-        let (video_params, motion_params, rest_params) = (
-            select(Part::Video),
-            select(Part::Motion),
-            select(Part::Rest),
-        );
+        let [video_params, motion_params, rest_params] =
+            [Part::Video, Part::Motion, Part::Rest].map(|part| of_part(&params, &parts, part));
         let piece = |term: &Tensor, dterm: &Tensor, params: &[&Tensor], cut: &Tensor| {
             if !dterm.defined() {
                 // The total does not depend on this term: no gradient for its predictor.
@@ -134,19 +123,7 @@ impl WorldModel {
             .fold(total.shallow_clone(), |acc, term| acc + term);
         let gr = Tensor::run_backward(&[&rest], &rest_params, false, false);
 
-        // The three lists back in the optimiser's order.
-        let (mut gv, mut gm, mut gr) = (gv.into_iter(), gm.into_iter(), gr.into_iter());
-        let grads: Vec<Tensor> = parts
-            .iter()
-            .map(|part| {
-                match part {
-                    Part::Video => gv.next(),
-                    Part::Motion => gm.next(),
-                    Part::Rest => gr.next(),
-                }
-                .unwrap_or_else(Tensor::new)
-            })
-            .collect();
+        let grads = in_optimiser_order(&parts, gv, gm, gr);
         let flat = opt.flat_from(&grads);
         self.hold_motion_harmonizer(opt, &report);
         let finite = total.isfinite().all();
@@ -176,6 +153,39 @@ impl WorldModel {
             Part::Rest
         }
     }
+}
+
+/// The parameters of `params` (in the optimiser's order, `parts` beside them) that belong to
+/// `part`.
+fn of_part<'a>(params: &[&'a Tensor], parts: &[Part], part: Part) -> Vec<&'a Tensor> {
+    params
+        .iter()
+        .zip(parts)
+        .filter(|(_, q)| **q == part)
+        .map(|(p, _)| *p)
+        .collect()
+}
+
+/// The three parts' gradient lists merged back into the optimiser's order; an undefined
+/// tensor where a part has no gradient.
+fn in_optimiser_order(
+    parts: &[Part],
+    video: Vec<Tensor>,
+    motion: Vec<Tensor>,
+    rest: Vec<Tensor>,
+) -> Vec<Tensor> {
+    let (mut gv, mut gm, mut gr) = (video.into_iter(), motion.into_iter(), rest.into_iter());
+    parts
+        .iter()
+        .map(|part| {
+            match part {
+                Part::Video => gv.next(),
+                Part::Motion => gm.next(),
+                Part::Rest => gr.next(),
+            }
+            .unwrap_or_else(Tensor::new)
+        })
+        .collect()
 }
 
 #[cfg(test)]

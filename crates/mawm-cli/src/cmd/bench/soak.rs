@@ -189,6 +189,63 @@ fn summary(run: &Path) -> Result<serde_json::Value> {
     Ok(serde_json::from_str(&s)?)
 }
 
+/// What the kills and damages of a soak did to its run.
+#[derive(Default)]
+struct Interruptions {
+    kills: Vec<Kill>,
+    unreadable_checkpoints: usize,
+    unreadable_logs: usize,
+    damages: Vec<Damage>,
+    damaged_steps: BTreeSet<String>,
+}
+
+impl Interruptions {
+    /// Damages one more checkpoint file of the run, if one is left to damage, and says so.
+    fn damage(&mut self, run: &Path, rng: &mut Rng) -> Result<()> {
+        if let Some(d) = damage_once(&run.join("checkpoint"), rng, &mut self.damaged_steps)? {
+            let seen = if d.detected {
+                "detected"
+            } else {
+                "NOT DETECTED"
+            };
+            eprintln!(
+                "damage {}: {} {} — {seen}",
+                self.damages.len() + 1,
+                d.file,
+                d.how
+            );
+            self.damages.push(d);
+        }
+        Ok(())
+    }
+}
+
+/// Kills the soak run `plan.kills` times, damaging a checkpoint after each kill until
+/// `plan.damage` are damaged.
+fn interrupt(plan: &Plan, run: &Path) -> Result<Interruptions> {
+    let mut rng = Rng::new(plan.seed ^ 0x50a6);
+    let mut done = Interruptions::default();
+    while done.kills.len() < plan.kills {
+        let (k, ck_ok, bad_logs) =
+            kill_once(plan, run, done.kills.len(), &mut rng, &done.damaged_steps)?;
+        done.unreadable_checkpoints += usize::from(!ck_ok);
+        done.unreadable_logs += bad_logs;
+        done.kills.push(k);
+        if done.damages.len() < plan.damage {
+            done.damage(run, &mut rng)?;
+        }
+    }
+    // Kills before the first checkpoint leave nothing to damage: the rest now, before the
+    // final resume (a few tries: two flips of one byte can cancel).
+    for _ in 0..3 * plan.damage {
+        if done.damages.len() >= plan.damage {
+            break;
+        }
+        done.damage(run, &mut rng)?;
+    }
+    Ok(done)
+}
+
 pub fn run(plan: &Plan) -> Result<Report> {
     anyhow::ensure!(
         plan.steps > 4 * CHECKPOINT_EVERY,
@@ -216,47 +273,7 @@ pub fn run(plan: &Plan) -> Result<Report> {
     let want = summary(&reference)?;
 
     let t1 = Instant::now();
-    let mut rng = Rng::new(plan.seed ^ 0x50a6);
-    let mut kills = Vec::new();
-    let mut unreadable_checkpoints = 0;
-    let mut unreadable_logs = 0;
-    let mut damages: Vec<Damage> = Vec::new();
-    let mut damaged_steps: BTreeSet<String> = BTreeSet::new();
-    let damage =
-        |damages: &mut Vec<Damage>, rng: &mut Rng, damaged: &mut BTreeSet<String>| -> Result<()> {
-            if let Some(d) = damage_once(&run.join("checkpoint"), rng, damaged)? {
-                eprintln!(
-                    "damage {}: {} {} — {}",
-                    damages.len() + 1,
-                    d.file,
-                    d.how,
-                    if d.detected {
-                        "detected"
-                    } else {
-                        "NOT DETECTED"
-                    }
-                );
-                damages.push(d);
-            }
-            Ok(())
-        };
-    while kills.len() < plan.kills {
-        let (k, ck_ok, bad_logs) = kill_once(plan, &run, kills.len(), &mut rng, &damaged_steps)?;
-        unreadable_checkpoints += usize::from(!ck_ok);
-        unreadable_logs += bad_logs;
-        kills.push(k);
-        if damages.len() < plan.damage {
-            damage(&mut damages, &mut rng, &mut damaged_steps)?;
-        }
-    }
-    // Kills before the first checkpoint leave nothing to damage: the rest now, before the
-    // final resume (a few tries: two flips of one byte can cancel).
-    for _ in 0..3 * plan.damage {
-        if damages.len() >= plan.damage {
-            break;
-        }
-        damage(&mut damages, &mut rng, &mut damaged_steps)?;
-    }
+    let mut done = interrupt(plan, &run)?;
     eprintln!("resuming to the end…");
     let (mut child, _) = spawn(&resume_or_start(plan, &run)?)?;
     if !child.wait()?.success() {
@@ -264,10 +281,17 @@ pub fn run(plan: &Plan) -> Result<Report> {
     }
     let got = summary(&run)?;
     let (_, bad) = logs_open(&run);
-    unreadable_logs += bad;
+    done.unreadable_logs += bad;
     let counters_match = got["summary"]["counters"] == want["summary"]["counters"]
         && got["summary"]["counters"]["env_steps"] == plan.steps;
     let final_eval_matches = got["summary"]["final_eval"] == want["summary"]["final_eval"];
+    let Interruptions {
+        kills,
+        unreadable_checkpoints,
+        unreadable_logs,
+        damages,
+        ..
+    } = done;
     let max_lost_steps = kills.iter().map(|k| k.lost_steps).max().unwrap_or(0);
     let kills_during_checkpoint_write = kills.iter().filter(|k| k.during_checkpoint_write).count();
     let passed = counters_match
