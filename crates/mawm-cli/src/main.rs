@@ -56,6 +56,9 @@ enum Command {
     Study(study::StudyArgs),
     /// List the available environments.
     Envs(cmd::envs::EnvsArgs),
+    /// Recorded datasets: `mawm data record` (whole episodes of an environment with their
+    /// motion masks, for offline training) and `mawm data info DIR`.
+    Data(cmd::data::DataArgs),
 }
 
 /// Launchers may start us with SIGINT blocked (a Ray worker does, and a blocked mask survives
@@ -72,8 +75,18 @@ fn unblock_stop_signals() {
     }
 }
 
+/// Output piped into a reader that stops early (`mawm data info DIR | head`) ends the process
+/// quietly, as for any Unix tool, instead of a panic at the next print.
+fn default_sigpipe() {
+    // SAFETY: restores the default disposition of one signal before any other thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
     unblock_stop_signals();
+    default_sigpipe();
     let cli = Cli::parse();
     mawm_core::runtime::tune_allocator();
     let r = match cli.command {
@@ -82,6 +95,7 @@ fn main() -> ExitCode {
         Command::Inspect(a) => inspect::inspect(a),
         Command::Info(a) => info::info(a),
         Command::Envs(a) => cmd::envs::envs(a),
+        Command::Data(a) => cmd::data::main(a),
         Command::Bench(a) => cmd::bench::bench_cmd(a),
         Command::Study(a) => study::main(a),
         Command::Doctor(a) => cmd::doctor::doctor(a),

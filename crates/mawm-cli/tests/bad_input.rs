@@ -167,6 +167,7 @@ fn run_step(dir: &Path, step: &Step) {
     match step {
         Step::Write { write, text } => {
             for p in expand(dir, write) {
+                fs::create_dir_all(p.parent().unwrap()).unwrap();
                 fs::write(p, text).unwrap()
             }
         }

@@ -30,6 +30,15 @@ pub enum MawmError {
         /// What is wrong with it.
         reason: String,
     },
+    /// A recorded dataset is missing, partial, of another format version or does not fit
+    /// what it is used for.
+    #[error("dataset {path}: {reason}")]
+    Dataset {
+        /// The dataset directory or file.
+        path: PathBuf,
+        /// What is wrong, and what to do.
+        reason: String,
+    },
     /// A tensor had an unexpected shape or dtype where user data enters.
     #[error("shape mismatch: {0}")]
     Shape(String),

@@ -11,7 +11,8 @@
 //! - [`env`](mod@env): the [`Env`](env::Env) trait (64×64×3 u8 frames, actions, an action
 //!   space), the benchmark protocols, the synthetic tasks and per-pixel motion masks
 //!   ([`env::motion::Mog2`], a Rust MOG2 port);
-//! - the replay: a step ring buffer and sequence sampling;
+//! - the replay: a step ring buffer and sequence sampling; [`data`]: recorded datasets of
+//!   whole episodes, for offline training;
 //! - the [`world_model`] (encoder with CBAM → RSSM, the latent dynamics → decoders for the next
 //!   frame and the motion mask, and the reward and continue heads), with its harmonized loss
 //!   (eq. 2) and AdamW;
@@ -53,6 +54,7 @@ pub mod agent;
 pub(crate) mod behavior;
 pub mod checkpoint;
 pub mod config;
+pub mod data;
 pub mod env;
 pub(crate) mod error;
 pub(crate) mod nn;

@@ -3,6 +3,7 @@
 
 pub(crate) mod bench;
 pub(crate) mod check;
+pub(crate) mod data;
 pub(crate) mod doctor;
 pub(crate) mod envs;
 pub(crate) mod eval;

@@ -12,7 +12,7 @@
 pub(crate) mod bulk;
 pub(crate) mod checksum;
 pub(crate) mod files;
-mod io;
+pub(crate) mod io;
 pub(crate) mod segments;
 pub(crate) mod store;
 pub(crate) mod tensors;

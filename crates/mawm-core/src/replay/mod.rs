@@ -12,12 +12,16 @@ use crate::error::{MawmError, Result};
 use crate::rng::Rng;
 use crate::world_model::Batch;
 
-const MASK_BYTES: usize = MASK_PIXELS / 8;
+/// Bytes of a bit-packed mask ([`pack_mask`]).
+pub(crate) const MASK_BYTES: usize = MASK_PIXELS / 8;
 /// Steps per allocation chunk.
 const CHUNK: usize = 1024;
-const FIRST: u8 = 1;
-const TERMINAL: u8 = 2;
-const LAST: u8 = 4;
+/// The flags byte of a stored step: its episode's first step,
+pub(crate) const FIRST: u8 = 1;
+/// … the environment ended the episode here (no bootstrap),
+pub(crate) const TERMINAL: u8 = 2;
+/// … the episode's last step (terminated or truncated).
+pub(crate) const LAST: u8 = 4;
 /// Draws of a sequence's start before one that is an episode's last step is accepted.
 const START_TRIES: usize = 16;
 
