@@ -106,3 +106,65 @@ impl Reporter {
         }
     }
 }
+
+/// A count towards a total (recorded steps, offline updates): a bar with its rate and ETA on a
+/// terminal, a line every 15 s otherwise.
+pub struct Counter {
+    bar: Option<ProgressBar>,
+    start: Instant,
+    at_start: u64,
+    last_line: Instant,
+    total: u64,
+    unit: &'static str,
+}
+
+impl Counter {
+    pub fn new(total: u64, at: u64, unit: &'static str) -> Self {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let b = ProgressBar::new(total);
+            let template = format!("{{bar:30}} {{pos}}/{{len}} {unit} | {{per_sec}} | ETA {{eta}}");
+            b.set_style(
+                ProgressStyle::with_template(&template)
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            b.set_position(at);
+            b.reset_eta();
+            b
+        });
+        Self {
+            bar,
+            start: Instant::now(),
+            at_start: at,
+            last_line: Instant::now(),
+            total,
+            unit,
+        }
+    }
+
+    /// Per second since the start.
+    pub fn rate(&self, at: u64) -> f64 {
+        at.saturating_sub(self.at_start) as f64 / self.start.elapsed().as_secs_f64().max(1e-9)
+    }
+
+    pub fn update(&mut self, at: u64) {
+        match &self.bar {
+            Some(b) => b.set_position(at),
+            None if self.last_line.elapsed() >= Duration::from_secs(15) => {
+                self.last_line = Instant::now();
+                let rate = self.rate(at);
+                let eta = self.total.saturating_sub(at) as f64 / rate.max(1e-9);
+                eprintln!(
+                    "{at}/{} {} ({rate:.1}/s, ETA {eta:.0} s)",
+                    self.total, self.unit
+                );
+            }
+            None => {}
+        }
+    }
+
+    pub fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}

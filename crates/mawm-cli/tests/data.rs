@@ -109,7 +109,10 @@ fn a_recording_stopped_by_sigint_keeps_its_episodes_and_the_same_command_finishe
     let m = Dataset::open(&cut).unwrap().manifest().clone();
     if out.status.code() == Some(130) {
         assert!(err.contains("run the same command to continue"), "{err}");
-        assert!(!m.complete && m.steps < 12000 && m.steps.is_multiple_of(64), "{m:?}");
+        assert!(
+            !m.complete && m.steps < 12000 && m.steps.is_multiple_of(64),
+            "{m:?}"
+        );
         let info = run_ok(&["data", "info", cut.to_str().unwrap()]);
         assert!(info.contains("INCOMPLETE"), "{info}");
     } else {

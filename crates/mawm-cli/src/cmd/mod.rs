@@ -62,6 +62,20 @@ pub(crate) struct RunInfo {
     mode: mawm_core::config::Mode,
     mawm_version: String,
     created_unix: u64,
+    /// An offline run: its dataset, budget of updates and evaluation environment.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(crate) offline: Option<OfflineInfo>,
+}
+
+/// What an offline run's `run.json` records of its source.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub(crate) struct OfflineInfo {
+    /// The dataset directory it trains on.
+    pub(crate) dataset: PathBuf,
+    /// Its budget of updates.
+    pub(crate) updates: u64,
+    /// The live environment its policy is evaluated in, if any.
+    pub(crate) eval_env: Option<String>,
 }
 
 pub(crate) fn resolve_device(s: &str) -> Result<tch::Device> {

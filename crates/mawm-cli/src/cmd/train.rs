@@ -62,6 +62,18 @@ pub(crate) struct TrainArgs {
     /// Also write TensorBoard event files, live, to RUN/tensorboard/ (`tensorboard --logdir RUN`).
     #[arg(long)]
     tensorboard: bool,
+    /// Train from a recorded dataset (`mawm data record`) instead of an environment: the
+    /// world model, and the actor-critic in imagination unless train.behavior=false; the
+    /// budget is --updates.
+    #[arg(long, value_name = "DATASET", conflicts_with_all = ["env", "steps", "resume", "allow_replay_loss"])]
+    offline: Option<PathBuf>,
+    /// The budget of an offline run in updates (with --resume: a new budget).
+    #[arg(long, conflicts_with = "steps")]
+    updates: Option<u64>,
+    /// An offline run's policy is evaluated in this live environment (periodic and final
+    /// evaluations; its actions must be the dataset's).
+    #[arg(long, value_name = "ENV", conflicts_with = "resume")]
+    eval_env: Option<String>,
 }
 
 /// Everything a `mawm train` will do, decided (and checked) before anything is written.
@@ -95,13 +107,19 @@ pub(crate) enum Start {
     },
 }
 
-/// `mawm train`: [`resolve`], then [`execute`].
+/// `mawm train`: [`resolve`], then [`execute`] (for an offline run, their `offline` versions).
 pub(crate) fn train(a: TrainArgs) -> Result<ExitCode> {
+    if let Some(plan) = offline::resolve(&a)? {
+        return offline::execute(plan);
+    }
     execute(resolve(&a)?)
 }
 
 /// Flags and files into a [`TrainPlan`]; reads, never writes.
 pub(crate) fn resolve(a: &TrainArgs) -> Result<TrainPlan> {
+    if a.updates.is_some() || a.eval_env.is_some() {
+        bail!("--updates and --eval-env are for offline runs (train from a dataset with --offline DIR); an online run's budget is --steps");
+    }
     let device = resolve_device(&a.device)?;
     match &a.resume {
         Some(dir) => resolve_resume(a, dir, device),
@@ -144,6 +162,7 @@ fn resolve_fresh(a: &TrainArgs, device: Device) -> Result<TrainPlan> {
         mode: layered.mode,
         mawm_version: env!("CARGO_PKG_VERSION").into(),
         created_unix: now_unix(),
+        offline: None,
     };
     Ok(TrainPlan {
         start: Start::Fresh {
@@ -204,7 +223,11 @@ fn resolve_resume(a: &TrainArgs, dir: &Path, device: Device) -> Result<TrainPlan
 }
 
 /// The saved configuration with `--set` overrides, then `--steps`.
-fn edit_config(saved: &Config, sets: &[String], steps: Option<u64>) -> mawm_core::Result<Config> {
+pub(super) fn edit_config(
+    saved: &Config,
+    sets: &[String],
+    steps: Option<u64>,
+) -> mawm_core::Result<Config> {
     let mut c = saved.clone();
     for s in sets {
         c = c.set(s)?;
@@ -451,5 +474,6 @@ fn report(plan: &TrainPlan, cfg: &Config, summary: &Summary) -> Result<()> {
     )
 }
 
+mod offline;
 #[cfg(test)]
 mod tests;

@@ -203,6 +203,17 @@ impl Agent {
         })
     }
 
+    /// [`Agent::update`] without the actor-critic (`train.behavior = false`): the world-model
+    /// step alone; the report's actor-critic values are NaN.
+    pub fn update_world_model(&mut self, batch: &Batch, rng: &mut Rng) -> Result<UpdateReport> {
+        let step = self.train_world_model(batch, rng)?;
+        Ok(UpdateReport {
+            wm: step.report,
+            wm_grad_norm: step.grad_norm,
+            ac: AcReport::none(),
+        })
+    }
+
     /// The world-model half of [`Agent::update`] (Algorithm 1, "update θ"), read back on its
     /// own.
     pub fn train_world_model(&mut self, batch: &Batch, rng: &mut Rng) -> Result<WmStep> {

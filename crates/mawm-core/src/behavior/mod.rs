@@ -104,6 +104,24 @@ pub struct AcReport<T = f64> {
     pub critic_grad_norm: T,
 }
 
+impl AcReport {
+    /// Every value NaN: no actor-critic update ran.
+    pub fn none() -> Self {
+        let n = f64::NAN;
+        AcReport {
+            actor_loss: n,
+            critic_loss: n,
+            entropy: n,
+            imag_return: n,
+            imag_reward: n,
+            value: n,
+            return_scale: n,
+            actor_grad_norm: n,
+            critic_grad_norm: n,
+        }
+    }
+}
+
 impl<T> AcReport<T> {
     /// Applies `f` to every value, in declaration order.
     pub fn map<'a, U>(&'a self, mut f: impl FnMut(&'a T) -> U) -> AcReport<U> {

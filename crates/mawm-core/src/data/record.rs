@@ -3,7 +3,7 @@
 
 use tch::Device;
 
-use super::DatasetWriter;
+use super::writer::DatasetWriter;
 use crate::agent::Agent;
 use crate::env::motion::MotionMasker;
 use crate::env::space::ActionSpace;

@@ -7,7 +7,8 @@ use super::*;
 use crate::env::motion::{Mog2, Mog2Config, MotionMasker, MASK_PIXELS};
 use crate::env::synthetic::{DotEnv, DotKind};
 use crate::env::Env;
-use crate::replay::Transition;
+use crate::env::space::ActionSpace;
+use crate::replay::{Replay, Transition};
 
 fn header(target_steps: u64) -> Header {
     let env = DotEnv::new(DotKind::Dot, 0);

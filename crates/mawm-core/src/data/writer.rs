@@ -4,15 +4,16 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
-use super::{data_err, Dataset, EpisodeFile, Manifest, EPISODES_DIR, FORMAT, MANIFEST, VERSION};
+use super::format::{
+    data_err, EpisodeFile, Header, Manifest, EPISODES_DIR, FORMAT, MANIFEST, VERSION,
+};
+use super::reader::Dataset;
 use crate::checkpoint::checksum;
 use crate::checkpoint::io::sync_dir;
 use crate::checkpoint::tensors::serialize;
 use crate::env::motion::MASK_PIXELS;
-use crate::env::space::ActionSpace;
 use crate::env::FRAME_BYTES;
 use crate::error::Result;
 use crate::replay::{pack_mask, Transition, FIRST, LAST, MASK_BYTES, TERMINAL};
@@ -20,30 +21,6 @@ use crate::replay::{pack_mask, Transition, FIRST, LAST, MASK_BYTES, TERMINAL};
 /// Rows buffered before a file is written (≈ 25 MB of frames): an interruption that cannot
 /// finish its write (a kill, a power cut) loses at most this many.
 const FILE_ROWS: usize = 2048;
-
-/// What recorded a dataset and what it was asked for; a continued recording must match it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Header {
-    /// The environment id (`mawm envs`).
-    pub env: String,
-    /// The environment's own description of itself and its protocol ([`crate::env::Env::protocol`]).
-    pub protocol: serde_json::Value,
-    /// Its action space.
-    pub action_space: ActionSpace,
-    /// The motion masker and its settings ([`crate::env::motion::MotionMasker::describe`]).
-    pub masker: serde_json::Value,
-    /// The seed of the episodes' environment seeds and the policy's draws.
-    pub seed: u64,
-    /// `random`, or the run directory whose agent acted.
-    pub policy: String,
-    /// The agent steps asked for: recording stops after the episode that reaches them.
-    pub target_steps: u64,
-    /// At most this many episodes, if set.
-    pub episodes_max: Option<u64>,
-    /// The mawm version that recorded it.
-    pub mawm_version: String,
-}
 
 /// Steps of whole episodes waiting to be written, as the rows of an episode file.
 #[derive(Default)]

@@ -52,6 +52,10 @@ pub struct TrainConfig {
     pub max_nonfinite_updates: u32,
     /// Seeds parameter initialisation, the policy, replay sampling and environment resets.
     pub seed: u64,
+    /// Train the actor-critic in imagination after each world-model step; `false` trains the
+    /// world model alone (offline world-model studies; online the actor then stays as
+    /// initialised).
+    pub behavior: bool,
 }
 
 impl Default for TrainConfig {
@@ -76,6 +80,7 @@ impl Default for TrainConfig {
             keep_checkpoints: 3,
             max_nonfinite_updates: 10,
             seed: 0,
+            behavior: true,
         }
     }
 }

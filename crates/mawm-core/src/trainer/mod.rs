@@ -32,9 +32,11 @@ use crate::trainer::schedule::UpdateSchedule;
 use metrics::{BehaviorRecord, NonFiniteRecord, StatsRecord, WorldModelRecord};
 
 mod collect;
+pub mod offline;
 mod resume;
 mod state;
 
+pub use offline::{OfflineProgress, OfflineTrainer};
 pub use resume::load_agent;
 pub use state::{Counters, ResumeOptions, ResumeReport};
 
@@ -243,7 +245,12 @@ impl Trainer {
             &mut self.train_rng,
             self.agent.device(),
         )?;
-        let report = match self.agent.update(&batch, &mut self.train_rng) {
+        let report = if t.behavior {
+            self.agent.update(&batch, &mut self.train_rng)
+        } else {
+            self.agent.update_world_model(&batch, &mut self.train_rng)
+        };
+        let report = match report {
             Ok(r) => r,
             Err(MawmError::NonFinite(why)) => {
                 self.counters.skipped_updates += 1;

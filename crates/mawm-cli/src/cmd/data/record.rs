@@ -2,16 +2,13 @@
 //! environment, the masker, the policy, the header a continued recording must match), then
 //! executed with a progress bar; Ctrl-C keeps the whole episodes.
 
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use mawm_core::agent::Agent;
 use mawm_core::data::{record, Actor, DatasetWriter, Header, Recorded};
 use mawm_core::env::motion::MotionMasker;
@@ -19,7 +16,7 @@ use mawm_core::env::Env;
 use mawm_core::trainer::load_agent;
 
 use crate::cmd::resolve_device;
-use crate::registry;
+use crate::{progress, registry};
 
 #[derive(Args, Debug)]
 pub(crate) struct RecordArgs {
@@ -103,57 +100,6 @@ pub(crate) fn resolve(a: RecordArgs) -> Result<RecordPlan> {
     })
 }
 
-/// A bar with rate and ETA on a terminal, a line every 15 s otherwise.
-struct Bar {
-    bar: Option<ProgressBar>,
-    start: Instant,
-    at_start: u64,
-    last_line: Instant,
-    total: u64,
-}
-
-impl Bar {
-    fn new(total: u64, at: u64) -> Self {
-        let bar = std::io::stderr().is_terminal().then(|| {
-            let b = ProgressBar::new(total);
-            b.set_style(
-                ProgressStyle::with_template("{bar:30} {pos}/{len} steps | {per_sec} | ETA {eta}")
-                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
-            );
-            b.set_position(at);
-            b.reset_eta();
-            b
-        });
-        Self {
-            bar,
-            start: Instant::now(),
-            at_start: at,
-            last_line: Instant::now(),
-            total,
-        }
-    }
-
-    fn rate(&self, steps: u64) -> f64 {
-        steps.saturating_sub(self.at_start) as f64 / self.start.elapsed().as_secs_f64().max(1e-9)
-    }
-
-    fn update(&mut self, steps: u64) {
-        match &self.bar {
-            Some(b) => b.set_position(steps),
-            None if self.last_line.elapsed() >= Duration::from_secs(15) => {
-                self.last_line = Instant::now();
-                let rate = self.rate(steps);
-                let eta = self.total.saturating_sub(steps) as f64 / rate.max(1e-9);
-                eprintln!(
-                    "recorded {steps}/{} steps ({rate:.0} steps/s, ETA {:.0} s)",
-                    self.total, eta
-                );
-            }
-            None => {}
-        }
-    }
-}
-
 pub(crate) fn execute(mut plan: RecordPlan) -> Result<ExitCode> {
     let mut writer = DatasetWriter::create_or_continue(&plan.out, plan.header.clone())?;
     let out = plan.out.display().to_string();
@@ -175,7 +121,7 @@ pub(crate) fn execute(mut plan: RecordPlan) -> Result<ExitCode> {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
     }
-    let mut bar = Bar::new(plan.header.target_steps, writer.steps());
+    let mut bar = progress::Counter::new(plan.header.target_steps, writer.steps(), "steps");
     let actor = match &plan.agent {
         Some(a) => Actor::Agent(a),
         None => Actor::Random,
@@ -201,9 +147,7 @@ pub(crate) fn execute(mut plan: RecordPlan) -> Result<ExitCode> {
                 .context(format!("recording {} into {out} ({kept})", plan.header.env)));
         }
     };
-    if let Some(b) = &bar.bar {
-        b.finish_and_clear();
-    }
+    bar.finish();
     let steps = writer.steps();
     let rate = bar.rate(steps);
     match ended {

@@ -19,6 +19,7 @@ fn run_dir(root: &std::path::Path, env: &str) -> PathBuf {
         mode: mawm_core::config::Mode::Mawm,
         mawm_version: "test".into(),
         created_unix: 0,
+        offline: None,
     };
     write_json(&dir.join("run.json"), &info).unwrap();
     dir
