@@ -35,6 +35,9 @@ enum Command {
     Train(train::TrainArgs),
     /// Evaluate a trained agent (or a random policy) for some episodes.
     Eval(eval::EvalArgs),
+    /// Evaluate a trained world model on recorded episodes open loop: per horizon, the error
+    /// on moving and static pixels, the predicted mask's F1, reward and continue errors.
+    EvalWm(cmd::eval_wm::EvalWmArgs),
     /// Summarise an MCAP log: channels, message counts, time span, last value of each metric.
     Inspect(inspect::InspectArgs),
     /// Show the resolved configuration and the parameter count of every module.
@@ -92,6 +95,7 @@ fn main() -> ExitCode {
     let r = match cli.command {
         Command::Train(a) => train::train(a),
         Command::Eval(a) => eval::eval(a),
+        Command::EvalWm(a) => cmd::eval_wm::eval_wm(a),
         Command::Inspect(a) => inspect::inspect(a),
         Command::Info(a) => info::info(a),
         Command::Envs(a) => cmd::envs::envs(a),

@@ -43,6 +43,51 @@ fn record_then_train_offline_then_resume_and_evaluate() {
     assert!(out.contains("finished 8 updates"), "{out}");
     let eval = run_ok(&["eval", "--run", r, "--episodes", "1", "--device", "cpu"]);
     assert!(eval.contains("dot (Agent policy)"), "{eval}");
+    // Its world model open loop on held-out episodes (another seed).
+    let held = tmp.path().join("held");
+    let h = held.to_str().unwrap();
+    run_ok(&[
+        "data", "record", "--env", "dot", "--steps", "100", "--seed", "9", "--out", h,
+    ]);
+    let args = [
+        "eval-wm",
+        r,
+        "--data",
+        h,
+        "--horizon",
+        "6",
+        "--windows",
+        "3",
+        "--pictures",
+        "2",
+        "--json",
+    ];
+    let report: serde_json::Value = serde_json::from_str(&run_ok(&args)).unwrap();
+    assert_eq!(report["windows"], 3);
+    let horizons = report["horizons"].as_array().unwrap();
+    assert_eq!(horizons.len(), 7, "k = 0..=6");
+    assert_eq!(horizons[3]["rows"], 3);
+    assert_eq!(
+        horizons[0]["rows"],
+        3 * 4,
+        "the filtered context rows after the first"
+    );
+    for h in horizons {
+        let (m, s) = (
+            h["moving_mse"].as_f64().unwrap(),
+            h["static_mse"].as_f64().unwrap(),
+        );
+        assert!((0.0..=1.0).contains(&m) && (0.0..=1.0).contains(&s), "{h}");
+        assert!(h["mask_f1"].is_null() || h["mask_f1"].as_f64().is_some());
+    }
+    let out = run.join("eval-wm/held");
+    assert!(out.join("metrics.json").is_file() && out.join("window-1.png").is_file());
+    assert!(!out.join("window-2.png").exists());
+    let log = run_ok(&["inspect", out.join("eval-wm.mcap").to_str().unwrap()]);
+    assert!(
+        log.contains("/eval_wm/horizon") && log.contains("7 messages"),
+        "{log}"
+    );
 }
 
 #[test]

@@ -7,6 +7,7 @@ pub(crate) mod data;
 pub(crate) mod doctor;
 pub(crate) mod envs;
 pub(crate) mod eval;
+pub(crate) mod eval_wm;
 pub(crate) mod export_policy;
 pub(crate) mod info;
 pub(crate) mod inspect;

@@ -26,6 +26,6 @@ mod tests;
 
 pub(crate) use format::data_err;
 pub use format::{EpisodeFile, Header, Manifest, EPISODES_DIR, FORMAT, MANIFEST, VERSION};
-pub use reader::Dataset;
+pub use reader::{Dataset, Episode};
 pub use record::{record, Actor, Recorded};
 pub use writer::DatasetWriter;

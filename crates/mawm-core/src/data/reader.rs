@@ -4,7 +4,7 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use tch::{Device, Kind};
+use tch::{Device, Kind, Tensor};
 
 use super::format::{data_err, Manifest, FORMAT, MANIFEST, VERSION};
 use crate::checkpoint::tensors::Loaded;
@@ -12,6 +12,21 @@ use crate::env::space::ActionSpace;
 use crate::env::FRAME_BYTES;
 use crate::error::Result;
 use crate::replay::{Replay, MASK_BYTES};
+
+/// One recorded episode's rows (L = its steps + 1), as tensors.
+#[derive(Debug)]
+pub struct Episode {
+    /// Frames, (L, 3, 64, 64) u8.
+    pub frames: Tensor,
+    /// GMM masks in {0, 1}, (L, 64, 64) u8.
+    pub masks: Tensor,
+    /// The action that led to each row, (L, A).
+    pub actions: Tensor,
+    /// The reward on arriving at each row, (L).
+    pub rewards: Tensor,
+    /// Whether the environment ended the episode at each row, (L) bool.
+    pub terminal: Tensor,
+}
 
 /// A recorded dataset, its manifest read and checked.
 #[derive(Debug, Clone)]
@@ -152,6 +167,33 @@ impl Dataset {
         t.checked("rewards", Kind::Float, &[n])?;
         t.checked("flags", Kind::Uint8, &[n])?;
         Ok(t)
+    }
+
+    /// The whole episodes of episode file `k`, in order.
+    pub fn episodes_in_file(&self, k: usize) -> Result<Vec<Episode>> {
+        let t = self.read_file(k)?;
+        let f = &self.manifest.files[k];
+        let frames = t.get("frames")?.view([-1, 64, 64, 3]).permute([0, 3, 1, 2]);
+        let packed = Vec::<u8>::try_from(t.get("masks")?.flatten(0, -1))?;
+        let mut bits = vec![0u8; packed.len() * 8];
+        crate::replay::unpack_mask(&packed, &mut bits);
+        let masks = Tensor::from_slice(&bits).view([-1, 64, 64]);
+        let flags = t.get("flags")?;
+        let terminal = flags.bitwise_and(i64::from(crate::replay::TERMINAL)).ne(0);
+        let mut out = Vec::with_capacity(f.lengths.len());
+        let mut at = 0i64;
+        for &len in &f.lengths {
+            let n = len as i64 + 1;
+            out.push(Episode {
+                frames: frames.narrow(0, at, n).contiguous(),
+                masks: masks.narrow(0, at, n),
+                actions: t.get("actions")?.narrow(0, at, n),
+                rewards: t.get("rewards")?.narrow(0, at, n),
+                terminal: terminal.narrow(0, at, n),
+            });
+            at += n;
+        }
+        Ok(out)
     }
 
     /// Checks that the dataset fits an agent acting in `space`, naming both where it does not.

@@ -5,9 +5,9 @@ use tch::Tensor;
 
 use super::*;
 use crate::env::motion::{Mog2, Mog2Config, MotionMasker, MASK_PIXELS};
+use crate::env::space::ActionSpace;
 use crate::env::synthetic::{DotEnv, DotKind};
 use crate::env::Env;
-use crate::env::space::ActionSpace;
 use crate::replay::{Replay, Transition};
 
 fn header(target_steps: u64) -> Header {

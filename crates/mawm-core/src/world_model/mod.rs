@@ -32,6 +32,7 @@ use crate::world_model::rssm::Rssm;
 pub use crate::world_model::rssm::{Observed, RssmState};
 
 mod loss;
+pub mod open_loop;
 mod split;
 
 pub use crate::world_model::batch::Batch;
