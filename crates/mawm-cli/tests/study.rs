@@ -265,3 +265,88 @@ fn a_bad_study_file_starts_nothing() {
         .unwrap();
     assert!(String::from_utf8_lossy(&r.stderr).contains("not a study directory"));
 }
+
+#[test]
+fn an_offline_study_reports_its_world_models_against_the_baseline() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    for (name, steps, seed) in [("dot", "300", "0"), ("dot-heldout", "200", "1")] {
+        let out = root.join("data").join(name);
+        common::run_ok(&[
+            "data",
+            "record",
+            "--env",
+            "dot",
+            "--steps",
+            steps,
+            "--seed",
+            seed,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+    }
+    let file = root.join("wm.toml");
+    std::fs::write(
+        &file,
+        r#"
+name = "wm-mini"
+envs = ["dot"]
+seeds = [0, 1]
+baseline = "dreamerv3"
+preset = "tiny"
+set = ["train.batch_size=4", "train.batch_length=16"]
+[offline]
+data = "data/{env}"
+heldout = "data/{env}-heldout"
+updates = 6
+[[variants]]
+name = "mawm"
+[[variants]]
+name = "dreamerv3"
+mode = "dreamerv3"
+"#,
+    )
+    .unwrap();
+    let out = root.join("out");
+    let st = mawm()
+        .current_dir(root)
+        .args(["study", "run", "wm.toml", "--out", "out"])
+        .env("MAWM_THREADS", "1")
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let args = |d: &str| {
+        let cmd = std::fs::read_to_string(out.join(d).join("run.json")).unwrap();
+        serde_json::from_str::<serde_json::Value>(&cmd).unwrap()
+    };
+    assert_eq!(args("dot/mawm/seed-1")["offline"]["updates"], 6);
+    let st = mawm()
+        .current_dir(root)
+        .args(["study", "report", "out"])
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let rows = report["world_model"].as_array().unwrap();
+    assert_eq!(rows.len(), 3, "k = 1, 5, 15 on dot: {rows:?}");
+    for r in rows {
+        assert_eq!(r["seeds"], serde_json::json!([2, 2]));
+        let ratio = r["ratio"]["point"].as_f64().unwrap();
+        assert!(ratio > 0.0 && ratio.is_finite());
+    }
+    assert!(report["missing"].as_array().unwrap().is_empty());
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("World model, open loop") && md.contains("mawm ÷ dreamerv3"),
+        "{md}"
+    );
+}

@@ -13,7 +13,7 @@ use mawm_core::trainer::load_agent;
 use mawm_core::trainer::recorder::{Image, Recorder};
 use mawm_core::world_model::open_loop::{HorizonMetrics, OpenLoopMetrics, Predicted, Recorded};
 use mawm_core::world_model::WorldModel;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use super::{resolve_device, write_json};
@@ -51,16 +51,16 @@ pub(crate) struct EvalWmArgs {
     json: bool,
 }
 
-/// What `--json` prints and RUN/eval-wm/DATASET.json holds.
-#[derive(Debug, Serialize)]
-struct Report {
-    run: PathBuf,
-    data: PathBuf,
-    env: String,
-    context: i64,
-    horizon: i64,
-    windows: usize,
-    horizons: Vec<HorizonMetrics>,
+/// What `--json` prints and RUN/eval-wm/DATASET/metrics.json holds.
+#[derive(Debug, Serialize, Deserialize)]
+pub(crate) struct Report {
+    pub(crate) run: PathBuf,
+    pub(crate) data: PathBuf,
+    pub(crate) env: String,
+    pub(crate) context: i64,
+    pub(crate) horizon: i64,
+    pub(crate) windows: usize,
+    pub(crate) horizons: Vec<HorizonMetrics>,
 }
 
 /// B windows of `len` rows, stacked.
@@ -236,30 +236,58 @@ fn name_of(p: &Path) -> String {
         .map_or("data".into(), |n| n.to_string_lossy().to_string())
 }
 
-pub(crate) fn eval_wm(a: EvalWmArgs) -> Result<ExitCode> {
-    if a.context < 2 || a.horizon < 1 {
+/// What an open-loop evaluation is asked for (the flags of `mawm eval-wm`).
+#[derive(Debug, Clone)]
+pub(crate) struct Options {
+    pub(crate) context: i64,
+    pub(crate) horizon: i64,
+    pub(crate) windows: usize,
+    pub(crate) pictures: usize,
+    pub(crate) seed: u64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            context: 5,
+            horizon: 15,
+            windows: 256,
+            pictures: 4,
+            seed: 0,
+        }
+    }
+}
+
+/// The world model of `run` against the dataset at `data`: the report, also written with
+/// the pictures and a log to `RUN/eval-wm/DATASET/`; returns it and that directory.
+pub(crate) fn evaluate(
+    run: &Path,
+    data: &Path,
+    o: &Options,
+    device: Device,
+) -> Result<(Report, PathBuf)> {
+    if o.context < 2 || o.horizon < 1 {
         bail!("--context must be at least 2 and --horizon at least 1");
     }
-    let device = resolve_device(&a.device)?;
-    let ds = Dataset::open(&a.data)?;
+    let ds = Dataset::open(data)?;
     let space = ds.manifest().header.action_space.clone();
-    let ck = a.run.join("checkpoint");
+    let ck = run.join("checkpoint");
     let (agent, _, _) = load_agent(&ck, &space, device).with_context(|| {
         format!(
             "loading the world model of {} for the dataset {}",
-            a.run.display(),
-            a.data.display()
+            run.display(),
+            data.display()
         )
     })?;
     let wm = agent.world_model();
-    let len = a.context + a.horizon;
+    let len = o.context + o.horizon;
     let cols: Vec<i64> = [1, 5, 10, 15, 20, 30]
         .into_iter()
-        .filter(|&k| k <= a.horizon)
+        .filter(|&k| k <= o.horizon)
         .collect();
-    let out_dir = a.run.join("eval-wm").join(name_of(&a.data));
-    let mut m = OpenLoopMetrics::new(a.horizon as usize);
-    let mut rng = Rng::new(a.seed);
+    let out_dir = run.join("eval-wm").join(name_of(data));
+    let mut m = OpenLoopMetrics::new(o.horizon as usize);
+    let mut rng = Rng::new(o.seed);
     let (mut done, mut pictures) = (0usize, Vec::new());
     'files: for f in 0..ds.manifest().files.len() {
         let episodes = ds.episodes_in_file(f)?;
@@ -267,34 +295,37 @@ pub(crate) fn eval_wm(a: EvalWmArgs) -> Result<ExitCode> {
         for e in &episodes {
             let rows = e.frames.size()[0];
             let mut s = 0;
-            while s + len <= rows && done + starts.len() < a.windows {
+            while s + len <= rows && done + starts.len() < o.windows {
                 starts.push((e, s));
                 s += len;
             }
         }
         for batch in starts.chunks(16) {
             let w = stack(batch, len);
-            let preds = score(wm, &w, (a.context, a.horizon), &mut m, &mut rng, device);
+            let preds = score(wm, &w, (o.context, o.horizon), &mut m, &mut rng, device);
             for i in 0..batch.len() as i64 {
-                if pictures.len() < a.pictures {
-                    pictures.push(picture(&w, &preds, i, a.context, &cols));
+                if pictures.len() < o.pictures {
+                    pictures.push(picture(&w, &preds, i, o.context, &cols));
                 }
             }
             done += batch.len();
-            if done >= a.windows {
+            if done >= o.windows {
                 break 'files;
             }
         }
     }
     if done == 0 {
-        bail!("{}: no episode has {len} rows (--context + --horizon); record longer episodes or shorten them", a.data.display());
+        bail!(
+            "{}: no episode has {len} rows (--context + --horizon); record longer episodes or shorten them",
+            data.display()
+        );
     }
     let report = Report {
-        run: a.run.clone(),
-        data: a.data.clone(),
+        run: run.to_path_buf(),
+        data: data.to_path_buf(),
         env: ds.manifest().header.env.clone(),
-        context: a.context,
-        horizon: a.horizon,
+        context: o.context,
+        horizon: o.horizon,
         windows: done,
         horizons: m.horizons(),
     };
@@ -306,12 +337,25 @@ pub(crate) fn eval_wm(a: EvalWmArgs) -> Result<ExitCode> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     write_log(&out_dir.join("eval-wm.mcap"), &report, &pictures)?;
+    Ok((report, out_dir))
+}
+
+pub(crate) fn eval_wm(a: EvalWmArgs) -> Result<ExitCode> {
+    let device = resolve_device(&a.device)?;
+    let o = Options {
+        context: a.context,
+        horizon: a.horizon,
+        windows: a.windows,
+        pictures: a.pictures,
+        seed: a.seed,
+    };
+    let (report, out_dir) = evaluate(&a.run, &a.data, &o, device)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_table(&report);
         println!(
-            "pictures (rows: truth, prediction, |error|, GMM mask, predicted mask; columns k = {cols:?}) and metrics.json in {}",
+            "pictures (rows: truth, prediction, |error|, GMM mask, predicted mask; columns: horizons 1, 5, 10, 15) and metrics.json in {}",
             out_dir.display()
         );
     }

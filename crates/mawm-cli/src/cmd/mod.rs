@@ -77,6 +77,9 @@ pub(crate) struct OfflineInfo {
     pub(crate) updates: u64,
     /// The live environment its policy is evaluated in, if any.
     pub(crate) eval_env: Option<String>,
+    /// The held-out dataset its world model is evaluated on at the end (`mawm eval-wm`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub(crate) eval_data: Option<PathBuf>,
 }
 
 pub(crate) fn resolve_device(s: &str) -> Result<tch::Device> {

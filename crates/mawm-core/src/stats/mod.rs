@@ -291,6 +291,44 @@ impl Bootstrap {
         Ok(self.interval_from(point, reps))
     }
 
+    /// The ratio of `x` to `y` (e.g. an error of a variant over the baseline's): per task the
+    /// mean of `x`'s runs over the mean of `y`'s, then the geometric mean over tasks (one task:
+    /// the ratio itself). Both are resampled independently, task by task.
+    pub fn ratio(&self, x: &Scores, y: &Scores) -> Result<Interval> {
+        self.check()?;
+        if x.tasks.len() != y.tasks.len() {
+            return Err(MawmError::Stats(format!(
+                "a ratio of {} tasks to {}",
+                x.tasks.len(),
+                y.tasks.len()
+            )));
+        }
+        let of = |x: &Scores, y: &Scores| -> f64 {
+            let logs: f64 = x
+                .tasks
+                .iter()
+                .zip(&y.tasks)
+                .map(|(a, b)| (mean_of(a) / mean_of(b)).ln())
+                .sum();
+            (logs / x.tasks.len() as f64).exp()
+        };
+        let point = of(x, y);
+        if !point.is_finite() {
+            return Err(MawmError::Stats(format!(
+                "the ratio is not finite ({point}): a task's mean is 0"
+            )));
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
+        let (mut dx, mut dy) = (x.clone(), y.clone());
+        let mut reps = Vec::with_capacity(self.reps);
+        for _ in 0..self.reps {
+            resample_into(x, &mut dx, &mut rng);
+            resample_into(y, &mut dy, &mut rng);
+            reps.push(of(&dx, &dy));
+        }
+        Ok(self.interval_from(point, reps))
+    }
+
     fn interval_from(&self, point: f64, mut reps: Vec<f64>) -> Interval {
         reps.sort_by(f64::total_cmp);
         let tail = 100.0 * (1.0 - self.confidence) / 2.0;
@@ -324,6 +362,27 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_ratio_by_hand_and_its_interval() {
+        let b = Bootstrap {
+            reps: 2000,
+            ..Bootstrap::default()
+        };
+        // One task: means 2 and 4 → 0.5; constant runs → a point interval.
+        let x = Scores::new(vec![vec![2.0, 2.0]]).unwrap();
+        let y = Scores::new(vec![vec![4.0, 4.0, 4.0]]).unwrap();
+        let i = b.ratio(&x, &y).unwrap();
+        assert_eq!((i.point, i.lo, i.hi), (0.5, 0.5, 0.5));
+        // Two tasks: ratios 0.5 and 2 → geometric mean 1.
+        let x = Scores::new(vec![vec![1.0, 3.0], vec![8.0]]).unwrap();
+        let y = Scores::new(vec![vec![4.0], vec![4.0]]).unwrap();
+        let i = b.ratio(&x, &y).unwrap();
+        assert!((i.point - 1.0).abs() < 1e-12);
+        // Task 1's x runs are 1 or 3: replicates' ratio over 1/4..3/4 → (√(1/2)..√(3/2)).
+        assert!(i.lo >= 0.5f64.sqrt() - 1e-12 && i.hi <= 1.5f64.sqrt() + 1e-12 && i.lo < i.hi);
+        assert!(b.ratio(&x, &Scores::new(vec![vec![1.0]]).unwrap()).is_err());
+    }
 
     #[test]
     fn aggregates_by_hand() {

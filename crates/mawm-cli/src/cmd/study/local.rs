@@ -228,9 +228,15 @@ pub fn prepare(plan: &Plan, run: &RunSpec, device: &str, logs: &Path) -> Result<
     let resumed = start_of(&dir) == Start::Resume;
     let steps = run.steps.to_string();
     let mut args: Vec<String> = Vec::new();
+    // An offline study's budget is in updates.
+    let budget = if plan.offline.is_some() {
+        "--updates"
+    } else {
+        "--steps"
+    };
     if resumed {
         args.extend(["train".into(), "--resume".into(), dir_s]);
-        args.extend(["--steps".into(), steps, "--device".into(), device.into()]);
+        args.extend([budget.into(), steps, "--device".into(), device.into()]);
     } else {
         if dir.exists() {
             std::fs::remove_dir_all(&dir)
@@ -241,15 +247,19 @@ pub fn prepare(plan: &Plan, run: &RunSpec, device: &str, logs: &Path) -> Result<
                 .with_context(|| format!("creating {}", parent.display()))?;
         }
         args.extend(["train".into(), "--out".into(), dir_s]);
-        args.extend(["--env".into(), run.env.clone()]);
+        match &plan.offline {
+            Some(o) => {
+                let path = |p: PathBuf| p.to_string_lossy().to_string();
+                args.extend(["--offline".into(), path(o.data_of(&run.env))]);
+                if let Some(h) = o.heldout_of(&run.env) {
+                    args.extend(["--eval-data".into(), path(h)]);
+                }
+            }
+            None => args.extend(["--env".into(), run.env.clone()]),
+        }
         args.extend(["--preset".into(), variant.preset.clone()]);
         args.extend(["--mode".into(), variant.mode.to_string()]);
-        args.extend([
-            "--seed".into(),
-            run.seed.to_string(),
-            "--steps".into(),
-            steps,
-        ]);
+        args.extend(["--seed".into(), run.seed.to_string(), budget.into(), steps]);
         args.extend(["--device".into(), device.into()]);
         for s in &variant.set {
             args.extend(["--set".into(), s.clone()]);

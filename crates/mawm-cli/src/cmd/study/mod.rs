@@ -103,6 +103,7 @@ pub fn main(a: StudyArgs) -> Result<ExitCode> {
 fn run(a: RunArgs) -> Result<ExitCode> {
     // Resolve first: the study file, the output directory and the slots, before any run starts.
     let plan = Plan::load(&a.study, a.out.as_deref())?;
+    plan.check_datasets()?;
     let selected = select(&plan, &a.envs, &a.variants)?;
     let python = executor_python(&a)?;
     record_plan(&plan, &a.study)?;

@@ -17,6 +17,17 @@
 //! name = "dreamerv3"
 //! mode = "dreamerv3"              # plain DreamerV3 at the same sizes (mawm_core::config::Mode)
 //! ```
+//!
+//! An offline study trains every run from a recorded dataset instead (`mawm train --offline`)
+//! and evaluates its world model open loop on a held-out one (`mawm eval-wm`); `{env}` is the
+//! environment id as a directory name (`atari:pong` → `atari-pong`):
+//!
+//! ```toml
+//! [offline]
+//! data = "data/{env}"             # recorded by `mawm data record`
+//! heldout = "data/{env}-heldout"  # optional
+//! updates = 2000                  # each run's budget
+//! ```
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -43,6 +54,36 @@ pub struct StudyFile {
     #[serde(default)]
     pub set: Vec<String>,
     pub variants: Vec<VariantFile>,
+    /// Train from recorded datasets instead of environments.
+    #[serde(default)]
+    pub offline: Option<Offline>,
+}
+
+/// Where an offline study's datasets are and how long each run trains.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Offline {
+    /// Each environment's training dataset; `{env}` becomes its id as a directory name.
+    pub data: String,
+    /// Each environment's held-out dataset for `mawm eval-wm`, if any.
+    #[serde(default)]
+    pub heldout: Option<String>,
+    /// Updates per run.
+    pub updates: u64,
+}
+
+impl Offline {
+    /// The training dataset of `env`.
+    pub fn data_of(&self, env: &str) -> PathBuf {
+        PathBuf::from(self.data.replace("{env}", &dir_name(env)))
+    }
+
+    /// The held-out dataset of `env`, if the study names one.
+    pub fn heldout_of(&self, env: &str) -> Option<PathBuf> {
+        self.heldout
+            .as_ref()
+            .map(|h| PathBuf::from(h.replace("{env}", &dir_name(env))))
+    }
 }
 
 /// One variant as written: a name, and what it changes.
@@ -101,6 +142,9 @@ pub struct Plan {
     pub baseline: Option<String>,
     pub variants: Vec<Variant>,
     pub runs: Vec<RunSpec>,
+    /// An offline study's datasets (absent: runs train in their environments).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offline: Option<Offline>,
     /// The study's directory (not recorded: it is wherever `study.json` is).
     #[serde(skip)]
     pub root: PathBuf,
@@ -172,8 +216,12 @@ impl Plan {
                 let cfg = v
                     .config(env)
                     .with_context(|| format!("variant `{}` on {env}", v.name))?;
-                budget.insert((env.as_str(), v.name.as_str()), cfg.train.steps);
+                let b = f.offline.as_ref().map_or(cfg.train.steps, |o| o.updates);
+                budget.insert((env.as_str(), v.name.as_str()), b);
             }
+        }
+        if f.offline.as_ref().is_some_and(|o| o.updates == 0) {
+            bail!("[offline] updates must be at least 1");
         }
         let mut runs = Vec::new();
         for &seed in &f.seeds {
@@ -198,8 +246,29 @@ impl Plan {
             baseline: f.baseline,
             variants,
             runs,
+            offline: f.offline,
             root: out.to_path_buf(),
         })
+    }
+
+    /// An offline study's datasets all exist (checked before `study run` starts anything, not
+    /// when a plan is read: a report needs no datasets).
+    pub fn check_datasets(&self) -> Result<()> {
+        let Some(o) = &self.offline else {
+            return Ok(());
+        };
+        for env in &self.envs {
+            for d in std::iter::once(o.data_of(env)).chain(o.heldout_of(env)) {
+                if !d.join(mawm_core::data::MANIFEST).is_file() {
+                    bail!(
+                        "[offline]: no dataset at {} for {env}; record it with `mawm data record --env {env} --steps N --out {}`",
+                        d.display(),
+                        d.display()
+                    );
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Where `run`'s directory is.
@@ -403,9 +472,15 @@ mod tests {
                 MINI.replace("name = \"mawm\"", "name = \"a/b\""),
                 "directory",
             ),
+            (
+                format!("{MINI}\n[offline]\ndata = \"/nonexistent/{{env}}\"\nupdates = 5\n"),
+                "no dataset at /nonexistent/dot for dot; record it with `mawm data record",
+            ),
         ];
         for (text, needle) in bad {
-            let e = Plan::resolve(file(&text), Path::new("/o")).unwrap_err();
+            let e = Plan::resolve(file(&text), Path::new("/o"))
+                .and_then(|p| p.check_datasets())
+                .unwrap_err();
             assert!(format!("{e:#}").contains(needle), "{needle}: {e:#}");
         }
         assert!(toml::from_str::<StudyFile>(&format!("{MINI}\nunknown = 1")).is_err());

@@ -14,6 +14,8 @@ use mawm_core::stats::Interval;
 use mawm_core::stats::Scores;
 use serde::Serialize;
 
+use mawm_core::world_model::open_loop::HorizonMetrics;
+
 use super::plan::{Plan, RunSpec};
 
 /// Scores grouped by task (environment), as [`Scores::new`] takes them.
@@ -29,6 +31,29 @@ pub struct RunResult {
     pub score: Option<f64>,
     /// (agent step, mean evaluation return) from the run's log.
     pub curve: Vec<(u64, f64)>,
+    /// An offline study's open-loop evaluation of the run's world model on the held-out
+    /// dataset (`RUN/eval-wm/DATASET/metrics.json`), if it has one.
+    pub wm: Option<Vec<HorizonMetrics>>,
+}
+
+/// The horizons the world-model table reports.
+pub const WM_HORIZONS: [usize; 3] = [1, 5, 15];
+
+/// A variant's moving-pixel error against the baseline's at one horizon, on one environment or
+/// over all (`env` = "all": the geometric mean of the environments' ratios).
+#[derive(Debug, Clone, Serialize)]
+pub struct WmRow {
+    pub env: String,
+    pub variant: String,
+    pub baseline: String,
+    pub horizon: usize,
+    /// Runs of each.
+    pub seeds: (usize, usize),
+    /// Mean moving-pixel MSE over the variant's and the baseline's runs (per environment).
+    pub variant_mse: Option<f64>,
+    pub baseline_mse: Option<f64>,
+    /// variant ÷ baseline (below 1: the variant predicts moving pixels better).
+    pub ratio: Interval,
 }
 
 /// How an environment's returns are put on a common scale for the gap and the all-environment
@@ -130,6 +155,8 @@ pub struct Report {
     pub overall: Vec<OverallRow>,
     pub improvement: Vec<ImprovementRow>,
     pub curves: Vec<CurvePoint>,
+    /// The world models' moving-pixel error, variant ÷ baseline (offline studies).
+    pub world_model: Vec<WmRow>,
     /// Runs without a final evaluation (unfinished or failed): left out of every statistic.
     pub missing: Vec<String>,
 }
@@ -138,11 +165,14 @@ pub struct Report {
 pub fn collect(plan: &Plan) -> Result<Vec<RunResult>> {
     plan.runs
         .iter()
-        .map(|r| read_run(&plan.dir_of(r), r))
+        .map(|r| {
+            let held = plan.offline.as_ref().and_then(|o| o.heldout_of(&r.env));
+            read_run(&plan.dir_of(r), r, held.as_deref())
+        })
         .collect()
 }
 
-fn read_run(dir: &Path, r: &RunSpec) -> Result<RunResult> {
+fn read_run(dir: &Path, r: &RunSpec, heldout: Option<&Path>) -> Result<RunResult> {
     let summary = dir.join("summary.json");
     let score = if summary.exists() {
         let v: serde_json::Value = serde_json::from_str(
@@ -186,14 +216,101 @@ fn read_run(dir: &Path, r: &RunSpec) -> Result<RunResult> {
         seed: r.seed,
         score,
         curve: curve.into_iter().collect(),
+        wm: read_wm(dir, heldout)?,
     })
+}
+
+/// The run's open-loop metrics on `heldout`, if it was evaluated on it.
+fn read_wm(dir: &Path, heldout: Option<&Path>) -> Result<Option<Vec<HorizonMetrics>>> {
+    let Some(h) = heldout else { return Ok(None) };
+    let name = h
+        .file_name()
+        .map_or("data".into(), |n| n.to_string_lossy().to_string());
+    let p = dir.join("eval-wm").join(name).join("metrics.json");
+    if !p.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    let r: crate::cmd::eval_wm::Report =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+    Ok(Some(r.horizons))
+}
+
+/// Moving-pixel MSE at horizon `k` of every run of `variant` on `env` that has one.
+fn wm_scores(results: &[RunResult], env: &str, variant: &str, k: usize) -> Vec<f64> {
+    results
+        .iter()
+        .filter(|r| r.env == env && r.variant == variant)
+        .filter_map(|r| r.wm.as_ref()?.get(k).map(|h| h.moving_mse))
+        .filter(|x| x.is_finite())
+        .collect()
+}
+
+/// Each variant's moving-pixel MSE over the baseline's, per environment and over all that both
+/// have, at the horizons of [`WM_HORIZONS`].
+fn wm_rows(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Vec<WmRow>> {
+    let Some(base) = &plan.baseline else {
+        return Ok(Vec::new());
+    };
+    let mut rows = Vec::new();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    for v in plan.variants.iter().filter(|v| &v.name != base) {
+        for k in WM_HORIZONS {
+            let (mut xs, mut ys) = (Vec::new(), Vec::new());
+            for env in &plan.envs {
+                let (x, y) = (
+                    wm_scores(results, env, &v.name, k),
+                    wm_scores(results, env, base, k),
+                );
+                if x.is_empty() || y.is_empty() {
+                    continue;
+                }
+                let ratio = boot.ratio(
+                    &Scores::new(vec![x.clone()])?,
+                    &Scores::new(vec![y.clone()])?,
+                )?;
+                rows.push(WmRow {
+                    env: env.clone(),
+                    variant: v.name.clone(),
+                    baseline: base.clone(),
+                    horizon: k,
+                    seeds: (x.len(), y.len()),
+                    variant_mse: Some(mean(&x)),
+                    baseline_mse: Some(mean(&y)),
+                    ratio,
+                });
+                xs.push(x);
+                ys.push(y);
+            }
+            if xs.len() > 1 {
+                let seeds = (xs.iter().map(Vec::len).sum(), ys.iter().map(Vec::len).sum());
+                rows.push(WmRow {
+                    env: "all".into(),
+                    variant: v.name.clone(),
+                    baseline: base.clone(),
+                    horizon: k,
+                    seeds,
+                    variant_mse: None,
+                    baseline_mse: None,
+                    ratio: boot.ratio(&Scores::new(xs)?, &Scores::new(ys)?)?,
+                });
+            }
+        }
+    }
+    Ok(rows)
 }
 
 /// Every statistic of the report. `results` in plan order (from [`collect`]).
 pub fn build(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Report> {
+    // An offline study's runs are finished by their world-model evaluation (a final return
+    // only where they played an evaluation environment).
+    let done = |r: &RunResult| match &plan.offline {
+        Some(o) if o.heldout.is_some() => r.wm.is_some(),
+        _ => r.score.is_some(),
+    };
     let missing = results
         .iter()
-        .filter(|r| r.score.is_none())
+        .filter(|r| !done(r))
         .map(|r| format!("{} / {} / seed {}", r.env, r.variant, r.seed))
         .collect();
     Ok(Report {
@@ -203,6 +320,7 @@ pub fn build(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Repo
         overall: overall_rows(plan, results, boot)?,
         improvement: improvement_rows(plan, results, boot)?,
         curves: curve_points(plan, results, boot)?,
+        world_model: wm_rows(plan, results, boot)?,
         missing,
     })
 }

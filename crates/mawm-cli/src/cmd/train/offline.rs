@@ -36,6 +36,7 @@ pub(crate) struct OfflinePlan {
     device: Device,
     updates: u64,
     eval_env: Option<String>,
+    eval_data: Option<PathBuf>,
     start: OfflineStart,
     log_name: String,
     tensorboard: bool,
@@ -109,6 +110,15 @@ fn resolve_fresh(a: &TrainArgs, ds_dir: &Path) -> Result<OfflinePlan> {
     if let Some(e) = &a.eval_env {
         check_eval_env(e, &dataset)?;
     }
+    if let Some(d) = &a.eval_data {
+        let held = Dataset::open(d).with_context(|| format!("--eval-data {}", d.display()))?;
+        if held.manifest().header.action_space != dataset.manifest().header.action_space {
+            bail!(
+                "--eval-data {}: recorded with other actions than the training dataset",
+                d.display()
+            );
+        }
+    }
     let dir = a
         .out
         .clone()
@@ -132,6 +142,7 @@ fn resolve_fresh(a: &TrainArgs, ds_dir: &Path) -> Result<OfflinePlan> {
             dataset: ds_dir.to_path_buf(),
             updates,
             eval_env: a.eval_env.clone(),
+            eval_data: a.eval_data.clone(),
         }),
     };
     Ok(OfflinePlan {
@@ -140,6 +151,7 @@ fn resolve_fresh(a: &TrainArgs, ds_dir: &Path) -> Result<OfflinePlan> {
         device,
         updates,
         eval_env: a.eval_env.clone(),
+        eval_data: a.eval_data.clone(),
         start: OfflineStart::Fresh {
             cfg: Box::new(layered.cfg),
             info: Box::new(info),
@@ -179,6 +191,7 @@ fn resolve_resume(a: &TrainArgs, dir: &Path, o: OfflineInfo) -> Result<OfflinePl
         device,
         updates: a.updates.unwrap_or(o.updates),
         eval_env: o.eval_env,
+        eval_data: o.eval_data,
         start: OfflineStart::Resume {
             sets: a.config.sets.clone(),
         },
@@ -331,6 +344,21 @@ pub(crate) fn execute(plan: OfflinePlan) -> Result<ExitCode> {
                 plan.eval_env.as_deref().unwrap_or("?")
             ),
             e,
+        );
+    }
+    // The world-model evaluation before `summary.json`, which marks the run finished.
+    if let Some(d) = &plan.eval_data {
+        let o = crate::cmd::eval_wm::Options::default();
+        let (r, out) = crate::cmd::eval_wm::evaluate(&plan.dir, d, &o, plan.device)?;
+        let at = |k: usize| r.horizons.get(k).map_or(f64::NAN, |h| h.moving_mse);
+        println!(
+            "world model open loop on {} ({} windows): moving-pixel MSE {:.4} / {:.4} / {:.4} at k = 1 / 5 / 15 ({})",
+            d.display(),
+            r.windows,
+            at(1),
+            at(5),
+            at(15),
+            out.display()
         );
     }
     write_json(

@@ -33,20 +33,24 @@ pub fn markdown(r: &Report) -> String {
             (Some(_), None) => " – |".into(),
         }
     };
-    s += &format!("| environment | variant | seeds | mean | median | IQM | optimality gap (normalised) |{p_col}\n");
-    s += &format!("|---|---|---:|---|---|---|---|{p_sep}\n");
-    for e in &r.envs {
-        s += &format!(
-            "| {} | {} | {} | {} | {} | {} | {} |{}\n",
-            e.env,
-            e.variant,
-            e.seeds,
-            ci(&e.mean),
-            ci(&e.median),
-            ci(&e.iqm),
-            e.optimality_gap.as_ref().map_or("–".into(), ci),
-            p_of(&e.env, &e.variant)
-        );
+    if r.envs.is_empty() {
+        s += "No final evaluation returns (an offline study whose runs play no evaluation environment).\n";
+    } else {
+        s += &format!("| environment | variant | seeds | mean | median | IQM | optimality gap (normalised) |{p_col}\n");
+        s += &format!("|---|---|---:|---|---|---|---|{p_sep}\n");
+        for e in &r.envs {
+            s += &format!(
+                "| {} | {} | {} | {} | {} | {} | {} |{}\n",
+                e.env,
+                e.variant,
+                e.seeds,
+                ci(&e.mean),
+                ci(&e.median),
+                ci(&e.iqm),
+                e.optimality_gap.as_ref().map_or("–".into(), ci),
+                p_of(&e.env, &e.variant)
+            );
+        }
     }
     if !r.overall.is_empty() {
         s += "\nAll environments, normalised scores (mean, median of task means; IQM and gap over all runs):\n\n";
@@ -71,11 +75,42 @@ pub fn markdown(r: &Report) -> String {
              environments, the per-environment comparisons pooled.\n"
         );
     }
+    if !r.world_model.is_empty() {
+        s += &wm_table(r);
+    }
     if !r.missing.is_empty() {
         s += &format!(
             "\nLeft out (runs without a final evaluation yet: {}): {}.\n",
             r.missing.len(),
             group_missing(&r.missing)
+        );
+    }
+    s
+}
+
+/// The world models' moving-pixel error on the held-out episodes, variant ÷ baseline.
+fn wm_table(r: &Report) -> String {
+    let mut s = String::from(
+        "\n## World model, open loop on held-out episodes\n\nMean squared error on moving pixels \
+         (the GMM mask) of the frame imagined k steps after a context of recorded frames \
+         (`mawm eval-wm`), averaged over runs; the ratio is variant ÷ baseline per environment \
+         (below 1: the variant predicts moving pixels better) and, over all environments, the \
+         geometric mean of those ratios, with its 95 % interval from resampling each variant's \
+         runs.\n\n| environment | variant | k | runs | MSE | baseline MSE | ratio |\n|---|---|---:|---|---:|---:|---|\n",
+    );
+    let f = |x: Option<f64>| x.map_or("–".to_string(), |v| format!("{v:.4}"));
+    for w in &r.world_model {
+        s += &format!(
+            "| {} | {} ÷ {} | {} | {} / {} | {} | {} | {} |\n",
+            w.env,
+            w.variant,
+            w.baseline,
+            w.horizon,
+            w.seeds.0,
+            w.seeds.1,
+            f(w.variant_mse),
+            f(w.baseline_mse),
+            ci(&w.ratio)
         );
     }
     s

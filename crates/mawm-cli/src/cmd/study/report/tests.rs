@@ -32,6 +32,7 @@ fn results(p: &Plan) -> Vec<RunResult> {
                 score: (!(r.variant == "b" && r.env == "dot-scroll" && r.seed == 2))
                     .then_some(base + r.seed as f64),
                 curve: vec![(100, base / 2.0), (200, base + r.seed as f64)],
+                wm: None,
             }
         })
         .collect()
