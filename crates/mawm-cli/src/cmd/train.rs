@@ -194,23 +194,7 @@ fn resolve_resume(a: &TrainArgs, dir: &Path, device: Device) -> Result<TrainPlan
             run.env
         );
     }
-    // The run's own configuration says early whether the edits are only to the schedule; the
-    // checkpoint's is checked again when it is read.
-    if let Ok(text) = std::fs::read_to_string(dir.join("config.json")) {
-        let saved: Config = serde_json::from_str(&text)
-            .with_context(|| format!("reading {}", dir.join("config.json").display()))?;
-        let edited = edit_config(&saved, &a.config.sets, a.steps)?;
-        if let Some((key, was, now)) = non_schedule_change(&saved, &edited) {
-            bail!(
-                "a resumed run can change only its schedule ({}); `{key}` would change from {was} to {now}",
-                RESUMABLE_KEYS.join(", ")
-            );
-        }
-    }
-    let mut k = 1;
-    while dir.join(format!("log-resume-{k}.mcap")).exists() {
-        k += 1;
-    }
+    check_schedule_only(dir, &a.config.sets, a.steps)?;
     Ok(TrainPlan {
         dir: dir.to_path_buf(),
         env_id: run.env,
@@ -221,9 +205,35 @@ fn resolve_resume(a: &TrainArgs, dir: &Path, device: Device) -> Result<TrainPlan
             steps: a.steps,
             allow_replay_loss: a.allow_replay_loss,
         },
-        log_name: format!("log-resume-{k}.mcap"),
+        log_name: resume_log_name(dir),
         tensorboard: a.tensorboard,
     })
+}
+
+/// The run's own configuration says early whether a resume's edits are only to the schedule
+/// (the checkpoint's is checked again when it is read).
+pub(super) fn check_schedule_only(dir: &Path, sets: &[String], steps: Option<u64>) -> Result<()> {
+    if let Ok(text) = std::fs::read_to_string(dir.join("config.json")) {
+        let saved: Config = serde_json::from_str(&text)
+            .with_context(|| format!("reading {}", dir.join("config.json").display()))?;
+        let edited = edit_config(&saved, sets, steps)?;
+        if let Some((key, was, now)) = non_schedule_change(&saved, &edited) {
+            bail!(
+                "a resumed run can change only its schedule ({}); `{key}` would change from {was} to {now}",
+                RESUMABLE_KEYS.join(", ")
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The MCAP log of a resume: `log-resume-K.mcap` for the K-th.
+pub(super) fn resume_log_name(dir: &Path) -> String {
+    let mut k = 1;
+    while dir.join(format!("log-resume-{k}.mcap")).exists() {
+        k += 1;
+    }
+    format!("log-resume-{k}.mcap")
 }
 
 /// The saved configuration with `--set` overrides, then `--steps`.

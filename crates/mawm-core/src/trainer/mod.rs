@@ -25,6 +25,7 @@ use crate::env::{Env, FRAME_SIDE};
 use crate::error::{MawmError, Result};
 use crate::replay::Replay;
 use crate::rng::Rng;
+use crate::trainer::config::TrainConfig;
 use crate::trainer::evaluation::{evaluate_agent, EvalStats};
 use crate::trainer::images::ImageSchedule;
 use crate::trainer::recorder::Recorder;
@@ -106,6 +107,58 @@ pub struct Trainer {
     /// resumed from.
     saved_at: Option<(PathBuf, u64)>,
     images: ImageSchedule,
+}
+
+/// One update of `agent` on a batch sampled from `replay` (the world model, then the
+/// actor-critic unless `train.behavior` is off), online and offline alike. A non-finite one is
+/// skipped — an event on `nonfinite` at log step `at.0` — and gives `Ok(None)`;
+/// `train.max_nonfinite_updates` of them in a row are an error whose message ends with `at.1`.
+pub(crate) fn sampled_update(
+    agent: &mut Agent,
+    replay: &Replay,
+    t: &TrainConfig,
+    rng: &mut Rng,
+    (counters, streak): (&mut Counters, &mut u32),
+    rec: &mut dyn Recorder,
+    at: (u64, &str),
+) -> Result<Option<UpdateReport>> {
+    let batch = replay.sample(
+        t.batch_size as usize,
+        t.batch_length as usize,
+        rng,
+        agent.device(),
+    )?;
+    let report = if t.behavior {
+        agent.update(&batch, rng)
+    } else {
+        agent.update_world_model(&batch, rng)
+    };
+    match report {
+        Ok(r) => {
+            *streak = 0;
+            counters.updates += 1;
+            Ok(Some(r))
+        }
+        Err(MawmError::NonFinite(why)) => {
+            counters.skipped_updates += 1;
+            *streak += 1;
+            let record = NonFiniteRecord {
+                skipped_updates: counters.skipped_updates,
+                in_a_row: *streak,
+                reason: why.clone(),
+            };
+            metrics::log_event(rec, at.0, &record);
+            if *streak >= t.max_nonfinite_updates {
+                return Err(MawmError::NonFinite(format!(
+                    "{} updates in a row were not finite (train.max_nonfinite_updates = {}), {}; \
+                     the run stopped and its last checkpoint is the last good state. {why}",
+                    streak, t.max_nonfinite_updates, at.1
+                )));
+            }
+            Ok(None)
+        }
+        Err(e) => Err(e),
+    }
 }
 
 impl Trainer {
@@ -238,48 +291,20 @@ impl Trainer {
     /// `Ok(None)`; `train.max_nonfinite_updates` of them in a row are a
     /// [`MawmError::NonFinite`] naming the terms that were not finite.
     pub fn update(&mut self, rec: &mut dyn Recorder) -> Result<Option<UpdateReport>> {
-        let t = self.cfg.train;
-        let batch = self.replay.sample(
-            t.batch_size as usize,
-            t.batch_length as usize,
+        let at = self.counters.env_steps;
+        let report = sampled_update(
+            &mut self.agent,
+            &self.replay,
+            &self.cfg.train,
             &mut self.train_rng,
-            self.agent.device(),
+            (&mut self.counters, &mut self.nonfinite_streak),
+            rec,
+            (at, &format!("the last at agent step {at}")),
         )?;
-        let report = if t.behavior {
-            self.agent.update(&batch, &mut self.train_rng)
-        } else {
-            self.agent.update_world_model(&batch, &mut self.train_rng)
-        };
-        let report = match report {
-            Ok(r) => r,
-            Err(MawmError::NonFinite(why)) => {
-                self.counters.skipped_updates += 1;
-                self.nonfinite_streak += 1;
-                metrics::log_event(
-                    rec,
-                    self.counters.env_steps,
-                    &NonFiniteRecord {
-                        skipped_updates: self.counters.skipped_updates,
-                        in_a_row: self.nonfinite_streak,
-                        reason: why.clone(),
-                    },
-                );
-                if self.nonfinite_streak >= t.max_nonfinite_updates {
-                    return Err(MawmError::NonFinite(format!(
-                        "{} updates in a row were not finite (train.max_nonfinite_updates = {}), the \
-                         last at agent step {}; the run stopped and its last checkpoint is the last \
-                         good state. {why}",
-                        self.nonfinite_streak, t.max_nonfinite_updates, self.counters.env_steps
-                    )));
-                }
-                return Ok(None);
-            }
-            Err(e) => return Err(e),
-        };
-        self.nonfinite_streak = 0;
-        self.counters.updates += 1;
-        self.last_update = Some(report);
-        Ok(Some(report))
+        if report.is_some() {
+            self.last_update = report;
+        }
+        Ok(report)
     }
 
     /// Runs the updates that are due after an agent step ([`UpdateSchedule`]).

@@ -41,7 +41,7 @@ use tch::Device;
 
 use super::evaluation::{evaluate_agent, EvalStats};
 use super::images;
-use super::metrics::{self, BehaviorRecord, NonFiniteRecord, StatsRecord, WorldModelRecord};
+use super::metrics::{self, BehaviorRecord, StatsRecord, WorldModelRecord};
 use super::recorder::Recorder;
 use super::state::Counters;
 use super::Summary;
@@ -262,44 +262,20 @@ impl OfflineTrainer {
     /// One update on a freshly sampled batch; a non-finite one is skipped (`Ok(None)`), as
     /// online.
     pub fn update(&mut self, rec: &mut dyn Recorder) -> Result<Option<UpdateReport>> {
-        let t = self.cfg.train;
-        let batch = self.replay.sample(
-            t.batch_size as usize,
-            t.batch_length as usize,
+        let at = self.counters.updates;
+        let report = super::sampled_update(
+            &mut self.agent,
+            &self.replay,
+            &self.cfg.train,
             &mut self.train_rng,
-            self.agent.device(),
+            (&mut self.counters, &mut self.nonfinite_streak),
+            rec,
+            (at, &format!("after update {at}")),
         )?;
-        let report = if t.behavior {
-            self.agent.update(&batch, &mut self.train_rng)
-        } else {
-            self.agent.update_world_model(&batch, &mut self.train_rng)
-        };
-        match report {
-            Ok(r) => {
-                self.nonfinite_streak = 0;
-                self.counters.updates += 1;
-                self.last_update = Some(r);
-                Ok(Some(r))
-            }
-            Err(MawmError::NonFinite(why)) => {
-                self.counters.skipped_updates += 1;
-                self.nonfinite_streak += 1;
-                let record = NonFiniteRecord {
-                    skipped_updates: self.counters.skipped_updates,
-                    in_a_row: self.nonfinite_streak,
-                    reason: why.clone(),
-                };
-                metrics::log_event(rec, self.counters.updates, &record);
-                if self.nonfinite_streak >= t.max_nonfinite_updates {
-                    return Err(MawmError::NonFinite(format!(
-                        "{} updates in a row were not finite (train.max_nonfinite_updates = {}) after update {}; {why}",
-                        self.nonfinite_streak, t.max_nonfinite_updates, self.counters.updates
-                    )));
-                }
-                Ok(None)
-            }
-            Err(e) => Err(e),
+        if report.is_some() {
+            self.last_update = report;
         }
+        Ok(report)
     }
 
     fn record_metrics(&self, rec: &mut dyn Recorder, started: Instant, updates0: u64) {

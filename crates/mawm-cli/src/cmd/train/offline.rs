@@ -9,10 +9,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
-use mawm_core::config::non_schedule_change;
 use mawm_core::config::Config;
 use mawm_core::config::Preset;
-use mawm_core::config::RESUMABLE_KEYS;
 use mawm_core::data::Dataset;
 use mawm_core::trainer::evaluation::eval_seed;
 use mawm_core::trainer::recorder::{Recorder, Tee};
@@ -170,21 +168,7 @@ fn resolve_resume(a: &TrainArgs, dir: &Path, o: OfflineInfo) -> Result<OfflinePl
             o.dataset.display()
         )
     })?;
-    if let Ok(text) = std::fs::read_to_string(dir.join("config.json")) {
-        let saved: Config = serde_json::from_str(&text)
-            .with_context(|| format!("reading {}", dir.join("config.json").display()))?;
-        let edited = edit_config(&saved, &a.config.sets, None)?;
-        if let Some((key, was, now)) = non_schedule_change(&saved, &edited) {
-            bail!(
-                "a resumed run can change only its schedule ({}); `{key}` would change from {was} to {now}",
-                RESUMABLE_KEYS.join(", ")
-            );
-        }
-    }
-    let mut k = 1;
-    while dir.join(format!("log-resume-{k}.mcap")).exists() {
-        k += 1;
-    }
+    super::check_schedule_only(dir, &a.config.sets, None)?;
     Ok(OfflinePlan {
         dir: dir.to_path_buf(),
         dataset,
@@ -195,7 +179,7 @@ fn resolve_resume(a: &TrainArgs, dir: &Path, o: OfflineInfo) -> Result<OfflinePl
         start: OfflineStart::Resume {
             sets: a.config.sets.clone(),
         },
-        log_name: format!("log-resume-{k}.mcap"),
+        log_name: super::resume_log_name(dir),
         tensorboard: a.tensorboard,
     })
 }
