@@ -4,6 +4,7 @@ use anyhow::{bail, Result};
 use mawm_core::env::motion::Mog2;
 use mawm_core::env::motion::Mog2Config;
 use mawm_core::env::motion::MotionMasker;
+use mawm_core::env::shift::{Shift, ShiftedEnv};
 use mawm_core::env::synthetic::DotEnv;
 use mawm_core::env::synthetic::DotKind;
 use mawm_core::env::Env;
@@ -107,8 +108,18 @@ fn snake(game: &str) -> String {
     s
 }
 
-/// Builds the environment `id` seeded with `seed`.
+/// Builds the environment `id` seeded with `seed`; `ID@SHIFT` sees it through a visual shift
+/// (`mawm_core::env::shift`).
 pub fn make(id: &str, seed: u64) -> Result<Box<dyn Env>> {
+    let (base, shift) = Shift::split(id)?;
+    let env = make_base(base, seed)?;
+    Ok(match shift {
+        Some(s) => Box::new(ShiftedEnv::new(env, s)),
+        None => env,
+    })
+}
+
+fn make_base(id: &str, seed: u64) -> Result<Box<dyn Env>> {
     if let Some(kind) = DotKind::from_id(id) {
         return Ok(Box::new(DotEnv::new(kind, seed)));
     }
@@ -138,6 +149,7 @@ fn rust_ids() -> String {
 /// Checks that `id` names an environment this binary knows, without building it (the Python
 /// environments are only checked for their prefix).
 pub fn check_id(id: &str) -> Result<()> {
+    let (id, _) = Shift::split(id)?;
     if DotKind::from_id(id).is_some() || is_python(id) {
         return Ok(());
     }
@@ -197,6 +209,7 @@ pub fn protocol_of(id: &str) -> Option<mawm_core::env::protocol::Protocol> {
 
 /// The Atari game of an id, for human-normalised scores.
 pub fn atari_game(id: &str) -> Option<&'static str> {
+    let id = id.split('@').next().unwrap_or(id);
     let name = id
         .strip_prefix("atari:")
         .or_else(|| id.strip_prefix("ALE/").map(|s| s.trim_end_matches("-v5")))?;

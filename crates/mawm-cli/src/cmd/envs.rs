@@ -6,6 +6,8 @@ use anyhow::Result;
 use clap::Args;
 use serde_json::json;
 
+use mawm_core::env::shift::Shift;
+
 use crate::registry;
 
 #[derive(Args, Debug)]
@@ -19,8 +21,12 @@ pub(crate) struct EnvsArgs {
 pub(crate) fn envs(a: EnvsArgs) -> Result<ExitCode> {
     let json_out = a.json;
     let list = registry::list();
+    let shifts: Vec<_> = Shift::ALL
+        .iter()
+        .map(|s| json!({"name": s.name(), "description": s.describe()}))
+        .collect();
     if json_out {
-        println!("{}", json!({"envs": list}));
+        println!("{}", json!({"envs": list, "shifts": shifts}));
     } else {
         for e in list {
             let note = if e.available {
@@ -29,6 +35,10 @@ pub(crate) fn envs(a: EnvsArgs) -> Result<ExitCode> {
                 "  [needs the Python bridge]"
             };
             println!("{:<28} {:<10} {}{note}", e.id, e.suite, e.description);
+        }
+        println!("\nvisual shifts, as ID@SHIFT (e.g. dot@moving_bg; `mawm eval --shifts all`):");
+        for s in Shift::ALL {
+            println!("  @{:<26} {}", s.name(), s.describe());
         }
     }
     Ok(ExitCode::SUCCESS)

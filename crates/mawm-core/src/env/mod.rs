@@ -3,6 +3,7 @@
 
 pub mod motion;
 pub mod protocol;
+pub mod shift;
 pub mod space;
 pub mod synthetic;
 

@@ -50,6 +50,7 @@ fn the_run_names_the_environment_and_the_checkpoint() {
             seed: 3,
             device: Device::Cpu,
             json: false,
+            shifted: Vec::new(),
         }
     );
     // A checkpoint inside a run: the environment from the run's run.json; --env overrides.
