@@ -33,9 +33,15 @@ class DmcEnv:
     def __init__(self, name: str, seed: int, repeat: int = 2, size: int = 64):
         from dm_control import suite
 
+        name, _, shift = name.partition("@")
         self.name = name
         domain, task = split_task(name)
         self.domain, self.task = domain, task
+        self.shift = None
+        if shift:
+            from .dmc_shift import ColorShift
+
+            self.shift = ColorShift(shift, seed)
         self.env = suite.load(domain, task, task_kwargs={"random": int(seed)})
         self.camera = 2 if domain == "quadruped" else 0
         self.repeat = repeat
@@ -64,6 +70,7 @@ class DmcEnv:
             "mujoco_gl": os.environ.get("MUJOCO_GL"),
             "dm_control": getattr(dm_control, "__version__", "unknown"),
             "mujoco": mujoco.__version__,
+            **({"shift": {"name": self.shift.mode, "source": self.shift.source}} if self.shift else {}),
         }
 
     def _render(self):
@@ -75,6 +82,8 @@ class DmcEnv:
             from dm_control import suite
 
             self.env = suite.load(self.domain, self.task, task_kwargs={"random": int(seed) % (2**31)})
+        if self.shift is not None:
+            self.shift.apply(self.env, self.domain)
         self.env.reset()
         return self._render()
 

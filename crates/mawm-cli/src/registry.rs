@@ -112,10 +112,11 @@ fn snake(game: &str) -> String {
 /// (`mawm_core::env::shift`).
 pub fn make(id: &str, seed: u64) -> Result<Box<dyn Env>> {
     let (base, shift) = Shift::split(id)?;
-    let env = make_base(base, seed)?;
     Ok(match shift {
-        Some(s) => Box::new(ShiftedEnv::new(env, s)),
-        None => env,
+        // DeepMind Control's colours are set in the simulator: the bridge reads the whole id.
+        Some(s) if s.in_simulator() => python_env(id, seed)?,
+        Some(s) => Box::new(ShiftedEnv::new(make_base(base, seed)?, s)?),
+        None => make_base(base, seed)?,
     })
 }
 

@@ -12,6 +12,10 @@
 //!   (255, 60, 60) pixels) replaced by a procedural background of diagonal colour bands that
 //!   drift each step, its colours, band width and drift drawn per episode. It is mawm's own
 //!   moving background, not DMC-GB2's natural videos.
+//!
+//! DeepMind Control's `color_easy` and `color_hard` are DMC-GB2's colour sets, applied inside
+//! the simulator by the Python bridge (`python/mawm_bridge/dmc_shift.py`): [`ShiftedEnv`] does
+//! not take them.
 
 use serde_json::json;
 
@@ -28,6 +32,10 @@ pub enum Shift {
     Palette,
     /// A drifting procedural background behind the dot.
     MovingBg,
+    /// DMC-GB2's `color_easy` colour sets (DeepMind Control, in the simulator).
+    ColorEasy,
+    /// DMC-GB2's `color_hard` colour sets (DeepMind Control, in the simulator).
+    ColorHard,
 }
 
 /// The dot's colour in every synthetic task.
@@ -35,13 +43,20 @@ const DOT_RGB: [u8; 3] = [255, 60, 60];
 
 impl Shift {
     /// Every shift, for listings and `--shifts all`.
-    pub const ALL: [Shift; 2] = [Shift::Palette, Shift::MovingBg];
+    pub const ALL: [Shift; 4] = [
+        Shift::Palette,
+        Shift::MovingBg,
+        Shift::ColorEasy,
+        Shift::ColorHard,
+    ];
 
     /// Its name in an id (`…@palette`).
     pub fn name(self) -> &'static str {
         match self {
             Shift::Palette => "palette",
             Shift::MovingBg => "moving_bg",
+            Shift::ColorEasy => "color_easy",
+            Shift::ColorHard => "color_hard",
         }
     }
 
@@ -50,7 +65,14 @@ impl Shift {
         match self {
             Shift::Palette => "a per-episode colour map of every pixel (Atari, synthetic)",
             Shift::MovingBg => "a drifting procedural background behind the dot (synthetic)",
+            Shift::ColorEasy => "DMC-GB2's easy colour sets for floor, body and sky (DMC)",
+            Shift::ColorHard => "DMC-GB2's hard colour sets for floor, body and sky (DMC)",
         }
+    }
+
+    /// Whether the simulator applies it (the Python bridge), not [`ShiftedEnv`].
+    pub fn in_simulator(self) -> bool {
+        matches!(self, Shift::ColorEasy | Shift::ColorHard)
     }
 
     fn from_name(name: &str) -> Option<Self> {
@@ -64,6 +86,7 @@ impl Shift {
         match self {
             Shift::Palette => dot || atari,
             Shift::MovingBg => dot,
+            Shift::ColorEasy | Shift::ColorHard => base.starts_with("dmc:"),
         }
     }
 
@@ -157,15 +180,21 @@ pub struct ShiftedEnv {
 }
 
 impl ShiftedEnv {
-    /// `inner` (whose id `Shift::split` checked) seen through `shift`.
-    pub fn new(inner: Box<dyn Env>, shift: Shift) -> Self {
-        Self {
+    /// `inner` (whose id `Shift::split` checked) seen through `shift`, a frame-level shift.
+    pub fn new(inner: Box<dyn Env>, shift: Shift) -> Result<Self> {
+        if shift.in_simulator() {
+            return Err(MawmError::Env(format!(
+                "the shift `{}` is applied inside the simulator: build the environment with it in its id",
+                shift.name()
+            )));
+        }
+        Ok(Self {
             inner,
             shift,
             draw: Draw::new(0),
             t: 0,
             resets: 0,
-        }
+        })
     }
 
     fn apply(&self, frame: &mut [u8]) {
@@ -180,6 +209,7 @@ impl ShiftedEnv {
                     }
                 }
             }
+            Shift::ColorEasy | Shift::ColorHard => {}
             Shift::MovingBg => {
                 let offset = d.drift * self.t as f32;
                 for (k, px) in frame.chunks_exact_mut(3).enumerate() {
@@ -255,9 +285,10 @@ mod tests {
 
     #[test]
     fn a_shift_changes_the_pixels_not_the_dynamics_and_repeats_per_seed() {
-        for shift in Shift::ALL {
+        for shift in Shift::of("dot") {
             let (clean_f, clean_r) = play(&mut DotEnv::new(DotKind::Dot, 3), 11);
-            let mut shifted = ShiftedEnv::new(Box::new(DotEnv::new(DotKind::Dot, 3)), shift);
+            let mut shifted =
+                ShiftedEnv::new(Box::new(DotEnv::new(DotKind::Dot, 3)), shift).unwrap();
             let (f, r) = play(&mut shifted, 11);
             assert_eq!(r, clean_r, "{shift:?}: the same rewards");
             assert!(
@@ -270,7 +301,8 @@ mod tests {
             assert_ne!(other[0], f[0], "{shift:?}: another seed, another draw");
         }
         // The moving background moves, and the dot keeps its pixels.
-        let mut e = ShiftedEnv::new(Box::new(DotEnv::new(DotKind::Dot, 3)), Shift::MovingBg);
+        let mut e =
+            ShiftedEnv::new(Box::new(DotEnv::new(DotKind::Dot, 3)), Shift::MovingBg).unwrap();
         let (f, _) = play(&mut e, 5);
         assert_ne!(f[1], f[2]);
         let dots = |fr: &[u8]| fr.chunks_exact(3).filter(|p| *p == DOT_RGB).count();
