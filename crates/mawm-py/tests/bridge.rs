@@ -85,6 +85,45 @@ fn dmc_reset_and_step_for_two_tasks() {
     }
 }
 
+/// Rewards of `steps` steps of `env` (reset with seed 7, fixed actions), and its frames.
+fn rewards_and_frames(env: &mut PyEnv, steps: usize) -> (Vec<f32>, Vec<Vec<u8>>) {
+    let mut frames = vec![env.reset(Some(7)).unwrap()];
+    let mut rewards = Vec::new();
+    for i in 0..steps {
+        let s = env
+            .step(&Action::Continuous(vec![(i as f32 * 0.7).sin()]))
+            .unwrap();
+        rewards.push(s.reward);
+        frames.push(s.frame);
+    }
+    (rewards, frames)
+}
+
+#[test]
+fn dmc_colour_shifts_change_the_pixels_not_the_dynamics() {
+    let (clean_r, clean_f) =
+        rewards_and_frames(&mut PyEnv::make("dmc:cartpole_swingup", 0).unwrap(), 30);
+    for mode in ["color_easy", "color_hard"] {
+        let id = format!("dmc:cartpole_swingup@{mode}");
+        let mut env = PyEnv::make(&id, 0).unwrap();
+        assert_eq!(env.protocol()["shift"]["name"], mode);
+        let (r, f) = rewards_and_frames(&mut env, 30);
+        assert_eq!(r, clean_r, "{id}: the same rewards");
+        assert!(
+            f.iter().zip(&clean_f).all(|(a, b)| a != b),
+            "{id}: other pixels"
+        );
+        // The same environment seed draws the same colour sets.
+        let (_, again) = rewards_and_frames(&mut PyEnv::make(&id, 0).unwrap(), 2);
+        assert_eq!(again[..], f[..3], "{id}: reproducible");
+    }
+    let e = PyEnv::make("dmc:cartpole_swingup@sepia", 0)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("sepia") && e.contains("color_easy"), "{e}");
+}
+
 #[test]
 fn unknown_ids_list_the_valid_names() {
     let e = PyEnv::make("atari:notagame", 0).err().unwrap().to_string();
