@@ -91,6 +91,12 @@ mod tests {
     /// non-channels-last upstream gradient, as autograd may deliver); NaN where either has NaN
     /// must be NaN in both.
     fn compare_on(x0: &Tensor, what: &str) {
+        compare_within(x0, what, 1e-4)
+    }
+
+    /// [`compare_on`] with gradient tolerance `tol` (relative and absolute; a tenth of it for
+    /// the values).
+    fn compare_within(x0: &Tensor, what: &str, tol: f64) {
         let c = x0.size()[1];
         let w0 = Tensor::randn([c], (Kind::Float, Device::Cpu));
         let b0 = Tensor::randn([c], (Kind::Float, Device::Cpu));
@@ -109,12 +115,12 @@ mod tests {
         let (ya, ga) = run(&|x, w, b| channel_norm_silu(x, w, b, LN_EPS).expect("kernel applies"));
         let (yb, gb) = run(&composed);
         assert!(
-            ya.allclose(&yb, 1e-5, 1e-5, true),
+            ya.allclose(&yb, tol / 10.0, tol / 10.0, true),
             "value, {what}: {ya:?} vs {yb:?}"
         );
         for (k, (a, b)) in ga.iter().zip(&gb).enumerate() {
             assert!(
-                a.allclose(b, 1e-4, 1e-4, true),
+                a.allclose(b, tol, tol, true),
                 "gradient {k}, {what}: {a:?} vs {b:?}"
             );
         }
@@ -129,9 +135,12 @@ mod tests {
             // Every pixel's channels equal (variance 0: the normalised value is 0, y = SiLU(b)),
             // and a map with some constant pixels among ordinary ones.
             let flat = Tensor::randn([2, 1, 5, 5], (Kind::Float, Device::Cpu)).repeat([1, c, 1, 1]);
-            compare_on(
+            // There x − μ is 0 only up to rounding, which the gradient multiplies by 1/√ε: the
+            // two summation orders may differ by that much more.
+            compare_within(
                 &channels_last(&flat),
                 &format!("all pixels constant, C = {c}"),
+                1e-4 / LN_EPS.sqrt(),
             );
             let mixed = Tensor::randn([2, c, 5, 5], (Kind::Float, Device::Cpu));
             mixed.narrow(2, 1, 2).copy_(&Tensor::full(
