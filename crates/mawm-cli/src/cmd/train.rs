@@ -404,7 +404,7 @@ fn run_logged(
 ) -> Result<mawm_core::Result<Summary>> {
     let cfg = trainer.config().clone();
     let device = plan.device;
-    let mut rec = McapRecorder::create(
+    let rec = McapRecorder::create(
         &plan.dir.join(&plan.log_name),
         &[
             ("config", serde_json::to_value(&cfg)?),
@@ -428,28 +428,36 @@ fn run_logged(
         trainer.counters().env_steps,
         trainer.counters().updates,
     );
-    let mut tensorboard = plan
-        .tensorboard
-        .then(|| TensorBoardRecorder::create(&plan.dir.join("tensorboard")))
+    let tb = plan.tensorboard.then(|| plan.dir.join("tensorboard"));
+    let result = with_logs(rec, tb, |sinks| {
+        trainer.run(sinks, Some(&plan.dir.join("checkpoint")), stop, &mut |p| {
+            reporter.update(p)
+        })
+    });
+    reporter.finish();
+    result
+}
+
+/// Runs `f` with the run's recorder — the MCAP log `rec`, and TensorBoard's event files in
+/// `tensorboard` if asked — then closes the logs. The outer error is the logs', the inner one
+/// `f`'s: a training error is the one to report, the logs closed as far as they can be.
+pub(super) fn with_logs<T>(
+    mut rec: McapRecorder,
+    tensorboard: Option<PathBuf>,
+    f: impl FnOnce(&mut dyn Recorder) -> mawm_core::Result<T>,
+) -> Result<mawm_core::Result<T>> {
+    let mut tb = tensorboard
+        .map(|d| TensorBoardRecorder::create(&d))
         .transpose()?;
     let result = {
         let mut sinks: Vec<&mut dyn Recorder> = vec![&mut rec];
-        if let Some(tb) = tensorboard.as_mut() {
-            sinks.push(tb);
+        if let Some(t) = tb.as_mut() {
+            sinks.push(t);
         }
-        trainer.run(
-            &mut Tee(sinks),
-            Some(&plan.dir.join("checkpoint")),
-            stop,
-            &mut |p| reporter.update(p),
-        )
+        f(&mut Tee(sinks))
     };
-    reporter.finish();
-    let closed = rec
-        .finish()
-        .and(tensorboard.as_mut().map_or(Ok(()), |tb| tb.finish()));
+    let closed = rec.finish().and(tb.as_mut().map_or(Ok(()), |t| t.finish()));
     match (result, closed) {
-        // A training error is the one to report; the logs are closed as far as they can be.
         (Err(e), _) => Ok(Err(e)),
         (Ok(s), closed) => closed.map(|()| Ok(s)),
     }

@@ -13,7 +13,6 @@ use mawm_core::config::Config;
 use mawm_core::config::Preset;
 use mawm_core::data::Dataset;
 use mawm_core::trainer::evaluation::eval_seed;
-use mawm_core::trainer::recorder::{Recorder, Tee};
 use mawm_core::trainer::{OfflineTrainer, Summary};
 use serde_json::json;
 use tch::Device;
@@ -24,7 +23,6 @@ use crate::cmd::{
     write_json, OfflineInfo, RunInfo,
 };
 use crate::logs::mcap::McapRecorder;
-use crate::logs::tensorboard::TensorBoardRecorder;
 use crate::{progress, registry};
 
 /// Everything an offline run will do, decided and checked before anything is written.
@@ -231,7 +229,7 @@ fn run_logged(
 ) -> Result<mawm_core::Result<Summary>> {
     let cfg = t.config().clone();
     let m = plan.dataset.manifest();
-    let mut rec = McapRecorder::create(
+    let rec = McapRecorder::create(
         &plan.dir.join(&plan.log_name),
         &[
             ("config", serde_json::to_value(&cfg)?),
@@ -255,31 +253,18 @@ fn run_logged(
         plan.dir.display()
     );
     let mut bar = progress::Counter::new(plan.updates, t.counters().updates, "updates");
-    let mut tensorboard = plan
-        .tensorboard
-        .then(|| TensorBoardRecorder::create(&plan.dir.join("tensorboard")))
-        .transpose()?;
-    let result = {
-        let mut sinks: Vec<&mut dyn Recorder> = vec![&mut rec];
-        if let Some(tb) = tensorboard.as_mut() {
-            sinks.push(tb);
-        }
+    let tb = plan.tensorboard.then(|| plan.dir.join("tensorboard"));
+    let result = super::with_logs(rec, tb, |sinks| {
         t.run(
             plan.updates,
-            &mut Tee(sinks),
+            sinks,
             Some(&plan.dir.join("checkpoint")),
             stop,
             &mut |p| bar.update(p.updates),
         )
-    };
+    });
     bar.finish();
-    let closed = rec
-        .finish()
-        .and(tensorboard.as_mut().map_or(Ok(()), |tb| tb.finish()));
-    match (result, closed) {
-        (Err(e), _) => Ok(Err(e)),
-        (Ok(s), closed) => closed.map(|()| Ok(s)),
-    }
+    result
 }
 
 pub(crate) fn execute(plan: OfflinePlan) -> Result<ExitCode> {
