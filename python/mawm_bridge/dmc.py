@@ -39,9 +39,9 @@ class DmcEnv:
         self.domain, self.task = domain, task
         self.shift = None
         if shift:
-            from .dmc_shift import ColorShift
+            from .dmc_shift import DmcShift
 
-            self.shift = ColorShift(shift, seed)
+            self.shift = DmcShift(shift, seed)
         self.env = suite.load(domain, task, task_kwargs={"random": int(seed)})
         self.camera = 2 if domain == "quadruped" else 0
         self.repeat = repeat
@@ -75,6 +75,8 @@ class DmcEnv:
 
     def _render(self):
         img = self.env.physics.render(self.size, self.size, camera_id=self.camera)
+        if self.shift is not None:
+            img = self.shift.frame(self.env.physics, img, self.camera)
         return np.ascontiguousarray(img, dtype=np.uint8)
 
     def reset(self, seed=None):
@@ -83,7 +85,7 @@ class DmcEnv:
 
             self.env = suite.load(self.domain, self.task, task_kwargs={"random": int(seed) % (2**31)})
         if self.shift is not None:
-            self.shift.apply(self.env, self.domain)
+            self.shift.reset(self.env, self.domain)
         self.env.reset()
         return self._render()
 

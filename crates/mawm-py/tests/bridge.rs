@@ -100,10 +100,17 @@ fn rewards_and_frames(env: &mut PyEnv, steps: usize) -> (Vec<f32>, Vec<Vec<u8>>)
 }
 
 #[test]
-fn dmc_colour_shifts_change_the_pixels_not_the_dynamics() {
+fn dmc_shifts_change_the_pixels_not_the_dynamics() {
     let (clean_r, clean_f) =
         rewards_and_frames(&mut PyEnv::make("dmc:cartpole_swingup", 0).unwrap(), 30);
-    for mode in ["color_easy", "color_hard"] {
+    for mode in [
+        "color_easy",
+        "color_hard",
+        "moving_bg_easy",
+        "moving_bg_hard",
+        "color_moving_bg_easy",
+        "color_moving_bg_hard",
+    ] {
         let id = format!("dmc:cartpole_swingup@{mode}");
         let mut env = PyEnv::make(&id, 0).unwrap();
         assert_eq!(env.protocol()["shift"]["name"], mode);
@@ -116,6 +123,14 @@ fn dmc_colour_shifts_change_the_pixels_not_the_dynamics() {
         // The same environment seed draws the same colour sets.
         let (_, again) = rewards_and_frames(&mut PyEnv::make(&id, 0).unwrap(), 2);
         assert_eq!(again[..], f[..3], "{id}: reproducible");
+        if mode.contains("moving_bg") {
+            // The background moves where the clean sky stands still.
+            let moved = |a: &[u8], b: &[u8]| a.iter().zip(b).filter(|(x, y)| x != y).count();
+            assert!(
+                moved(&f[5], &f[6]) > 4 * moved(&clean_f[5], &clean_f[6]),
+                "{id}: a moving background"
+            );
+        }
     }
     let e = PyEnv::make("dmc:cartpole_swingup@sepia", 0)
         .err()

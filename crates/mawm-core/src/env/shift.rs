@@ -13,9 +13,11 @@
 //!   drift each step, its colours, band width and drift drawn per episode. It is mawm's own
 //!   moving background, not DMC-GB2's natural videos.
 //!
-//! DeepMind Control's `color_easy` and `color_hard` are DMC-GB2's colour sets, applied inside
-//! the simulator by the Python bridge (`python/mawm_bridge/dmc_shift.py`): [`ShiftedEnv`] does
-//! not take them.
+//! DeepMind Control's shifts are applied inside the simulator by the Python bridge
+//! (`python/mawm_bridge/dmc_shift.py`), and [`ShiftedEnv`] does not take them: `color_easy` and
+//! `color_hard` are DMC-GB2's colour sets; `moving_bg_easy` and `moving_bg_hard` are mawm's
+//! procedural moving background behind the sky (easy) or the sky and the floor (hard), standing in
+//! for DMC-GB2's natural videos; `color_moving_bg_easy` and `color_moving_bg_hard` are both.
 
 use serde_json::json;
 
@@ -36,6 +38,14 @@ pub enum Shift {
     ColorEasy,
     /// DMC-GB2's `color_hard` colour sets (DeepMind Control, in the simulator).
     ColorHard,
+    /// A procedural moving background in the sky (DeepMind Control, in the simulator).
+    MovingBgEasy,
+    /// A faster procedural moving background with discs in the sky and on the floor (DMC).
+    MovingBgHard,
+    /// `color_easy` and `moving_bg_easy` together (DMC).
+    ColorMovingBgEasy,
+    /// `color_hard` and `moving_bg_hard` together (DMC).
+    ColorMovingBgHard,
 }
 
 /// The dot's colour in every synthetic task.
@@ -43,11 +53,15 @@ const DOT_RGB: [u8; 3] = [255, 60, 60];
 
 impl Shift {
     /// Every shift, for listings and `--shifts all`.
-    pub const ALL: [Shift; 4] = [
+    pub const ALL: [Shift; 8] = [
         Shift::Palette,
         Shift::MovingBg,
         Shift::ColorEasy,
         Shift::ColorHard,
+        Shift::MovingBgEasy,
+        Shift::MovingBgHard,
+        Shift::ColorMovingBgEasy,
+        Shift::ColorMovingBgHard,
     ];
 
     /// Its name in an id (`…@palette`).
@@ -57,6 +71,10 @@ impl Shift {
             Shift::MovingBg => "moving_bg",
             Shift::ColorEasy => "color_easy",
             Shift::ColorHard => "color_hard",
+            Shift::MovingBgEasy => "moving_bg_easy",
+            Shift::MovingBgHard => "moving_bg_hard",
+            Shift::ColorMovingBgEasy => "color_moving_bg_easy",
+            Shift::ColorMovingBgHard => "color_moving_bg_hard",
         }
     }
 
@@ -67,12 +85,18 @@ impl Shift {
             Shift::MovingBg => "a drifting procedural background behind the dot (synthetic)",
             Shift::ColorEasy => "DMC-GB2's easy colour sets for floor, body and sky (DMC)",
             Shift::ColorHard => "DMC-GB2's hard colour sets for floor, body and sky (DMC)",
+            Shift::MovingBgEasy => "mawm's procedural moving background in the sky (DMC)",
+            Shift::MovingBgHard => {
+                "mawm's faster moving background with discs, sky and floor (DMC)"
+            }
+            Shift::ColorMovingBgEasy => "color_easy and moving_bg_easy together (DMC)",
+            Shift::ColorMovingBgHard => "color_hard and moving_bg_hard together (DMC)",
         }
     }
 
     /// Whether the simulator applies it (the Python bridge), not [`ShiftedEnv`].
     pub fn in_simulator(self) -> bool {
-        matches!(self, Shift::ColorEasy | Shift::ColorHard)
+        !matches!(self, Shift::Palette | Shift::MovingBg)
     }
 
     fn from_name(name: &str) -> Option<Self> {
@@ -86,7 +110,7 @@ impl Shift {
         match self {
             Shift::Palette => dot || atari,
             Shift::MovingBg => dot,
-            Shift::ColorEasy | Shift::ColorHard => base.starts_with("dmc:"),
+            _ => base.starts_with("dmc:"),
         }
     }
 
@@ -209,7 +233,6 @@ impl ShiftedEnv {
                     }
                 }
             }
-            Shift::ColorEasy | Shift::ColorHard => {}
             Shift::MovingBg => {
                 let offset = d.drift * self.t as f32;
                 for (k, px) in frame.chunks_exact_mut(3).enumerate() {
@@ -224,6 +247,8 @@ impl ShiftedEnv {
                     }
                 }
             }
+            // Refused by `new`: the simulator applies them.
+            _ => {}
         }
     }
 }
