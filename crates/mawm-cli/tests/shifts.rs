@@ -52,6 +52,23 @@ fn a_trained_agent_is_evaluated_clean_and_under_every_shift() {
         table.contains("dot@palette") && table.contains("vs clean"),
         "{table}"
     );
+    // A training run that evaluates under a shift (eval.env).
+    let shifted = tmp.path().join("shifted");
+    let mut args = vec![
+        "train",
+        "--steps",
+        "30",
+        "--out",
+        shifted.to_str().unwrap(),
+        "--set",
+        "eval.env=@palette",
+    ];
+    args.extend(QUICK);
+    run_ok(&args);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(shifted.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["eval_env"], "dot@palette");
     let envs = run_ok(&["envs"]);
     assert!(
         envs.contains("@palette") && envs.contains("@moving_bg"),

@@ -11,6 +11,8 @@ use mawm_core::config::non_schedule_change;
 use mawm_core::config::Config;
 use mawm_core::config::Preset;
 use mawm_core::config::RESUMABLE_KEYS;
+use mawm_core::env::space::ActionSpace;
+use mawm_core::env::Env;
 use mawm_core::internals::Rng;
 use mawm_core::trainer::evaluation::eval_seed;
 use mawm_core::trainer::evaluation::evaluate_random;
@@ -145,6 +147,8 @@ fn resolve_fresh(a: &TrainArgs, device: Device) -> Result<TrainPlan> {
     }
     layered.cfg.validate()?;
     registry::check_id(&env_id)?;
+    registry::check_id(&layered.cfg.eval.env_id(&env_id)?)?;
+    layered.cfg.eval.shifted_ids(&env_id)?;
     let dir = a.out.clone().unwrap_or_else(|| default_run_dir(&env_id));
     let non_empty = |d: &Path| {
         std::fs::read_dir(d)
@@ -292,8 +296,41 @@ pub(crate) fn execute(plan: TrainPlan) -> Result<ExitCode> {
         );
         return Ok(ExitCode::from(130));
     }
-    report(&plan, trainer.config(), &summary)?;
+    let shifted = shifts::evaluate(trainer.agent(), trainer.config(), &plan.env_id)?;
+    report(&plan, trainer.config(), &summary, &shifted)?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The evaluation environment (`eval.env`, by default a copy of the training environment) with
+/// the evaluation seed.
+fn eval_env(cfg: &Config, env_id: &str, seed: u64, train: &dyn Env) -> Result<Box<dyn Env>> {
+    eval_env_like(
+        cfg,
+        env_id,
+        seed,
+        &(train.action_space(), train.frame_shape()),
+    )
+}
+
+fn eval_env_like(
+    cfg: &Config,
+    env_id: &str,
+    seed: u64,
+    (space, shape): &(ActionSpace, [usize; 3]),
+) -> Result<Box<dyn Env>> {
+    let id = cfg.eval.env_id(env_id)?;
+    let eval = registry::make(&id, eval_seed(seed))?;
+    if eval.action_space() != *space || eval.frame_shape() != *shape {
+        bail!(
+            "eval.env `{id}` has actions {:?} and frames {:?}; the training environment `{env_id}` has {space:?} and {shape:?}",
+            eval.action_space(),
+            eval.frame_shape()
+        );
+    }
+    if id != env_id {
+        eprintln!("evaluations run on `{id}` (eval.env)");
+    }
+    Ok(eval)
 }
 
 /// The trainer of the plan, with a second copy of the environment for evaluation.
@@ -308,7 +345,7 @@ fn build(plan: &TrainPlan) -> Result<Trainer> {
             eprintln!("{protocol_line}");
             let seed = cfg.train.seed;
             let env = registry::make(env_id, seed)?;
-            let eval = registry::make(env_id, eval_seed(seed))?;
+            let eval = eval_env(cfg, env_id, seed, env.as_ref())?;
             let t = Trainer::new((**cfg).clone(), env, registry::masker(env_id)?, plan.device)?
                 .with_eval_env(eval);
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -323,7 +360,7 @@ fn build(plan: &TrainPlan) -> Result<Trainer> {
             allow_replay_loss,
         } => {
             let env = registry::make(env_id, *seed)?;
-            let eval = registry::make(env_id, eval_seed(*seed))?;
+            let like = (env.action_space(), env.frame_shape());
             let opts = mawm_core::trainer::ResumeOptions {
                 allow_replay_loss: *allow_replay_loss,
             };
@@ -348,8 +385,9 @@ fn build(plan: &TrainPlan) -> Result<Trainer> {
                     e
                 }
             })
-            .with_context(|| format!("resuming {}", dir.display()))?
-            .with_eval_env(eval);
+            .with_context(|| format!("resuming {}", dir.display()))?;
+            let eval = eval_env_like(t.config(), env_id, *seed, &like)?;
+            let t = t.with_eval_env(eval);
             if let Some(r) = t.resume_report() {
                 for line in resume_lines(r) {
                     eprintln!("{line}");
@@ -465,9 +503,15 @@ pub(super) fn with_logs<T>(
 
 /// The comparison the default demo ends with — the trained agent against a random policy —
 /// printed and written to `summary.json`.
-fn report(plan: &TrainPlan, cfg: &Config, summary: &Summary) -> Result<()> {
+fn report(
+    plan: &TrainPlan,
+    cfg: &Config,
+    summary: &Summary,
+    shifted: &[shifts::ShiftEval],
+) -> Result<()> {
     let seed = eval_seed(cfg.train.seed);
-    let mut random_env = registry::make(&plan.env_id, seed)?;
+    let eval_id = cfg.eval.env_id(&plan.env_id)?;
+    let mut random_env = registry::make(&eval_id, seed)?;
     let random = evaluate_random(
         random_env.as_mut(),
         cfg.train.final_evaluation_episodes().max(1),
@@ -490,12 +534,14 @@ fn report(plan: &TrainPlan, cfg: &Config, summary: &Summary) -> Result<()> {
     if let Some(e) = &summary.final_eval {
         println!("agent − random: {:+.2}", e.mean - random.mean);
     }
+    shifts::print(shifted);
     write_json(
         &plan.dir.join("summary.json"),
-        &json!({"summary": summary, "random": random}),
+        &json!({"summary": summary, "random": random, "eval_env": eval_id, "shifts": shifted}),
     )
 }
 
 mod offline;
+pub(crate) mod shifts;
 #[cfg(test)]
 mod tests;

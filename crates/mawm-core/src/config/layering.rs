@@ -119,6 +119,8 @@ pub const RESUMABLE_KEYS: &[&str] = &[
     "train.checkpoint_every",
     "train.keep_checkpoints",
     "train.max_nonfinite_updates",
+    "eval.env",
+    "eval.shifts",
 ];
 
 fn flatten(

@@ -19,7 +19,7 @@ mod tests;
 use serde::{Deserialize, Serialize};
 
 pub use crate::behavior::BehaviorConfig;
-pub use crate::trainer::config::TrainConfig;
+pub use crate::trainer::config::{EvalConfig, TrainConfig};
 pub use crate::world_model::config::WorldModelConfig;
 
 pub use layering::{first_difference, non_schedule_change, Layers, RESUMABLE_KEYS};
@@ -51,4 +51,6 @@ pub struct Config {
     pub behavior: BehaviorConfig,
     /// The training schedule, replay, evaluation and logging.
     pub train: TrainConfig,
+    /// Where evaluations run.
+    pub eval: EvalConfig,
 }

@@ -88,6 +88,7 @@ impl Config {
             wm: p.world_model(),
             behavior: Default::default(),
             train: Default::default(),
+            eval: Default::default(),
         };
         match p {
             Preset::Paper => {}

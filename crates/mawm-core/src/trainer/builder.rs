@@ -52,6 +52,12 @@ impl TrainerBuilder {
     /// its evaluation copy (seed [`eval_seed`]), and the trainer.
     pub fn build(self) -> Result<Trainer> {
         self.cfg.validate()?;
+        if self.evaluate && !self.cfg.eval.env.trim().is_empty() {
+            return Err(crate::error::MawmError::Config(format!(
+                "eval.env `{}`: the builder evaluates on its environment factory; build the trainer with `Trainer::new` and pass the evaluation environment with `with_eval_env`",
+                self.cfg.eval.env
+            )));
+        }
         let seed = self.cfg.train.seed;
         let env = (self.make_env)(seed)?;
         let masker = self

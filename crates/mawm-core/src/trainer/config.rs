@@ -125,3 +125,120 @@ impl TrainConfig {
         Ok(())
     }
 }
+
+/// Where evaluations run (`[eval]`).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// The evaluation environment: empty for the training environment, `@SHIFT` for the
+    /// training environment under a visual shift (`@color_hard`), or another environment id
+    /// with the same frames and actions. The binary builds it from the id; an embedder passes
+    /// its own with `Trainer::with_eval_env`.
+    pub env: String,
+    /// Visual shifts (names, `mawm envs`) under which the trained agent is evaluated after the
+    /// final evaluation: clean and under each, on the same episodes (`final_eval_episodes`
+    /// each, the evaluation seed); the returns go to the run's `summary.json` (`shifts`).
+    pub shifts: Vec<String>,
+}
+
+/// `id`'s shift, if it has one, exists and fits its environment; the error names `key`.
+fn check_shift(key: &str, id: &str) -> Result<()> {
+    match crate::env::shift::Shift::split(id) {
+        Ok(_) => Ok(()),
+        Err(MawmError::Env(m)) => Err(MawmError::Config(format!("{key}: {m}"))),
+        Err(other) => Err(MawmError::Config(format!("{key}: {other}"))),
+    }
+}
+
+impl EvalConfig {
+    /// The ids `shifts` evaluates on: the evaluation environment under each shift.
+    pub fn shifted_ids(&self, train_id: &str) -> Result<Vec<String>> {
+        if self.shifts.is_empty() {
+            return Ok(Vec::new());
+        }
+        let base = self.env_id(train_id)?;
+        if base.contains('@') {
+            return Err(MawmError::Config(format!(
+                "eval.shifts: the evaluation environment `{base}` is shifted already; evaluate it clean to compare shifts"
+            )));
+        }
+        self.shifts
+            .iter()
+            .map(|s| {
+                let id = format!("{base}@{}", s.trim_start_matches('@'));
+                check_shift("eval.shifts", &id)?;
+                Ok(id)
+            })
+            .collect()
+    }
+
+    /// The evaluation environment's id for a run training on `train_id`.
+    pub fn env_id(&self, train_id: &str) -> Result<String> {
+        let e = self.env.trim();
+        if e.is_empty() {
+            return Ok(train_id.to_string());
+        }
+        if let Some(shift) = e.strip_prefix('@') {
+            if train_id.contains('@') {
+                return Err(MawmError::Config(format!(
+                    "eval.env `{e}`: the training environment `{train_id}` has a shift already; name the evaluation environment in full"
+                )));
+            }
+            let id = format!("{train_id}@{shift}");
+            check_shift("eval.env", &id)?;
+            return Ok(id);
+        }
+        check_shift("eval.env", e)?;
+        Ok(e.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::EvalConfig;
+
+    #[test]
+    fn the_evaluation_environment_is_the_training_one_a_shift_of_it_or_another() {
+        let e = |s: &str| EvalConfig {
+            env: s.into(),
+            shifts: Vec::new(),
+        };
+        assert_eq!(e("").env_id("dot").unwrap(), "dot");
+        assert_eq!(e("@palette").env_id("dot").unwrap(), "dot@palette");
+        assert_eq!(
+            e("dot-texture@moving_bg").env_id("dot").unwrap(),
+            "dot-texture@moving_bg"
+        );
+        let err = e("@sepia").env_id("dot").unwrap_err().to_string();
+        assert!(err.contains("eval.env") && err.contains("sepia"), "{err}");
+        let err = e("@palette")
+            .env_id("dot@moving_bg")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("has a shift already"), "{err}");
+        let err = e("@moving_bg")
+            .env_id("atari:pong")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("does not apply"), "{err}");
+        let shifts = |env: &str, s: &[&str]| EvalConfig {
+            env: env.into(),
+            shifts: s.iter().map(|x| x.to_string()).collect(),
+        };
+        assert_eq!(
+            shifts("", &["palette", "moving_bg"])
+                .shifted_ids("dot")
+                .unwrap(),
+            ["dot@palette", "dot@moving_bg"]
+        );
+        assert!(shifts("", &[]).shifted_ids("dot").unwrap().is_empty());
+        let err = shifts("@palette", &["moving_bg"])
+            .shifted_ids("dot")
+            .unwrap_err();
+        assert!(err.to_string().contains("shifted already"), "{err}");
+        let err = shifts("", &["moving_bg"])
+            .shifted_ids("atari:pong")
+            .unwrap_err();
+        assert!(err.to_string().contains("eval.shifts"), "{err}");
+    }
+}

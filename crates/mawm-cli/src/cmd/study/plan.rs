@@ -18,6 +18,9 @@
 //! mode = "dreamerv3"              # plain DreamerV3 at the same sizes (mawm_core::config::Mode)
 //! ```
 //!
+//! `shifts = ["palette", "moving_bg"]` also evaluates every finished run's agent under those
+//! visual shifts of its environment (`eval.shifts`), and the report gains a table per shift.
+//!
 //! An offline study trains every run from a recorded dataset instead (`mawm train --offline`)
 //! and evaluates its world model open loop on a held-out one (`mawm eval-wm`); `{env}` is the
 //! environment id as a directory name (`atari:pong` → `atari-pong`):
@@ -54,6 +57,9 @@ pub struct StudyFile {
     #[serde(default)]
     pub set: Vec<String>,
     pub variants: Vec<VariantFile>,
+    /// Visual shifts every run's agent is also evaluated under at its end (`eval.shifts`).
+    #[serde(default)]
+    pub shifts: Vec<String>,
     /// Train from recorded datasets instead of environments.
     #[serde(default)]
     pub offline: Option<Offline>,
@@ -142,6 +148,9 @@ pub struct Plan {
     pub baseline: Option<String>,
     pub variants: Vec<Variant>,
     pub runs: Vec<RunSpec>,
+    /// The visual shifts each run is evaluated under (absent: none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub shifts: Vec<String>,
     /// An offline study's datasets (absent: runs train in their environments).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub offline: Option<Offline>,
@@ -192,7 +201,10 @@ impl Plan {
                 .clone()
                 .or_else(|| f.preset.clone())
                 .unwrap_or_else(|| "tiny".into());
-            let set: Vec<String> = f.set.iter().chain(&v.set).cloned().collect();
+            let mut set: Vec<String> = f.set.iter().chain(&v.set).cloned().collect();
+            if !f.shifts.is_empty() {
+                set.push(format!("eval.shifts={:?}", f.shifts));
+            }
             variants.push(Variant {
                 name: v.name.clone(),
                 mode: v.mode,
@@ -216,9 +228,15 @@ impl Plan {
                 let cfg = v
                     .config(env)
                     .with_context(|| format!("variant `{}` on {env}", v.name))?;
+                cfg.eval
+                    .shifted_ids(env)
+                    .with_context(|| format!("`shifts` on {env}"))?;
                 let b = f.offline.as_ref().map_or(cfg.train.steps, |o| o.updates);
                 budget.insert((env.as_str(), v.name.as_str()), b);
             }
+        }
+        if f.offline.is_some() && !f.shifts.is_empty() {
+            bail!("`shifts` evaluates agents in their environments; an offline study's runs have none (evaluate its world models on shifted recordings with `mawm eval-wm`)");
         }
         if f.offline.as_ref().is_some_and(|o| o.updates == 0) {
             bail!("[offline] updates must be at least 1");
@@ -246,6 +264,7 @@ impl Plan {
             baseline: f.baseline,
             variants,
             runs,
+            shifts: f.shifts,
             offline: f.offline,
             root: out.to_path_buf(),
         })

@@ -17,6 +17,7 @@ use serde::Serialize;
 use mawm_core::world_model::open_loop::HorizonMetrics;
 
 use super::plan::{Plan, RunSpec};
+use crate::cmd::train::shifts::ShiftEval;
 
 /// Scores grouped by task (environment), as [`Scores::new`] takes them.
 type TaskScores = Vec<Vec<f64>>;
@@ -34,6 +35,8 @@ pub struct RunResult {
     /// An offline study's open-loop evaluation of the run's world model on the held-out
     /// dataset (`RUN/eval-wm/DATASET/metrics.json`), if it has one.
     pub wm: Option<Vec<HorizonMetrics>>,
+    /// Its agent's evaluations clean and under the study's shifts (`summary.json`), if any.
+    pub shifts: Vec<ShiftEval>,
 }
 
 /// The horizons the world-model table reports.
@@ -157,6 +160,8 @@ pub struct Report {
     pub curves: Vec<CurvePoint>,
     /// The world models' moving-pixel error, variant ÷ baseline (offline studies).
     pub world_model: Vec<WmRow>,
+    /// Returns under the study's visual shifts against clean.
+    pub shifts: Vec<ShiftRow>,
     /// Runs without a final evaluation (unfinished or failed): left out of every statistic.
     pub missing: Vec<String>,
 }
@@ -174,17 +179,23 @@ pub fn collect(plan: &Plan) -> Result<Vec<RunResult>> {
 
 fn read_run(dir: &Path, r: &RunSpec, heldout: Option<&Path>) -> Result<RunResult> {
     let summary = dir.join("summary.json");
-    let score = if summary.exists() {
+    let (score, shifts) = if summary.exists() {
         let v: serde_json::Value = serde_json::from_str(
             &std::fs::read_to_string(&summary)
                 .with_context(|| format!("reading {}", summary.display()))?,
         )
         .with_context(|| format!("parsing {}", summary.display()))?;
-        v["summary"]["final_eval"]["mean"]
+        let shifts = match v.get("shifts") {
+            Some(s) if !s.is_null() => serde_json::from_value(s.clone())
+                .with_context(|| format!("the `shifts` of {}", summary.display()))?,
+            _ => Vec::new(),
+        };
+        let score = v["summary"]["final_eval"]["mean"]
             .as_f64()
-            .filter(|x| x.is_finite())
+            .filter(|x| x.is_finite());
+        (score, shifts)
     } else {
-        None
+        (None, Vec::new())
     };
     // A run's first log, then the log of each resume (`log-resume-K.mcap`, K = 1, 2, …), so
     // that an interrupted and resumed run keeps its whole curve.
@@ -217,6 +228,7 @@ fn read_run(dir: &Path, r: &RunSpec, heldout: Option<&Path>) -> Result<RunResult
         score,
         curve: curve.into_iter().collect(),
         wm: read_wm(dir, heldout)?,
+        shifts,
     })
 }
 
@@ -321,6 +333,7 @@ pub fn build(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Repo
         improvement: improvement_rows(plan, results, boot)?,
         curves: curve_points(plan, results, boot)?,
         world_model: wm_rows(plan, results, boot)?,
+        shifts: shifts::shift_rows(plan, results, boot)?,
         missing,
     })
 }
@@ -512,9 +525,12 @@ fn curve_points(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<V
 }
 
 mod render;
+mod shifts;
+use render::ci;
 #[cfg(test)]
 use render::group_missing;
 pub use render::{markdown, write_csv};
+pub use shifts::ShiftRow;
 
 #[cfg(test)]
 mod tests;

@@ -103,6 +103,9 @@ fn resolve_fresh(a: &TrainArgs, ds_dir: &Path) -> Result<OfflinePlan> {
         layered.cfg.train.seed = s;
     }
     layered.cfg.validate()?;
+    if !layered.cfg.eval.env.trim().is_empty() || !layered.cfg.eval.shifts.is_empty() {
+        bail!("eval.env and eval.shifts are for online runs: an offline run evaluates in the environment --eval-env names (and `mawm eval --run RUN --shift NAME` evaluates it under shifts)");
+    }
     if let Some(e) = &a.eval_env {
         check_eval_env(e, &dataset)?;
     }

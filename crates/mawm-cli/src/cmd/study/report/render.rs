@@ -7,7 +7,7 @@ use mawm_core::stats::Interval;
 
 use super::Report;
 
-fn ci(i: &Interval) -> String {
+pub(super) fn ci(i: &Interval) -> String {
     format!("{:.2} [{:.2}, {:.2}]", i.point, i.lo, i.hi)
 }
 
@@ -77,6 +77,9 @@ pub fn markdown(r: &Report) -> String {
     }
     if !r.world_model.is_empty() {
         s += &wm_table(r);
+    }
+    if !r.shifts.is_empty() {
+        s += &super::shifts::markdown(&r.shifts);
     }
     if !r.missing.is_empty() {
         s += &format!(

@@ -33,6 +33,7 @@ fn results(p: &Plan) -> Vec<RunResult> {
                     .then_some(base + r.seed as f64),
                 curve: vec![(100, base / 2.0), (200, base + r.seed as f64)],
                 wm: None,
+                shifts: Vec::new(),
             }
         })
         .collect()
@@ -117,4 +118,99 @@ fn every_statistic_is_there_and_finite() {
     write_csv(&r, &f).unwrap();
     let mut rd = csv::Reader::from_path(&f).unwrap();
     assert_eq!(rd.records().count(), 4);
+}
+
+#[test]
+fn a_study_with_shifts_reports_the_change_per_shift_paired_by_run() {
+    let f: StudyFile = toml::from_str(
+        r#"
+        name = "t"
+        envs = ["dot"]
+        seeds = [0, 1, 2]
+        steps = 100
+        shifts = ["palette", "moving_bg"]
+        [[variants]]
+        name = "a"
+        "#,
+    )
+    .unwrap();
+    let p = Plan::resolve(f, Path::new("/nowhere")).unwrap();
+    assert!(p.variants[0]
+        .set
+        .contains(&r#"eval.shifts=["palette", "moving_bg"]"#.to_string()));
+    assert_eq!(
+        p.variants[0].config("dot").unwrap().eval.shifts,
+        ["palette", "moving_bg"]
+    );
+    let eval = |shift: Option<&str>, mean: f64| ShiftEval {
+        env: shift.map_or("dot".into(), |s| format!("dot@{s}")),
+        shift: shift.map(String::from),
+        mean,
+        returns: vec![mean],
+    };
+    let results: Vec<RunResult> = p
+        .runs
+        .iter()
+        .map(|r| {
+            let clean = 30.0 + r.seed as f64;
+            RunResult {
+                env: r.env.clone(),
+                variant: r.variant.clone(),
+                seed: r.seed,
+                score: Some(clean),
+                curve: Vec::new(),
+                wm: None,
+                // Seed 2 has no moving_bg evaluation: it drops out of that row only.
+                shifts: [
+                    Some(eval(None, clean)),
+                    Some(eval(Some("palette"), clean - 10.0)),
+                    (r.seed != 2).then(|| eval(Some("moving_bg"), clean - 2.0 * r.seed as f64)),
+                ]
+                .into_iter()
+                .flatten()
+                .collect(),
+            }
+        })
+        .collect();
+    let boot = Bootstrap {
+        reps: 500,
+        ..Bootstrap::default()
+    };
+    let r = build(&p, &results, boot).unwrap();
+    assert_eq!(r.shifts.len(), 2);
+    let palette = &r.shifts[0];
+    assert_eq!((palette.shift.as_str(), palette.seeds), ("palette", 3));
+    assert!((palette.clean.point - 31.0).abs() < 1e-12);
+    assert!((palette.shifted.point - 21.0).abs() < 1e-12);
+    // Every run lost exactly 10: the interval is a point.
+    assert_eq!(
+        (palette.change.lo, palette.change.point, palette.change.hi),
+        (-10.0, -10.0, -10.0)
+    );
+    let moving = &r.shifts[1];
+    assert_eq!((moving.shift.as_str(), moving.seeds), ("moving_bg", 2));
+    assert!((moving.change.point - -1.0).abs() < 1e-12);
+    let md = markdown(&r);
+    assert!(md.contains("## Under visual shifts"), "{md}");
+    assert!(md.contains("| dot | palette | a | 3 |"), "{md}");
+    // A shift that an environment cannot take is refused when the plan is resolved.
+    let bad: StudyFile = toml::from_str(
+        r#"
+        name = "t"
+        envs = ["dot"]
+        seeds = [0]
+        shifts = ["color_hard"]
+        [[variants]]
+        name = "a"
+        "#,
+    )
+    .unwrap();
+    let e = format!(
+        "{:#}",
+        Plan::resolve(bad, Path::new("/nowhere")).unwrap_err()
+    );
+    assert!(
+        e.contains("color_hard") && e.contains("does not apply"),
+        "{e}"
+    );
 }
