@@ -77,9 +77,28 @@ pub(crate) struct OfflineInfo {
     pub(crate) updates: u64,
     /// The live environment its policy is evaluated in, if any.
     pub(crate) eval_env: Option<String>,
-    /// The held-out dataset its world model is evaluated on at the end (`mawm eval-wm`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub(crate) eval_data: Option<PathBuf>,
+    /// The held-out datasets its world model is evaluated on at the end (`mawm eval-wm`); a
+    /// `run.json` that names one as a single path reads as a list of it.
+    #[serde(
+        default,
+        skip_serializing_if = "Vec::is_empty",
+        deserialize_with = "one_or_many"
+    )]
+    pub(crate) eval_data: Vec<PathBuf>,
+}
+
+fn one_or_many<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<PathBuf>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum OneOrMany {
+        One(PathBuf),
+        Many(Vec<PathBuf>),
+    }
+    Ok(match Option::<OneOrMany>::deserialize(d)? {
+        None => Vec::new(),
+        Some(OneOrMany::One(p)) => vec![p],
+        Some(OneOrMany::Many(v)) => v,
+    })
 }
 
 pub(crate) fn resolve_device(s: &str) -> Result<tch::Device> {

@@ -77,9 +77,9 @@ pub(crate) struct TrainArgs {
     #[arg(long, value_name = "ENV", conflicts_with = "resume")]
     eval_env: Option<String>,
     /// An offline run's world model is evaluated open loop on this held-out dataset at the
-    /// end (as `mawm eval-wm RUN --data DIR` with its defaults).
+    /// end (as `mawm eval-wm RUN --data DIR` with its defaults; repeatable).
     #[arg(long, value_name = "DATASET", requires = "offline")]
-    eval_data: Option<PathBuf>,
+    eval_data: Vec<PathBuf>,
 }
 
 /// Everything a `mawm train` will do, decided (and checked) before anything is written.
@@ -123,7 +123,7 @@ pub(crate) fn train(a: TrainArgs) -> Result<ExitCode> {
 
 /// Flags and files into a [`TrainPlan`]; reads, never writes.
 pub(crate) fn resolve(a: &TrainArgs) -> Result<TrainPlan> {
-    if a.updates.is_some() || a.eval_env.is_some() || a.eval_data.is_some() {
+    if a.updates.is_some() || a.eval_env.is_some() || !a.eval_data.is_empty() {
         bail!("--updates and --eval-env are for offline runs (train from a dataset with --offline DIR); an online run's budget is --steps");
     }
     let device = resolve_device(&a.device)?;

@@ -99,7 +99,8 @@ impl Shift {
         !matches!(self, Shift::Palette | Shift::MovingBg)
     }
 
-    fn from_name(name: &str) -> Option<Self> {
+    /// The shift of that name.
+    pub fn from_name(name: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|s| s.name() == name)
     }
 

@@ -254,6 +254,9 @@ pub fn prepare(plan: &Plan, run: &RunSpec, device: &str, logs: &Path) -> Result<
                 if let Some(h) = o.heldout_of(&run.env) {
                     args.extend(["--eval-data".into(), path(h)]);
                 }
+                for (_, h) in o.shifted_heldouts_of(&run.env) {
+                    args.extend(["--eval-data".into(), path(h)]);
+                }
             }
             None => args.extend(["--env".into(), run.env.clone()]),
         }

@@ -30,7 +30,12 @@
 //! data = "data/{env}"             # recorded by `mawm data record`
 //! heldout = "data/{env}-heldout"  # optional
 //! updates = 2000                  # each run's budget
+//! shifts = ["palette"]            # optional: also held-out sets recorded under these shifts
 //! ```
+//!
+//! With `shifts`, each run's world model is also evaluated on the held-out set of each shift its
+//! environment takes — the same trajectories recorded under the shift, at the `heldout` path of
+//! `ID@SHIFT` (`data/atari-pong-palette-heldout`) — and the report compares the errors.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -76,12 +81,27 @@ pub struct Offline {
     pub heldout: Option<String>,
     /// Updates per run.
     pub updates: u64,
+    /// Visual shifts whose held-out recordings each run's world model is also evaluated on.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub shifts: Vec<String>,
 }
 
 impl Offline {
     /// The training dataset of `env`.
     pub fn data_of(&self, env: &str) -> PathBuf {
         PathBuf::from(self.data.replace("{env}", &dir_name(env)))
+    }
+
+    /// The shifts of `shifts` that `env` takes, each with its held-out dataset.
+    pub fn shifted_heldouts_of(&self, env: &str) -> Vec<(String, PathBuf)> {
+        self.shifts
+            .iter()
+            .filter_map(|s| {
+                let id = format!("{env}@{s}");
+                mawm_core::env::shift::Shift::split(&id).ok()?;
+                Some((s.clone(), self.heldout_of(&id)?))
+            })
+            .collect()
     }
 
     /// The held-out dataset of `env`, if the study names one.
@@ -238,6 +258,23 @@ impl Plan {
         if f.offline.is_some() && !f.shifts.is_empty() {
             bail!("`shifts` evaluates agents in their environments; an offline study's runs have none (evaluate its world models on shifted recordings with `mawm eval-wm`)");
         }
+        if let Some(o) = &f.offline {
+            for s in &o.shifts {
+                if mawm_core::env::shift::Shift::from_name(s).is_none() {
+                    bail!("[offline] shifts: unknown shift `{s}` (see `mawm envs`)");
+                }
+                if !f
+                    .envs
+                    .iter()
+                    .any(|e| crate::registry::check_id(&format!("{e}@{s}")).is_ok())
+                {
+                    bail!("[offline] shifts: no environment of the study takes `{s}`");
+                }
+            }
+            if !o.shifts.is_empty() && o.heldout.is_none() {
+                bail!("[offline] shifts need `heldout`: the shifted sets are found at its path");
+            }
+        }
         if f.offline.as_ref().is_some_and(|o| o.updates == 0) {
             bail!("[offline] updates must be at least 1");
         }
@@ -277,10 +314,15 @@ impl Plan {
             return Ok(());
         };
         for env in &self.envs {
-            for d in std::iter::once(o.data_of(env)).chain(o.heldout_of(env)) {
+            let mut sets = vec![(env.clone(), o.data_of(env))];
+            sets.extend(o.heldout_of(env).map(|d| (env.clone(), d)));
+            for (shift, d) in o.shifted_heldouts_of(env) {
+                sets.push((format!("{env}@{shift}"), d));
+            }
+            for (id, d) in sets {
                 if !d.join(mawm_core::data::MANIFEST).is_file() {
                     bail!(
-                        "[offline]: no dataset at {} for {env}; record it with `mawm data record --env {env} --steps N --out {}`",
+                        "[offline]: no dataset at {} for {id}; record it with `mawm data record --env {id} --steps N --out {}`",
                         d.display(),
                         d.display()
                     );

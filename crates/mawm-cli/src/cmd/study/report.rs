@@ -37,6 +37,8 @@ pub struct RunResult {
     pub wm: Option<Vec<HorizonMetrics>>,
     /// Its agent's evaluations clean and under the study's shifts (`summary.json`), if any.
     pub shifts: Vec<ShiftEval>,
+    /// An offline study with shifts: the open-loop evaluation on each shift's held-out set.
+    pub wm_shifts: Vec<(String, Vec<HorizonMetrics>)>,
 }
 
 /// The horizons the world-model table reports.
@@ -162,6 +164,8 @@ pub struct Report {
     pub world_model: Vec<WmRow>,
     /// Returns under the study's visual shifts against clean.
     pub shifts: Vec<ShiftRow>,
+    /// The world models' moving-pixel error under each shift against clean (offline studies).
+    pub world_model_shifts: Vec<WmShiftRow>,
     /// Runs without a final evaluation (unfinished or failed): left out of every statistic.
     pub missing: Vec<String>,
 }
@@ -172,7 +176,15 @@ pub fn collect(plan: &Plan) -> Result<Vec<RunResult>> {
         .iter()
         .map(|r| {
             let held = plan.offline.as_ref().and_then(|o| o.heldout_of(&r.env));
-            read_run(&plan.dir_of(r), r, held.as_deref())
+            let mut run = read_run(&plan.dir_of(r), r, held.as_deref())?;
+            if let Some(o) = &plan.offline {
+                for (shift, d) in o.shifted_heldouts_of(&r.env) {
+                    if let Some(m) = read_wm(&plan.dir_of(r), Some(&d))? {
+                        run.wm_shifts.push((shift, m));
+                    }
+                }
+            }
+            Ok(run)
         })
         .collect()
 }
@@ -229,6 +241,7 @@ fn read_run(dir: &Path, r: &RunSpec, heldout: Option<&Path>) -> Result<RunResult
         curve: curve.into_iter().collect(),
         wm: read_wm(dir, heldout)?,
         shifts,
+        wm_shifts: Vec::new(),
     })
 }
 
@@ -334,6 +347,7 @@ pub fn build(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Repo
         curves: curve_points(plan, results, boot)?,
         world_model: wm_rows(plan, results, boot)?,
         shifts: shifts::shift_rows(plan, results, boot)?,
+        world_model_shifts: shifts::wm_shift_rows(plan, results, boot)?,
         missing,
     })
 }
@@ -530,7 +544,7 @@ use render::ci;
 #[cfg(test)]
 use render::group_missing;
 pub use render::{markdown, write_csv};
-pub use shifts::ShiftRow;
+pub use shifts::{ShiftRow, WmShiftRow};
 
 #[cfg(test)]
 mod tests;

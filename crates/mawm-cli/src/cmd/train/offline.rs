@@ -32,7 +32,7 @@ pub(crate) struct OfflinePlan {
     device: Device,
     updates: u64,
     eval_env: Option<String>,
-    eval_data: Option<PathBuf>,
+    eval_data: Vec<PathBuf>,
     start: OfflineStart,
     log_name: String,
     tensorboard: bool,
@@ -109,7 +109,14 @@ fn resolve_fresh(a: &TrainArgs, ds_dir: &Path) -> Result<OfflinePlan> {
     if let Some(e) = &a.eval_env {
         check_eval_env(e, &dataset)?;
     }
-    if let Some(d) = &a.eval_data {
+    let mut names = std::collections::BTreeSet::new();
+    for d in &a.eval_data {
+        if !names.insert(d.file_name()) {
+            bail!(
+                "--eval-data {}: another held-out dataset has the same directory name (each one's metrics go to RUN/eval-wm/NAME)",
+                d.display()
+            );
+        }
         let held = Dataset::open(d).with_context(|| format!("--eval-data {}", d.display()))?;
         if held.manifest().header.action_space != dataset.manifest().header.action_space {
             bail!(
@@ -319,7 +326,7 @@ pub(crate) fn execute(plan: OfflinePlan) -> Result<ExitCode> {
         );
     }
     // The world-model evaluation before `summary.json`, which marks the run finished.
-    if let Some(d) = &plan.eval_data {
+    for d in &plan.eval_data {
         let o = crate::cmd::eval_wm::Options::default();
         let (r, out) = crate::cmd::eval_wm::evaluate(&plan.dir, d, &o, plan.device)?;
         let at = |k: usize| r.horizons.get(k).map_or(f64::NAN, |h| h.moving_mse);

@@ -81,6 +81,9 @@ pub fn markdown(r: &Report) -> String {
     if !r.shifts.is_empty() {
         s += &super::shifts::markdown(&r.shifts);
     }
+    if !r.world_model_shifts.is_empty() {
+        s += &super::shifts::wm_markdown(&r.world_model_shifts);
+    }
     if !r.missing.is_empty() {
         s += &format!(
             "\nLeft out (runs without a final evaluation yet: {}): {}.\n",

@@ -34,6 +34,7 @@ fn results(p: &Plan) -> Vec<RunResult> {
                 curve: vec![(100, base / 2.0), (200, base + r.seed as f64)],
                 wm: None,
                 shifts: Vec::new(),
+                wm_shifts: Vec::new(),
             }
         })
         .collect()
@@ -169,6 +170,7 @@ fn a_study_with_shifts_reports_the_change_per_shift_paired_by_run() {
                 .into_iter()
                 .flatten()
                 .collect(),
+                wm_shifts: Vec::new(),
             }
         })
         .collect();
@@ -213,4 +215,95 @@ fn a_study_with_shifts_reports_the_change_per_shift_paired_by_run() {
         e.contains("color_hard") && e.contains("does not apply"),
         "{e}"
     );
+}
+
+#[test]
+fn an_offline_study_with_shifts_compares_each_world_models_error_growth() {
+    let f: StudyFile = toml::from_str(
+        r#"
+        name = "t"
+        envs = ["dot", "atari:pong"]
+        seeds = [0, 1]
+        baseline = "b"
+        [offline]
+        data = "data/{env}"
+        heldout = "data/{env}-heldout"
+        updates = 10
+        shifts = ["palette", "moving_bg"]
+        [[variants]]
+        name = "a"
+        [[variants]]
+        name = "b"
+        "#,
+    )
+    .unwrap();
+    let p = Plan::resolve(f, Path::new("/nowhere")).unwrap();
+    let o = p.offline.as_ref().unwrap();
+    // Pong takes the palette only; its shifted set is at the held-out path of `atari:pong@palette`.
+    assert_eq!(
+        o.shifted_heldouts_of("atari:pong"),
+        [(
+            "palette".to_string(),
+            "data/atari-pong-palette-heldout".into()
+        )]
+    );
+    assert_eq!(o.shifted_heldouts_of("dot").len(), 2);
+    let at = |mse: f64| {
+        (0..=15)
+            .map(|k| HorizonMetrics {
+                horizon: k,
+                rows: 1,
+                moving_mse: mse * (1.0 + k as f64),
+                moving_psnr: 0.0,
+                static_mse: 0.0,
+                static_psnr: 0.0,
+                moving_share: 0.1,
+                mask_precision: None,
+                mask_recall: None,
+                mask_f1: None,
+                reward_mae: 0.0,
+                cont_accuracy: 1.0,
+            })
+            .collect::<Vec<_>>()
+    };
+    let results: Vec<RunResult> = p
+        .runs
+        .iter()
+        .map(|r| {
+            // a's error doubles under a shift, b's triples.
+            let grow = if r.variant == "a" { 2.0 } else { 3.0 };
+            RunResult {
+                env: r.env.clone(),
+                variant: r.variant.clone(),
+                seed: r.seed,
+                score: None,
+                curve: Vec::new(),
+                wm: Some(at(0.01)),
+                shifts: Vec::new(),
+                wm_shifts: o
+                    .shifted_heldouts_of(&r.env)
+                    .into_iter()
+                    .map(|(s, _)| (s, at(0.01 * grow)))
+                    .collect(),
+            }
+        })
+        .collect();
+    let boot = Bootstrap {
+        reps: 200,
+        ..Bootstrap::default()
+    };
+    let r = build(&p, &results, boot).unwrap();
+    // dot: 2 shifts, pong: 1; 3 horizons; 2 variants.
+    assert_eq!(r.world_model_shifts.len(), 3 * 3 * 2);
+    for w in &r.world_model_shifts {
+        let grow = if w.variant == "a" { 2.0 } else { 3.0 };
+        assert!((w.ratio.point - grow).abs() < 1e-9, "{w:?}");
+        match w.variant.as_str() {
+            "a" => assert!((w.vs_baseline.unwrap().point - 2.0 / 3.0).abs() < 1e-9),
+            _ => assert!(w.vs_baseline.is_none()),
+        }
+    }
+    let md = markdown(&r);
+    assert!(md.contains("## World model under visual shifts"), "{md}");
+    assert!(md.contains("| atari:pong | palette | a | 5 | 2 |"), "{md}");
 }
