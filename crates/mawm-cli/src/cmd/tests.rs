@@ -32,3 +32,20 @@ fn the_protocol_applies_to_paper_only_and_the_user_overrides_it() {
     let dot = layer(Preset::Paper, Mode::Mawm, Some("dot"), None, &[]).unwrap();
     assert_eq!(dot.protocol, None);
 }
+
+#[test]
+fn an_offline_run_json_with_one_held_out_path_reads_as_a_list() {
+    let one: OfflineInfo = serde_json::from_str(
+        r#"{"dataset": "d", "updates": 5, "eval_env": null, "eval_data": "data/h"}"#,
+    )
+    .unwrap();
+    assert_eq!(one.eval_data, [PathBuf::from("data/h")]);
+    let many: OfflineInfo = serde_json::from_str(
+        r#"{"dataset": "d", "updates": 5, "eval_env": null, "eval_data": ["a", "b"]}"#,
+    )
+    .unwrap();
+    assert_eq!(many.eval_data, [PathBuf::from("a"), PathBuf::from("b")]);
+    let none: OfflineInfo =
+        serde_json::from_str(r#"{"dataset": "d", "updates": 5, "eval_env": null}"#).unwrap();
+    assert!(none.eval_data.is_empty());
+}

@@ -468,7 +468,7 @@ mod tests {
         assert_eq!((dmc.envs.len(), dmc.seeds.len()), (8, 5));
         assert!(dmc.runs.iter().all(|r| r.steps == 500_000));
         let dot = load("dot-ablation.toml");
-        assert_eq!(dot.runs.len(), 2 * 8 * 5);
+        assert_eq!(dot.runs.len(), 8 * 5);
         assert_eq!(dot.baseline.as_deref(), Some("dreamerv3"));
         load("dot-mini.toml");
     }
