@@ -206,33 +206,7 @@ impl Plan {
         unique("envs", f.envs.iter().map(String::as_str))?;
         unique("seeds", f.seeds.iter())?;
         unique("variants", f.variants.iter().map(|v| v.name.as_str()))?;
-        let mut variants = Vec::new();
-        for v in &f.variants {
-            if v.name.is_empty()
-                || !v
-                    .name
-                    .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
-            {
-                bail!("variant name `{}`: use letters, digits, `-`, `_` or `.` (it names a directory)", v.name);
-            }
-            let preset = v
-                .preset
-                .clone()
-                .or_else(|| f.preset.clone())
-                .unwrap_or_else(|| "tiny".into());
-            let mut set: Vec<String> = f.set.iter().chain(&v.set).cloned().collect();
-            if !f.shifts.is_empty() {
-                set.push(format!("eval.shifts={:?}", f.shifts));
-            }
-            variants.push(Variant {
-                name: v.name.clone(),
-                mode: v.mode,
-                preset,
-                steps: v.steps.or(f.steps),
-                set,
-            });
-        }
+        let variants = variants_of(&f)?;
         if let Some(b) = &f.baseline {
             if !variants.iter().any(|v| &v.name == b) {
                 bail!("baseline `{b}` is not one of the variants");
@@ -255,29 +229,7 @@ impl Plan {
                 budget.insert((env.as_str(), v.name.as_str()), b);
             }
         }
-        if f.offline.is_some() && !f.shifts.is_empty() {
-            bail!("`shifts` evaluates agents in their environments; an offline study's runs have none (evaluate its world models on shifted recordings with `mawm eval-wm`)");
-        }
-        if let Some(o) = &f.offline {
-            for s in &o.shifts {
-                if mawm_core::env::shift::Shift::from_name(s).is_none() {
-                    bail!("[offline] shifts: unknown shift `{s}` (see `mawm envs`)");
-                }
-                if !f
-                    .envs
-                    .iter()
-                    .any(|e| crate::registry::check_id(&format!("{e}@{s}")).is_ok())
-                {
-                    bail!("[offline] shifts: no environment of the study takes `{s}`");
-                }
-            }
-            if !o.shifts.is_empty() && o.heldout.is_none() {
-                bail!("[offline] shifts need `heldout`: the shifted sets are found at its path");
-            }
-        }
-        if f.offline.as_ref().is_some_and(|o| o.updates == 0) {
-            bail!("[offline] updates must be at least 1");
-        }
+        check_offline(&f)?;
         let mut runs = Vec::new();
         for &seed in &f.seeds {
             for env in &f.envs {
@@ -340,6 +292,69 @@ impl Plan {
     pub fn variant(&self, name: &str) -> Option<&Variant> {
         self.variants.iter().find(|v| v.name == name)
     }
+}
+
+/// The study's variants with its defaults applied (the study's `set`, then the variant's own).
+fn variants_of(f: &StudyFile) -> Result<Vec<Variant>> {
+    let mut variants = Vec::new();
+    for v in &f.variants {
+        if v.name.is_empty()
+            || !v
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+        {
+            bail!(
+                "variant name `{}`: use letters, digits, `-`, `_` or `.` (it names a directory)",
+                v.name
+            );
+        }
+        let preset = v
+            .preset
+            .clone()
+            .or_else(|| f.preset.clone())
+            .unwrap_or_else(|| "tiny".into());
+        let mut set: Vec<String> = f.set.iter().chain(&v.set).cloned().collect();
+        if !f.shifts.is_empty() {
+            set.push(format!("eval.shifts={:?}", f.shifts));
+        }
+        variants.push(Variant {
+            name: v.name.clone(),
+            mode: v.mode,
+            preset,
+            steps: v.steps.or(f.steps),
+            set,
+        });
+    }
+    Ok(variants)
+}
+
+/// The `[offline]` table and `shifts` fit together.
+fn check_offline(f: &StudyFile) -> Result<()> {
+    if f.offline.is_some() && !f.shifts.is_empty() {
+        bail!("`shifts` evaluates agents in their environments; an offline study's runs have none (`[offline] shifts` evaluates their world models on shifted recordings)");
+    }
+    if let Some(o) = &f.offline {
+        for s in &o.shifts {
+            if mawm_core::env::shift::Shift::from_name(s).is_none() {
+                bail!("[offline] shifts: unknown shift `{s}` (see `mawm envs`)");
+            }
+            if !f
+                .envs
+                .iter()
+                .any(|e| crate::registry::check_id(&format!("{e}@{s}")).is_ok())
+            {
+                bail!("[offline] shifts: no environment of the study takes `{s}`");
+            }
+        }
+        if !o.shifts.is_empty() && o.heldout.is_none() {
+            bail!("[offline] shifts need `heldout`: the shifted sets are found at its path");
+        }
+    }
+    if f.offline.as_ref().is_some_and(|o| o.updates == 0) {
+        bail!("[offline] updates must be at least 1");
+    }
+    Ok(())
 }
 
 impl Variant {
