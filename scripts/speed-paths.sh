@@ -25,7 +25,9 @@ cargo build --release -q -p mawm-cli
 bin=target/release/mawm
 if [ -z "$paths" ]; then
   # The names, from the binary's own error for an unknown one.
-  paths=$("$bin" bench update --without '?' 2>&1 | sed -n 's/.*the paths are //p' | tr -d ' ')
+  # (It exits non-zero, so the pipeline tolerates that.)
+  paths=$( ("$bin" bench update --without '?' 2>&1 || true) | sed -n 's/.*the paths are //p' | tr -d ' ')
+  [ -n "$paths" ] || { echo "speed-paths: could not list the paths" >&2; exit 1; }
 fi
 out=$(mktemp -d)
 echo "speed-paths: results in $out" >&2
