@@ -103,14 +103,10 @@ fn rewards_and_frames(env: &mut PyEnv, steps: usize) -> (Vec<f32>, Vec<Vec<u8>>)
 fn dmc_shifts_change_the_pixels_not_the_dynamics() {
     let (clean_r, clean_f) =
         rewards_and_frames(&mut PyEnv::make("dmc:cartpole_swingup", 0).unwrap(), 30);
-    for mode in [
-        "color_easy",
-        "color_hard",
-        "moving_bg_easy",
-        "moving_bg_hard",
-        "color_moving_bg_easy",
-        "color_moving_bg_hard",
-    ] {
+    // Every shift the registry says DeepMind Control takes (the bridge's MODES must match).
+    let modes = mawm_core::env::shift::Shift::of("dmc:cartpole_swingup");
+    assert_eq!(modes.len(), 6, "{modes:?}");
+    for mode in modes.iter().map(|s| s.name()) {
         let id = format!("dmc:cartpole_swingup@{mode}");
         let mut env = PyEnv::make(&id, 0).unwrap();
         assert_eq!(env.protocol()["shift"]["name"], mode);

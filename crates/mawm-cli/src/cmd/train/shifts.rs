@@ -32,11 +32,15 @@ pub(crate) fn evaluate(agent: &Agent, cfg: &Config, env_id: &str) -> Result<Vec<
     let seed = eval_seed(cfg.train.seed);
     let episodes = cfg.train.final_evaluation_episodes().max(1);
     let mut out = Vec::new();
-    for id in std::iter::once(clean.clone()).chain(ids) {
+    let names = cfg
+        .eval
+        .shifts
+        .iter()
+        .map(|s| Some(s.trim_start_matches('@').to_string()));
+    for (id, shift) in std::iter::once((clean, None)).chain(ids.into_iter().zip(names)) {
         let mut env = registry::make(&id, seed)?;
         let st = evaluate_agent(agent, env.as_mut(), episodes, &mut Rng::new(seed))
             .with_context(|| format!("evaluating under `{id}` (eval.shifts)"))?;
-        let shift = (id != clean).then(|| id.rsplit('@').next().unwrap_or_default().to_string());
         out.push(ShiftEval {
             env: id,
             shift,
