@@ -9,7 +9,7 @@ use std::path::PathBuf;
 mod kernel_cache;
 
 /// Every file in `csrc/`: the sources of both libraries and the headers they include.
-const CSRC: [&str; 22] = [
+const CSRC: [&str; 18] = [
     "glue.h",
     "kernels_glue.cpp",
     "channel_norm_silu.cpp",
@@ -23,15 +23,11 @@ const CSRC: [&str; 22] = [
     "deconv_out_kernels.cpp",
     "deconv_mid.cpp",
     "deconv_mid_kernels.cpp",
-    "video_loss.cpp",
-    "video_loss_kernels.cpp",
     "focal_loss.cpp",
     "focal_loss_kernels.cpp",
     "inference_mode.cpp",
     "two_cores.cpp",
     "cephes_exp.h",
-    "adamw.cpp",
-    "adamw_kernels.cpp",
 ];
 
 fn main() {
@@ -105,24 +101,6 @@ fn main() {
         .file("csrc/deconv_out_kernels.cpp")
         .file("csrc/deconv_mid_kernels.cpp")
         .file("csrc/conv_s2_kernels.cpp")
-        .file("csrc/video_loss_kernels.cpp")
         .file("csrc/focal_loss_kernels.cpp");
     kernel_cache::compile(&k, "mawm_kernels_simd", &sources, &[]);
-
-    // AdamW's step: the same roundings as the ATen ops it replaces, so no contraction into
-    // fused multiply-adds beyond the two it writes out (see the file).
-    let mut exact = cc::Build::new();
-    exact
-        .cpp(true)
-        .pic(true)
-        .warnings(false)
-        .flag("-std=c++17")
-        .flag("-fopenmp-simd")
-        .flag("-ffp-contract=off")
-        .opt_level(3);
-    if std::env::var("CARGO_CFG_TARGET_ARCH").as_deref() == Ok("x86_64") {
-        exact.flag("-mavx2").flag("-mfma");
-    }
-    exact.file("csrc/adamw_kernels.cpp");
-    kernel_cache::compile(&exact, "mawm_kernels_exact", &sources, &[]);
 }

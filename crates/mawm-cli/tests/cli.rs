@@ -412,6 +412,44 @@ fn bench_update_prints_every_step_kind_and_the_dreamerv3_switch_shrinks_the_mode
 }
 
 #[test]
+fn bench_paths_pairs_each_path_with_every_path_on() {
+    let out = run_ok(&[
+        "bench",
+        "paths",
+        "--paths",
+        "focal-loss,one-hot-draw",
+        "--rounds",
+        "2",
+        "--act-steps",
+        "2",
+        "--threads",
+        "1",
+        "--json",
+    ]);
+    let r: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let rows = r["rows"].as_array().unwrap();
+    let names: Vec<&str> = rows.iter().map(|x| x["path"].as_str().unwrap()).collect();
+    assert_eq!(names, ["focal-loss", "one-hot-draw"]);
+    for row in rows {
+        for k in ["update", "act"] {
+            let x = &row[k];
+            let (on, off) = (
+                x["on_median_s"].as_f64().unwrap(),
+                x["off_median_s"].as_f64().unwrap(),
+            );
+            assert!(on > 0.0 && off > 0.0, "{row}");
+            let (lo, pt, hi) = (
+                x["ratio"]["lo"].as_f64().unwrap(),
+                x["ratio"]["point"].as_f64().unwrap(),
+                x["ratio"]["hi"].as_f64().unwrap(),
+            );
+            assert!(lo <= pt && pt <= hi && pt > 0.0, "{row}");
+        }
+    }
+    assert_eq!(r["rounds"], 2);
+}
+
+#[test]
 fn bench_checkpoint_writes_only_new_steps_and_reads_back_the_same_replay() {
     let tmp = tempfile::tempdir().unwrap();
     let out = run_ok(&[

@@ -166,15 +166,6 @@ pub fn hash_uniform(key: u64, size: &[i64], device: Device) -> Tensor {
 pub struct Noise {
     flat: Tensor,
     pos: i64,
-    rows: Option<RowWindow>,
-}
-
-/// Rows `start..start + len` of every piece a batch of `of` rows draws ([`Noise::rows`]).
-#[derive(Debug, Clone, Copy)]
-struct RowWindow {
-    start: i64,
-    len: i64,
-    of: i64,
 }
 
 impl Noise {
@@ -183,49 +174,21 @@ impl Noise {
         Self {
             flat: rng.noise(&[total], device),
             pos: 0,
-            rows: None,
-        }
-    }
-
-    /// The rest of this tape for rows `start..start + len` of a batch of `of` rows: each piece
-    /// it hands out (its first dimension `len`) is those rows of the piece this tape would hand
-    /// a batch of `of` rows, and it moves on by the whole piece. Windows that cover the batch
-    /// give, between them, exactly the numbers this tape gives the whole batch, so the batch's
-    /// rows can be worked on in parts (on two cores at once).
-    pub fn rows(&self, start: i64, len: i64, of: i64) -> Noise {
-        debug_assert!(self.rows.is_none(), "a window of a window");
-        debug_assert!(start >= 0 && len > 0 && start + len <= of);
-        Noise {
-            flat: self.flat.shallow_clone(),
-            pos: self.pos,
-            rows: Some(RowWindow { start, len, of }),
         }
     }
 
     /// The next uniforms, shape `size`.
     pub fn uniform(&mut self, size: &[i64]) -> Tensor {
-        let mut whole = size.to_vec();
-        if let Some(w) = self.rows {
-            debug_assert_eq!(
-                size.first(),
-                Some(&w.len),
-                "a window's pieces have its rows"
-            );
-            whole[0] = w.of;
-        }
-        let n: i64 = whole.iter().product();
+        let n: i64 = size.iter().product();
         debug_assert!(
             self.pos + n <= self.flat.size()[0],
             "noise tape too short: {} + {n} > {}",
             self.pos,
             self.flat.size()[0]
         );
-        let piece = self.flat.narrow(0, self.pos, n).view(&whole[..]);
+        let piece = self.flat.narrow(0, self.pos, n).view(size);
         self.pos += n;
-        match self.rows {
-            Some(w) => piece.narrow(0, w.start, w.len),
-            None => piece,
-        }
+        piece
     }
 
     /// The next standard normals, shape `size` (Box–Muller on the next two pieces, as
@@ -291,25 +254,6 @@ impl Rng {
 mod tests {
     use super::*;
     use tch::Kind;
-
-    #[test]
-    fn row_windows_hand_out_the_rows_of_the_whole_batchs_pieces() {
-        let mut rng = Rng::new(3);
-        let mut whole = Noise::draw(&mut rng, 3 + 5 * 4 + 5 * 2 + 2 * 5 * 2, Device::Cpu);
-        let _ = whole.uniform(&[3]);
-        let (mut top, mut bottom) = (whole.rows(0, 2, 5), whole.rows(2, 3, 5));
-        for size in [vec![5, 4], vec![5, 2]] {
-            let w = whole.uniform(&size);
-            let (mut a, mut b) = (size.clone(), size.clone());
-            a[0] = 2;
-            b[0] = 3;
-            assert!(top.uniform(&a).equal(&w.narrow(0, 0, 2)), "{size:?}");
-            assert!(bottom.uniform(&b).equal(&w.narrow(0, 2, 3)), "{size:?}");
-        }
-        let n = whole.normal(&[5, 2]);
-        assert!(top.normal(&[2, 2]).equal(&n.narrow(0, 0, 2)));
-        assert!(bottom.normal(&[3, 2]).equal(&n.narrow(0, 2, 3)));
-    }
 
     #[test]
     fn state_round_trip_continues_the_stream() {

@@ -1,12 +1,10 @@
-// The encoder's stride-2 convolutions with a fused input gradient — 4×4, stride 2, padding 1,
-// no bias — as one autograd function for float CPU tensors (see src/fused/conv_in.rs and
-// deconv_mid.rs). Their forward and weight gradient are ATen's own calls (oneDNN runs those
-// well, and they stay bit for bit what the plain convolution computes); only the input
-// gradient, a transposed convolution (dx = conv_transpose2d(dy, w)) to a shape oneDNN runs at a
-// fraction of its speed elsewhere, is a kernel: for the first layer, back to the 1–4 image
-// channels at full size, the decoders' deconv_out forward loops; between hidden maps of 8 or 16
-// channels, deconv_mid's. Compiled as part of kernels_glue.cpp, after deconv_out.cpp and
-// deconv_mid.cpp.
+// The encoder's first convolution with a fused input gradient — 4×4, stride 2, padding 1,
+// no bias — as one autograd function for float CPU tensors (see src/conv_in.rs). Its forward
+// and weight gradient are ATen's own calls (oneDNN runs those well, and they stay bit for bit
+// what the plain convolution computes); only the input gradient, a transposed convolution
+// (dx = conv_transpose2d(dy, w)) back to the 1–4 image channels at full size, a shape oneDNN
+// runs at a fraction of its speed elsewhere, is a kernel: the decoders' deconv_out forward
+// loops. Compiled as part of kernels_glue.cpp, after deconv_out.cpp.
 
 #include "glue.h"
 
@@ -74,12 +72,3 @@ extern "C" char* mawm_conv_in(const at::Tensor* x, const at::Tensor* w, at::Tens
   });
 }
 
-extern "C" char* mawm_conv_mid(const at::Tensor* x, const at::Tensor* w,
-                               at::Tensor** out) {
-  return mawm_glue::guarded(out, [&] {
-    check_mid(*x, *w, x->size(1), "conv_mid");
-    TORCH_CHECK(w->size(1) == x->size(1) && x->size(2) % 2 == 0 && x->size(3) % 2 == 0,
-                "conv_mid: w must be (C_out, C_in, 4, 4) and H, W even");
-    return ConvFusedDx<deconv_mid_forward>::apply(*x, *w);
-  });
-}

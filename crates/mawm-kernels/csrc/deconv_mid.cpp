@@ -2,8 +2,7 @@
 // - DeconvMid, a decoder's 4×4 stride-2 transposed convolution without bias to 8 or 16 channels:
 //   the forward is deconv_mid_kernels.cpp's loop, the backward ATen's
 //   (convolution_backward: oneDNN runs those shapes well).
-// - deconv_mid_forward, that loop on its own: also the input gradient of the encoder's
-//   convolutions from 8 or 16 channels (conv_in.cpp's mawm_conv_mid).
+// - deconv_mid_forward, that loop on its own.
 // Channels-last in and out. Compiled as part of kernels_glue.cpp.
 
 #include "glue.h"
@@ -55,7 +54,7 @@ struct DeconvMid : public torch::autograd::Function<DeconvMid> {
   }
 };
 
-// The checks deconv_mid and conv_mid share (`out_channels`: the transposed convolution's).
+// deconv_mid's checks (`out_channels`: the transposed convolution's).
 void check_mid(const at::Tensor& x, const at::Tensor& w, int64_t out_channels,
                const char* what) {
   TORCH_CHECK(x.dim() == 4 && x.size(0) > 0 && x.size(2) > 0 && x.size(3) > 0, what,

@@ -11,10 +11,8 @@
 #include "deconv_mid.cpp"
 #include "conv_in.cpp"
 #include "conv_s2.cpp"
-#include "video_loss.cpp"
 #include "focal_loss.cpp"
 #include "inference_mode.cpp"
 #include "two_cores.cpp"
-#include "adamw.cpp"
 
 extern "C" void mawm_free_error(char* e) { free(e); }

@@ -1,11 +1,7 @@
-//! The conv stacks' middle resampling layers (`csrc/deconv_mid*.cpp`): a 4×4 stride-2
-//! transposed convolution without bias to 8 or 16 channels, register-blocked over output pixels
-//! and channels (oneDNN runs these few-channel shapes far below its rate for the encoder's
-//! convolutions), and the same shape is the input gradient of the encoder's convolutions:
-//! - [`deconv_mid`]: a decoder stage; the backward is ATen's.
-//! - [`conv_mid`]: an encoder stage (forward and weight gradient ATen's, bit for bit), whose input
-//!   gradient `conv_transpose2d(dy, w)` is the kernel (`csrc/conv_in.cpp`'s autograd function,
-//!   which [`super::conv_in`] uses with the image-channel kernel).
+//! The decoders' middle resampling layers (`csrc/deconv_mid*.cpp`): [`deconv_mid`], a 4×4
+//! stride-2 transposed convolution without bias to 8 or 16 channels, register-blocked over
+//! output pixels and channels (oneDNN runs these few-channel shapes far below its rate for the
+//! encoder's convolutions); the backward is ATen's.
 
 #[cfg(mawm_kernels)]
 use std::ffi::c_char;
@@ -21,11 +17,6 @@ use super::cpu_supported;
 #[cfg(mawm_kernels)]
 extern "C" {
     fn mawm_deconv_mid(
-        x: *const C_tensor,
-        w: *const C_tensor,
-        out: *mut *mut C_tensor,
-    ) -> *mut c_char;
-    fn mawm_conv_mid(
         x: *const C_tensor,
         w: *const C_tensor,
         out: *mut *mut C_tensor,
@@ -62,18 +53,6 @@ pub fn deconv_mid_applies(x: &Tensor, w: &Tensor) -> bool {
     w.dim() == 4 && applies(x, w, 0, w.size()[1])
 }
 
-/// Whether [`conv_mid`] takes its inputs: `x` (N, C_in, H, W) with C_in 8 or 16 and H, W even,
-/// that needs a gradient; `w` (C_out, C_in, 4, 4).
-pub fn conv_mid_applies(x: &Tensor, w: &Tensor) -> bool {
-    let xs = x.size();
-    x.requires_grad()
-        && w.dim() == 4
-        && xs.len() == 4
-        && xs[2] % 2 == 0
-        && xs[3] % 2 == 0
-        && applies(x, w, 1, xs[1])
-}
-
 /// `x.conv_transpose2d(w, None, stride 2, padding 1)` (see `deconv_mid_applies`); `None`
 /// where it does not apply. Output channels-last; gradients flow to `x` and `w`.
 pub fn deconv_mid(x: &Tensor, w: &Tensor) -> Option<Tensor> {
@@ -89,23 +68,6 @@ pub fn deconv_mid(x: &Tensor, w: &Tensor) -> Option<Tensor> {
                 mawm_deconv_mid(x.as_ptr(), w.as_ptr(), out)
             })
         }
-    }
-    #[cfg(not(mawm_kernels))]
-    {
-        None
-    }
-}
-
-/// `x.conv2d(w, None, stride 2, padding 1)` (see `conv_mid_applies`); `None` where it does not
-/// apply. Output channels-last; gradients flow to `x` and `w`.
-pub fn conv_mid(x: &Tensor, w: &Tensor) -> Option<Tensor> {
-    if !conv_mid_applies(x, w) {
-        return None;
-    }
-    #[cfg(mawm_kernels)]
-    {
-        // SAFETY: as in `deconv_mid`.
-        unsafe { call_kernel("conv_mid", |out| mawm_conv_mid(x.as_ptr(), w.as_ptr(), out)) }
     }
     #[cfg(not(mawm_kernels))]
     {
@@ -225,31 +187,6 @@ mod tests {
         }
     }
 
-    /// Values and the weight gradient equal the plain convolution's bit for bit; the input
-    /// gradient up to float rounding.
-    #[test]
-    fn fused_conv_equals_conv2d_with_gradients() {
-        if crate::kernels_missing(module_path!()) {
-            return;
-        }
-        let opts = (Kind::Float, Device::Cpu);
-        // The transposed shapes of CASES: (N, C_in, C_out, H, W) of the convolution.
-        for (n, cout, cin, h, w) in CASES {
-            let (h, w) = (2 * h, 2 * w);
-            let x0 = channels_last(&Tensor::randn([n, cin, h, w], opts));
-            let w0 = Tensor::randn([cout, cin, 4, 4], opts) * 0.3;
-            let up = channels_last(&Tensor::randn([n, cout, h / 2, w / 2], opts));
-            let run = |op: &dyn Fn(&Tensor, &Tensor) -> Tensor| value_and_grads(op, &x0, &w0, &up);
-            let (ya, ga) = run(&|x, w| conv_mid(x, w).expect("kernel applies"));
-            let (yb, gb) = run(&|x, w| x.conv2d::<&Tensor>(w, None, [2, 2], [1, 1], [1, 1], 1));
-            let what = format!("N {n}, {cin} → {cout}, {h}×{w}");
-            assert_eq!(ya.size(), yb.size(), "{what}");
-            assert!(ya.equal(&yb), "value, {what}");
-            assert!(ga[1].equal(&gb[1]), "weight gradient, {what}");
-            check_close(&ga[0], &gb[0], 1e-5, &format!("input gradient, {what}"));
-        }
-    }
-
     #[test]
     fn they_refuse_what_they_do_not_compute() {
         let opts = (Kind::Float, Device::Cpu);
@@ -273,17 +210,5 @@ mod tests {
             "channel mismatch"
         );
         assert!(deconv_mid(&x.to_kind(Kind::Double), &w).is_none(), "double");
-
-        let xg = Tensor::randn([2, 8, 8, 8], opts).set_requires_grad(true);
-        let wc = Tensor::randn([16, 8, 4, 4], opts);
-        assert_eq!(conv_mid_applies(&xg, &wc), cpu_supported());
-        assert!(conv_mid(&xg.detach(), &wc).is_none(), "no input gradient");
-        let x12 = Tensor::randn([2, 12, 8, 8], opts).set_requires_grad(true);
-        assert!(
-            conv_mid(&x12, &Tensor::randn([16, 12, 4, 4], opts)).is_none(),
-            "12 inputs"
-        );
-        let odd = Tensor::randn([2, 8, 7, 8], opts).set_requires_grad(true);
-        assert!(conv_mid(&odd, &wc).is_none(), "odd height");
     }
 }

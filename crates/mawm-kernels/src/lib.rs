@@ -15,11 +15,9 @@
 //! - [`deconv_out`]: the decoders' last transposed convolution, to 1–4 channels at full size.
 //! - [`conv_in`]: the encoder's first convolution, whose input gradient is that same transposed
 //!   convolution (forward and weight gradient stay ATen's).
-//! - [`deconv_mid`]: the decoders' middle transposed convolutions (to a multiple of 8 channels),
-//!   and [`conv_mid`], the encoder's middle convolutions, whose input gradient is that kernel.
+//! - [`deconv_mid`]: the decoders' middle transposed convolutions (to a multiple of 8 channels).
 //! - [`PackedWeight::conv`]: the encoder's stride-2 convolutions when acting and evaluating (no
 //!   gradient, a few frames), without ATen's per-call overhead.
-//! - [`video_loss`]: the motion-aware video loss of eq. 8 against the u8 frames.
 //! - [`motion_loss`]: the motion predictor's focal loss (eqs. 4 and 6), per frame.
 
 #[cfg(mawm_kernels)]
@@ -30,7 +28,6 @@ use tch::Tensor;
 #[cfg(mawm_kernels)]
 use torch_sys::C_tensor;
 
-pub mod adamw;
 mod cbam_gate;
 mod channel_norm;
 mod conv_in;
@@ -42,16 +39,14 @@ pub mod inference;
 #[doc(hidden)]
 pub mod reference;
 pub mod two_cores;
-mod video_loss;
 
 pub use cbam_gate::cbam_gate;
 pub use channel_norm::channel_norm_silu;
 pub use conv_in::conv_in;
 pub use conv_s2::PackedWeight;
-pub use deconv_mid::{conv_mid, deconv_mid};
+pub use deconv_mid::deconv_mid;
 pub use deconv_out::deconv_out;
 pub use focal_loss::{motion_loss, motion_loss_applies};
-pub use video_loss::{video_loss, video_loss_applies};
 
 #[cfg(mawm_kernels)]
 extern "C" {

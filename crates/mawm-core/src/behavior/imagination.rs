@@ -4,54 +4,24 @@
 use tch::Tensor;
 
 use super::{ActorCritic, Rollout};
-use crate::behavior::cost::{mlp_macs, prior_step_macs, ROW_ALIGN};
+use crate::behavior::cost::mlp_macs;
 use crate::rng::{Noise, Rng};
 use crate::runtime::inference::inference_mode;
-use crate::runtime::two_cores::join;
 use crate::world_model::rssm::RssmState;
 use crate::world_model::WorldModel;
 
 impl ActorCritic {
     /// Imagines `horizon` states from `starts` with the current actor: features (H, N, F) and
-    /// actions (H, N, A). The last action is never executed. In inference mode the rows may
-    /// run in two parts, one per core ([`ActorCritic::row_halves`]).
+    /// actions (H, N, A). The last action is never executed.
     pub(super) fn imagine(
         &self,
         wm: &WorldModel,
         starts: &RssmState,
         rng: &mut Rng,
     ) -> (Tensor, Tensor) {
-        let starts = starts.detach();
-        let n = starts.deter.size()[0];
-        let noise = self.rollout_noise(wm, n, rng, starts.deter.device());
-        match self.row_halves(wm, n, starts.deter.device()) {
-            Some(m) if crate::runtime::inference::is_enabled() => {
-                // SAFETY: each part reads the world model, the actor and its own rows of the
-                // starts and the tape, and makes its own tensors.
-                let (a, b) = unsafe {
-                    join(
-                        || self.imagine_rows(wm, starts.rows(0, m), noise.rows(0, m, n)),
-                        || {
-                            inference_mode(|| {
-                                let rows = starts.rows(m, n - m);
-                                self.imagine_rows(wm, rows, noise.rows(m, n - m, n))
-                            })
-                        },
-                    )
-                };
-                (cat_rows(&a.0, &b.0), cat_rows(&a.1, &b.1))
-            }
-            _ => self.imagine_rows(wm, starts, noise),
-        }
-    }
-
-    /// [`ActorCritic::imagine`] of some rows, with their own window of the tape.
-    fn imagine_rows(
-        &self,
-        wm: &WorldModel,
-        mut state: RssmState,
-        mut noise: Noise,
-    ) -> (Tensor, Tensor) {
+        let mut state = starts.detach();
+        let n = state.deter.size()[0];
+        let mut noise = self.rollout_noise(wm, n, rng, state.deter.device());
         let h = self.cfg.horizon;
         let (mut feats, mut actions) = (Vec::new(), Vec::new());
         for k in 0..h {
@@ -64,24 +34,6 @@ impl ActorCritic {
             actions.push(a);
         }
         (Tensor::stack(&feats, 0), Tensor::stack(&actions, 0))
-    }
-
-    /// Whether [`ActorCritic::imagine`] runs the rows of a rollout from `n` starts in two
-    /// parts, one per core ([`crate::runtime::two_cores`]), and if so the first part's rows: on the CPU
-    /// with two threads, where a step of imagination is at most [`ROW_HALVES_MAX_MACS`]. Each
-    /// row's rollout reads only its row of the starts and of each noise piece
-    /// ([`Noise::rows`]), and the first part is a multiple of [`ROW_ALIGN`] rows, so the parts
-    /// compute what the whole batch would, bit for bit.
-    pub(super) fn row_halves(&self, wm: &WorldModel, n: i64, device: tch::Device) -> Option<i64> {
-        let macs = n * (prior_step_macs(wm) + self.actor_macs_per_row());
-        let first = (n / 2 + ROW_ALIGN / 2) / ROW_ALIGN * ROW_ALIGN;
-        (device == tch::Device::Cpu
-            && first > 0
-            && first < n
-            && macs <= self.row_halves_max_macs
-            && crate::runtime::two_cores::available()
-            && crate::runtime::speed_paths::is_on(crate::runtime::SpeedPath::RowHalves))
-        .then_some(first)
     }
 
     /// Whether REINFORCE trains the actor through the forward that drew its actions
@@ -226,9 +178,4 @@ impl ActorCritic {
             }
         }
     }
-}
-
-/// The two parts of a rollout's rows, (H, m, …) and (H, n − m, …), as one (H, n, …).
-fn cat_rows(a: &Tensor, b: &Tensor) -> Tensor {
-    Tensor::cat(&[a, b], 1)
 }

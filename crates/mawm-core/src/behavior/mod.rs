@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
 use crate::behavior::actor::Actor;
-use crate::behavior::cost::{mlp_macs, prior_step_macs, REUSE_MIN_MACS, ROW_HALVES_MAX_MACS};
+use crate::behavior::cost::{mlp_macs, prior_step_macs, REUSE_MIN_MACS};
 use crate::behavior::critic::{ema_update_if, value_net, ValueNet};
 use crate::behavior::returns::{lambda_returns, ReturnNormalizer};
 use crate::env::space::ActionSpace;
@@ -174,8 +174,6 @@ pub struct ActorCritic {
     reinforce: bool,
     /// [`REUSE_MIN_MACS`]; the tests choose either path.
     reuse_min_macs: i64,
-    /// [`ROW_HALVES_MAX_MACS`]; the tests choose either way.
-    row_halves_max_macs: i64,
 }
 
 impl ActorCritic {
@@ -224,7 +222,6 @@ impl ActorCritic {
             return_norm: ReturnNormalizer::new(cfg.return_norm),
             reinforce,
             reuse_min_macs: REUSE_MIN_MACS,
-            row_halves_max_macs: ROW_HALVES_MAX_MACS,
         }
     }
 

@@ -50,12 +50,6 @@ mod present {
             .then(|| mawm_kernels::conv_in(x, w))
             .flatten()
     }
-    /// [`mawm_kernels::conv_mid`], where its path is on.
-    pub(crate) fn conv_mid(x: &Tensor, w: &Tensor) -> Option<Tensor> {
-        is_on(SpeedPath::ConvMid)
-            .then(|| mawm_kernels::conv_mid(x, w))
-            .flatten()
-    }
     /// [`mawm_kernels::deconv_mid`], where its path is on.
     pub(crate) fn deconv_mid(x: &Tensor, w: &Tensor) -> Option<Tensor> {
         is_on(SpeedPath::DeconvMid)
@@ -78,18 +72,6 @@ mod present {
     ) -> Option<Tensor> {
         is_on(SpeedPath::FocalLoss)
             .then(|| mawm_kernels::motion_loss(l, m, g, a, gamma))
-            .flatten()
-    }
-    /// [`mawm_kernels::video_loss`], where its path is on.
-    pub(crate) fn video_loss(
-        p: &Tensor,
-        f: &Tensor,
-        m: &Tensor,
-        g: &Tensor,
-        w: f64,
-    ) -> Option<Tensor> {
-        is_on(SpeedPath::VideoLoss)
-            .then(|| mawm_kernels::video_loss(p, f, m, g, w))
             .flatten()
     }
 }
@@ -135,10 +117,6 @@ mod absent {
         None
     }
     /// Never applies.
-    pub(crate) fn conv_mid(_x: &Tensor, _w: &Tensor) -> Option<Tensor> {
-        None
-    }
-    /// Never applies.
     pub(crate) fn deconv_mid(_x: &Tensor, _w: &Tensor) -> Option<Tensor> {
         None
     }
@@ -153,16 +131,6 @@ mod absent {
         _g: &Tensor,
         _a: f64,
         _gamma: f64,
-    ) -> Option<Tensor> {
-        None
-    }
-    /// Never applies.
-    pub(crate) fn video_loss(
-        _p: &Tensor,
-        _f: &Tensor,
-        _m: &Tensor,
-        _g: &Tensor,
-        _w: f64,
     ) -> Option<Tensor> {
         None
     }

@@ -306,9 +306,8 @@ impl Conv {
     /// bias, ≤ 4 outputs) on a CPU, which runs as a fused kernel with a planar output
     /// ([`crate::nn::kernels::deconv_out`]). The encoder's first layer (4×4, stride 2, no bias, ≤ 4
     /// inputs that need a gradient) takes its input gradient from the same kernel
-    /// ([`crate::nn::kernels::conv_in`]). The middle layers' transposed convolutions to 8 or 16
-    /// channels — the decoders' and the encoder's input gradients — are another kernel
-    /// ([`crate::nn::kernels::deconv_mid`], [`crate::nn::kernels::conv_mid`]). Without autograd and on a few
+    /// ([`crate::nn::kernels::conv_in`]). The decoders' middle transposed convolutions to 8 or 16
+    /// channels are another kernel ([`crate::nn::kernels::deconv_mid`]). Without autograd and on a few
     /// frames (acting, evaluation), the stride-2 convolutions run as
     /// [`crate::nn::kernels::PackedWeight::conv`].
     pub fn forward(&self, x: &Tensor) -> Tensor {
@@ -325,9 +324,6 @@ impl Conv {
             }
             (false, 2, 1, None) => {
                 if let Some(y) = crate::nn::kernels::conv_in(x, &self.weight) {
-                    return y;
-                }
-                if let Some(y) = crate::nn::kernels::conv_mid(x, &self.weight) {
                     return y;
                 }
                 if let Some(y) = self.packed.conv(x, &self.weight) {

@@ -150,10 +150,6 @@ pub struct AdamW {
     /// Whether a CPU step may run in place ([`AdamW::apply_in_place`]); tests turn it off to
     /// compare with the guarded path.
     pub(crate) in_place: bool,
-    /// Whether that step runs as one fused pass where the kernel applies (`mawm_kernels::adamw::step`);
-    /// tests turn it off to compare with the ATen ops.
-    #[cfg_attr(not(feature = "cpu-kernels"), allow(dead_code))]
-    pub(crate) fused: bool,
     /// Parameters the next step leaves exactly as they are, moments included, where their
     /// bool scalar holds ([`AdamW::hold_next`]).
     holds: Vec<(usize, Tensor)>,
@@ -198,7 +194,6 @@ impl AdamW {
             lr_scale: None,
             step: 0,
             in_place: true,
-            fused: true,
             holds: Vec::new(),
             read_holds: true,
         }
@@ -466,10 +461,6 @@ impl AdamW {
         let OptimConfig {
             eps, beta1, beta2, ..
         } = self.cfg;
-        #[cfg(feature = "cpu-kernels")]
-        if self.fused && is_on(SpeedPath::AdamwKernel) && self.fused_step(g, lr_bc1, bc2) {
-            return;
-        }
         let _ = self.m.lerp_(g, 1.0 - beta1);
         let _ = self.v.g_mul_scalar_(beta2);
         let _ = self.v.addcmul_(&(g * (1.0 - beta2)), g);
@@ -482,42 +473,6 @@ impl AdamW {
             update *= scale;
         }
         self.apply_update(&update, used, decay_of, &[]);
-    }
-
-    /// [`AdamW::apply_in_place`]'s arithmetic as one pass (`mawm_kernels::adamw::step`); false where the
-    /// kernel does not apply (nothing changed).
-    #[cfg(feature = "cpu-kernels")]
-    fn fused_step(&self, g: &Tensor, lr_bc1: f64, bc2: f64) -> bool {
-        let OptimConfig {
-            eps,
-            beta1,
-            beta2,
-            weight_decay,
-            ..
-        } = self.cfg;
-        let factor = |i: usize| self.lr_scale.as_ref().map_or(1.0, |(per, _)| per[i]);
-        let n = self.slots.len();
-        // The ATen ops multiply the update by the multiplier (a no-op at 1) and, with weight
-        // decay, the parameter by its decay factor (skipped without: the kernel's ·1 is exact).
-        let scale: Vec<f32> = (0..n).map(|i| factor(i) as f32).collect();
-        let decay: Vec<f32> = (0..n)
-            .map(|i| {
-                if weight_decay != 0.0 {
-                    self.cfg.decay(factor(i)) as f32
-                } else {
-                    1.0
-                }
-            })
-            .collect();
-        let params: Vec<&Tensor> = self.slots.iter().map(|s| &s.param).collect();
-        let f = mawm_kernels::adamw::Factors {
-            lerp_weight: 1.0 - beta1,
-            beta2,
-            bc2,
-            eps,
-            lr_bc1,
-        };
-        mawm_kernels::adamw::step(&self.m, &self.v, g, &params, &scale, &decay, f)
     }
 
     /// Flat bool mask: true where a parameter received a gradient, is not held and the step

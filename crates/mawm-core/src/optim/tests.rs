@@ -441,71 +441,7 @@ fn load_state_rejects_missing_or_misshaped() {
 }
 
 #[test]
-fn the_fused_step_equals_the_aten_ops_bit_for_bit() {
-    if mawm_kernels::kernels_missing(module_path!()) {
-        return;
-    }
-    // Parameters whose lengths leave vector remainders, two of them longer than the kernel's
-    // and ATen's per-thread ranges (so those ranges start and end inside parameters); a
-    // learning-rate multiplier on one; clipped and unclipped steps; Table 8's β1 (lerp weight
-    // 0.1) and one whose weight is above ½ (the other branch of ATen's lerp); with and without
-    // weight decay; one and two threads.
-    let shapes: [&[i64]; 5] = [&[301, 257], &[3, 5, 7], &[70_001], &[1], &[40_000]];
-    let init: Vec<Tensor> = shapes
-        .iter()
-        .map(|s| Tensor::randn(*s, (Kind::Float, Device::Cpu)))
-        .collect();
-    let grads: Vec<Vec<Tensor>> = (0..5)
-        .map(|k| {
-            let scale = if k == 0 || k == 3 { 10.0 } else { 0.5 };
-            shapes
-                .iter()
-                .map(|s| Tensor::randn(*s, (Kind::Float, Device::Cpu)) * scale)
-                .collect()
-        })
-        .collect();
-    for threads in [1, 2] {
-        crate::runtime::set_threads(threads);
-        for (beta1, weight_decay) in [(0.9, 0.01), (0.3, 0.0)] {
-            let cfg = OptimConfig {
-                lr: 3e-3,
-                beta1,
-                weight_decay,
-                clip: Some(400.0),
-                ..OptimConfig::default()
-            };
-            let run = |fused: bool| -> (Vec<Tensor>, Vec<(String, Tensor)>) {
-                let vs = nn::VarStore::new(Device::Cpu);
-                let vars = vars_from(&vs, &init);
-                let mut opt = AdamW::new(&vs, cfg);
-                opt.fused = fused;
-                assert_eq!(opt.scale_lr("p2", 0.25), 1);
-                for g in &grads {
-                    let flat = opt.flat_from(g);
-                    let s = opt.step_with(flat, &Tensor::from(true));
-                    assert!(bool::try_from(&s.finite).unwrap());
-                }
-                (vars, opt.state_tensors())
-            };
-            let (p_fused, st_fused) = run(true);
-            let (p_aten, st_aten) = run(false);
-            let what = format!("{threads} thread(s), β1 {beta1}, wd {weight_decay}");
-            for (i, (a, b)) in p_fused.iter().zip(&p_aten).enumerate() {
-                assert!(a.equal(b), "{what}: parameter {i} differs");
-                assert!(!a.equal(&init[i]), "{what}: parameter {i} did not move");
-            }
-            for ((k, a), (_, b)) in st_fused.iter().zip(&st_aten) {
-                assert!(a.equal(b), "{what}: {k} differs");
-            }
-        }
-    }
-}
-
-#[test]
-fn the_fused_step_bumps_the_parameters_versions() {
-    if mawm_kernels::kernels_missing(module_path!()) {
-        return;
-    }
+fn the_in_place_step_bumps_the_parameters_versions() {
     // A graph that saved the parameter must see the in-place change, as with the ATen ops.
     let vs = nn::VarStore::new(Device::Cpu);
     let w = vs

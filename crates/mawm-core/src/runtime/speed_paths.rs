@@ -1,6 +1,6 @@
 //! The CPU speed paths — each a faster way to compute the same function at some presets — and
 //! a switch per path, so that a side-by-side measurement can decide whether the path earns its
-//! complexity (`mawm bench update --without PATH`, `scripts/speed-paths.sh`). Every path is on
+//! complexity (`mawm bench paths`, `mawm bench update --without PATH`). Every path is on
 //! unless switched off; switching one off changes only how fast an update runs (and, for some,
 //! the last bits of float rounding), never what it computes.
 
@@ -23,16 +23,10 @@ pub enum SpeedPath {
     ConvIn,
     /// Fused kernel: the decoders' middle transposed convolutions.
     DeconvMid,
-    /// Fused kernel: the encoder's middle convolutions' input gradient.
-    ConvMid,
     /// Fused kernel: the encoder's stride-2 convolutions when acting (packed weights).
     ConvS2,
-    /// Fused kernel: the motion-aware video loss (eq. 8).
-    VideoLoss,
     /// Fused kernel: the motion predictor's focal loss (eqs. 4, 6).
     FocalLoss,
-    /// Fused kernel: AdamW's in-place step in one pass.
-    AdamwKernel,
     /// AdamW's step in place on the CPU (fewer passes than the guarded step).
     AdamwInPlace,
     /// libtorch's inference mode (instead of `no_grad`) when acting and in REINFORCE's
@@ -40,8 +34,6 @@ pub enum SpeedPath {
     InferenceMode,
     /// The world model's two predictors on two cores.
     PredictorSplit,
-    /// Imagination's rows in two halves, one per core.
-    RowHalves,
     /// The acting step's large linear layers split over two cores.
     SplitLinear,
     /// REINFORCE trained through the forward that drew the actions.
@@ -52,21 +44,17 @@ pub enum SpeedPath {
 
 impl SpeedPath {
     /// Every path, in the order of the measurement table.
-    pub const ALL: [SpeedPath; 17] = [
+    pub const ALL: [SpeedPath; 13] = [
         SpeedPath::ChannelNorm,
         SpeedPath::CbamGate,
         SpeedPath::DeconvOut,
         SpeedPath::ConvIn,
         SpeedPath::DeconvMid,
-        SpeedPath::ConvMid,
         SpeedPath::ConvS2,
-        SpeedPath::VideoLoss,
         SpeedPath::FocalLoss,
-        SpeedPath::AdamwKernel,
         SpeedPath::AdamwInPlace,
         SpeedPath::InferenceMode,
         SpeedPath::PredictorSplit,
-        SpeedPath::RowHalves,
         SpeedPath::SplitLinear,
         SpeedPath::ReinforceReuse,
         SpeedPath::OneHotDraw,
@@ -80,15 +68,11 @@ impl SpeedPath {
             SpeedPath::DeconvOut => "deconv-out",
             SpeedPath::ConvIn => "conv-in",
             SpeedPath::DeconvMid => "deconv-mid",
-            SpeedPath::ConvMid => "conv-mid",
             SpeedPath::ConvS2 => "conv-s2",
-            SpeedPath::VideoLoss => "video-loss",
             SpeedPath::FocalLoss => "focal-loss",
-            SpeedPath::AdamwKernel => "adamw-kernel",
             SpeedPath::AdamwInPlace => "adamw-in-place",
             SpeedPath::InferenceMode => "inference-mode",
             SpeedPath::PredictorSplit => "predictor-split",
-            SpeedPath::RowHalves => "row-halves",
             SpeedPath::SplitLinear => "split-linear",
             SpeedPath::ReinforceReuse => "reinforce-reuse",
             SpeedPath::OneHotDraw => "one-hot-draw",

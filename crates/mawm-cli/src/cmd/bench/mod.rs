@@ -5,6 +5,7 @@
 //! - [`update`]: one training update (world model, actor-critic, both) and one acting step,
 //!   with FLOPs from the layer shapes, achieved GFLOP/s against this machine's matmul rate,
 //!   and peak memory;
+//! - [`paths`]: what each CPU speed path gains, its on and off runs paired in one process;
 //! - [`checkpoint`]: checkpoints of a large replay (first, incremental, read back);
 //! - [`soak`]: a training SIGKILLed at random moments and resumed each time;
 //! - [`memory`]: resident memory over a long run, against what the replay allocates.
@@ -12,6 +13,7 @@
 pub mod checkpoint;
 pub mod logging;
 pub mod memory;
+pub mod paths;
 pub mod soak;
 pub mod update;
 
@@ -34,6 +36,9 @@ pub(crate) enum BenchKind {
     /// One training update (world model, actor-critic, both) and one acting step: times,
     /// FLOPs, GFLOP/s against this machine's matmul rate, peak RSS.
     Update,
+    /// What each CPU speed path gains: an update and `--act-steps` acting steps with every
+    /// path on and with that path off, back to back, `--rounds` times; paired ratios.
+    Paths,
     /// Checkpoints of a replay of `--stored` synthetic steps: the first, an incremental one
     /// after `--new` more, and the read-back of a resume (time, transient memory, bytes).
     Checkpoint,
@@ -62,10 +67,10 @@ pub(crate) struct BenchArgs {
     #[arg(long)]
     threads: Option<i32>,
     /// `update`: timed rounds (each: one world-model step, one actor-critic step, one whole
-    /// update, `--act-steps` acting steps); the median is reported.
+    /// update, `--act-steps` acting steps); the median is reported. `paths`: rounds of pairs.
     #[arg(long, default_value_t = 5)]
     rounds: usize,
-    /// `update`: acting steps per round.
+    /// `update`, `paths`: acting steps per round.
     #[arg(long, default_value_t = 50)]
     act_steps: usize,
     /// `checkpoint`: steps in the replay (its capacity) and steps added before the second
@@ -97,6 +102,9 @@ pub(crate) struct BenchArgs {
     /// function computed the plain way, to measure what each path gains.
     #[arg(long, value_delimiter = ',')]
     without: Vec<String>,
+    /// `paths`: the speed paths to measure, comma-separated (default: all of them).
+    #[arg(long, value_delimiter = ',')]
+    paths: Vec<String>,
 }
 
 /// What `mawm bench` measures, resolved from its flags.
@@ -118,6 +126,7 @@ pub(crate) enum Job {
         dir: Option<PathBuf>,
     },
     Update(update::Plan),
+    Paths(update::Plan, Vec<SpeedPath>),
 }
 
 /// A benchmark and the process settings it runs under.
@@ -177,26 +186,37 @@ pub(crate) fn resolve(a: &BenchArgs) -> Result<BenchPlan> {
                 dir: a.dir.clone(),
             }
         }
-        BenchKind::Update => {
+        BenchKind::Update | BenchKind::Paths => {
             if a.rounds < 1 {
                 bail!("--rounds must be at least 1");
             }
-            Job::Update(update::Plan {
+            let u = update::Plan {
                 preset: preset.to_string(),
                 cfg,
                 mode: layered_mode,
                 device,
                 rounds: a.rounds,
                 act_steps: a.act_steps,
-            })
+            };
+            if a.what == BenchKind::Paths {
+                let paths = if a.paths.is_empty() {
+                    SpeedPath::ALL.to_vec()
+                } else {
+                    parse_paths(&a.paths).context("--paths")?
+                };
+                Job::Paths(u, paths)
+            } else {
+                Job::Update(u)
+            }
         }
     };
-    let without = a
-        .without
-        .iter()
-        .map(|s| s.trim().parse::<SpeedPath>())
-        .collect::<std::result::Result<Vec<_>, _>>()
-        .context("--without")?;
+    let without = parse_paths(&a.without).context("--without")?;
+    if a.what == BenchKind::Paths && !without.is_empty() {
+        bail!("--without is for `bench update`; `bench paths` switches each path off in turn (choose them with --paths)");
+    }
+    if a.what != BenchKind::Paths && !a.paths.is_empty() {
+        bail!("--paths is for `bench paths`; to run `bench update` with paths off, use --without");
+    }
     Ok(BenchPlan {
         job,
         device,
@@ -204,6 +224,14 @@ pub(crate) fn resolve(a: &BenchArgs) -> Result<BenchPlan> {
         without,
         json: a.json,
     })
+}
+
+/// Speed-path names into paths.
+fn parse_paths(names: &[String]) -> Result<Vec<SpeedPath>> {
+    Ok(names
+        .iter()
+        .map(|s| s.trim().parse::<SpeedPath>())
+        .collect::<std::result::Result<Vec<_>, _>>()?)
 }
 
 /// Prints a report as one JSON object or as text.
@@ -245,6 +273,10 @@ pub(crate) fn execute(plan: BenchPlan) -> Result<ExitCode> {
         Job::Update(p) => {
             let report = update::run(&p, &plan.without)?;
             emit(json, &report, update::print)?;
+        }
+        Job::Paths(p, paths) => {
+            let report = paths::run(&p, &paths)?;
+            emit(json, &report, paths::print)?;
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -60,6 +60,9 @@ fn impossible_settings_are_refused_before_anything_runs() {
         ),
         (&["update", "--device", "tpu"][..], "--device"),
         (&["update", "--without", "deconv"][..], "deconv-out"),
+        (&["paths", "--paths", "deconv"][..], "deconv-out"),
+        (&["paths", "--without", "deconv-out"][..], "--paths"),
+        (&["update", "--paths", "deconv-out"][..], "--without"),
     ] {
         let e = plan(args).unwrap_err();
         assert!(format!("{e:#}").contains(says), "{args:?}: {e:#}");
@@ -68,7 +71,28 @@ fn impossible_settings_are_refused_before_anything_runs() {
 
 #[test]
 fn without_names_the_speed_paths_to_switch_off() {
-    let p = plan(&["update", "--without", "deconv-out,row-halves"]).unwrap();
-    assert_eq!(p.without, vec![SpeedPath::DeconvOut, SpeedPath::RowHalves]);
+    let p = plan(&["update", "--without", "deconv-out,one-hot-draw"]).unwrap();
+    assert_eq!(p.without, vec![SpeedPath::DeconvOut, SpeedPath::OneHotDraw]);
     assert!(plan(&["update"]).unwrap().without.is_empty());
+}
+
+#[test]
+fn paths_measures_every_path_unless_told_which() {
+    let Job::Paths(_, all) = plan(&["paths"]).unwrap().job else {
+        panic!("not the paths benchmark")
+    };
+    assert_eq!(all, SpeedPath::ALL.to_vec());
+    let p = plan(&[
+        "paths",
+        "--paths",
+        "focal-loss,one-hot-draw",
+        "--rounds",
+        "4",
+    ])
+    .unwrap();
+    let Job::Paths(u, some) = p.job else {
+        panic!("not the paths benchmark: {:?}", p.job)
+    };
+    assert_eq!(some, vec![SpeedPath::FocalLoss, SpeedPath::OneHotDraw]);
+    assert_eq!(u.rounds, 4);
 }

@@ -160,46 +160,87 @@ fn warm_up(
     Ok((carry, policy, frame_bytes))
 }
 
+/// What a measurement times: the agent, its random batch and acting frame, warmed up.
+pub(crate) struct Rig {
+    pub(crate) cfg: Config,
+    pub(crate) agent: Agent,
+    pub(crate) batch: Batch,
+    pub(crate) frame: Tensor,
+    pub(crate) frame_bytes: Vec<u8>,
+    pub(crate) carry: ActCarry,
+    pub(crate) policy: Policy,
+    pub(crate) rng: Rng,
+    pub(crate) space: ActionSpace,
+}
+
+impl Rig {
+    /// Builds the agent at the plan's sizes and warms it up ([`warm_up`]).
+    pub(crate) fn new(plan: &Plan) -> Result<Self> {
+        // The mode is already applied: `plan.cfg` comes from the layering (`--mode`).
+        let cfg = plan.cfg.clone();
+        cfg.validate()?;
+        let space = ActionSpace::Discrete { n: 6 };
+        let mut agent =
+            Agent::new(&cfg, &space, plan.device, cfg.train.seed).context("building the agent")?;
+        let mut rng = Rng::new(cfg.train.seed);
+        let (b, t) = (cfg.train.batch_size, cfg.train.batch_length);
+        let batch = Batch::random(b, t, space.dim(), cfg.wm.image_size, &mut rng);
+        let frame = (rng.uniform(&[1, 3, cfg.wm.image_size, cfg.wm.image_size], Device::Cpu)
+            * 255.0)
+            .to_kind(Kind::Uint8);
+        let (carry, policy, frame_bytes) = warm_up(&cfg, &mut agent, &batch, &frame, &mut rng)?;
+        Ok(Self {
+            cfg,
+            agent,
+            batch,
+            frame,
+            frame_bytes,
+            carry,
+            policy,
+            rng,
+            space,
+        })
+    }
+
+    /// One whole update, timed.
+    pub(crate) fn time_update(&mut self, device: Device) -> Result<f64> {
+        let (agent, batch, rng) = (&mut self.agent, &self.batch, &mut self.rng);
+        time(device, || Ok(agent.update(batch, rng).map(|_| ())?))
+    }
+
+    /// The mean time of one acting step of the agent over `steps`.
+    pub(crate) fn time_act(&mut self, device: Device, steps: usize) -> Result<f64> {
+        let (agent, frame, carry, rng) =
+            (&mut self.agent, &self.frame, &mut self.carry, &mut self.rng);
+        let total = time(device, || {
+            for _ in 0..steps {
+                let (action, c) = agent.act(frame, &[false], Some(carry), true, rng);
+                // The trainer reads every action back to the host; so does the benchmark.
+                let _ = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu))?;
+                *carry = c;
+            }
+            Ok(())
+        })?;
+        Ok(total / steps as f64)
+    }
+}
+
 /// Runs the measurement.
 pub fn run(plan: &Plan, without: &[SpeedPath]) -> Result<Report> {
-    // The mode is already applied: `plan.cfg` comes from the layering (`--mode`).
-    let cfg = plan.cfg.clone();
-    cfg.validate()?;
-    let space = ActionSpace::Discrete { n: 6 };
-    let a = space.dim();
     let device = plan.device;
-    let mut agent =
-        Agent::new(&cfg, &space, device, cfg.train.seed).context("building the agent")?;
-    let (b, t) = (cfg.train.batch_size, cfg.train.batch_length);
-    let mut rng = Rng::new(cfg.train.seed);
-    let batch = Batch::random(b, t, a, cfg.wm.image_size, &mut rng);
-    let frame = (rng.uniform(&[1, 3, cfg.wm.image_size, cfg.wm.image_size], Device::Cpu) * 255.0)
-        .to_kind(Kind::Uint8);
-
-    let (mut carry, mut policy, frame_bytes) = warm_up(&cfg, &mut agent, &batch, &frame, &mut rng)?;
+    let mut rig = Rig::new(plan)?;
     let mut rounds = Vec::new();
     for _ in 0..plan.rounds.max(1) {
-        let mut acting = Acting {
-            policy: &mut policy,
-            frame: &frame,
-            frame_bytes: &frame_bytes,
-            carry: &mut carry,
-            steps: plan.act_steps.max(1),
-        };
-        rounds.push(time_round(
-            &mut agent,
-            &batch,
-            &mut acting,
-            &mut rng,
-            device,
-        )?);
+        rounds.push(time_round(&mut rig, plan.act_steps.max(1), device)?);
     }
     let column = |k: usize| rounds.iter().map(|r| r[k]).collect::<Vec<f64>>();
     let (wm_t, ac_t, up_t, act_t, policy_t) =
         (column(0), column(1), column(2), column(3), column(4));
 
-    let flops = agent.update_flops(b, t);
-    let params = agent.param_counts();
+    let cfg = &rig.cfg;
+    let (b, t) = (cfg.train.batch_size, cfg.train.batch_length);
+    let flops = rig.agent.update_flops(b, t);
+    let params = rig.agent.param_counts();
     let world_model = Timing::of(wm_t);
     let update = Timing::of(up_t);
     let matmul = matmul_rate(device);
@@ -212,7 +253,7 @@ pub fn run(plan: &Plan, without: &[SpeedPath]) -> Result<Report> {
         batch_size: b,
         batch_length: t,
         horizon: cfg.behavior.horizon,
-        action_dim: a,
+        action_dim: rig.space.dim(),
         params_world_model: params.world_model.total,
         params_total: params.total,
         rounds: plan.rounds.max(1),
@@ -233,53 +274,33 @@ pub fn run(plan: &Plan, without: &[SpeedPath]) -> Result<Report> {
     })
 }
 
-/// What the acting steps of a round act with and on.
-struct Acting<'a> {
-    policy: &'a mut Policy,
-    frame: &'a Tensor,
-    frame_bytes: &'a [u8],
-    carry: &'a mut ActCarry,
-    steps: usize,
-}
-
 /// One timed round, in seconds: a world-model step, an actor-critic step from its states, a
 /// whole update, then one acting step of the agent and one of the exported policy (each the
-/// mean over `acting.steps`).
-fn time_round(
-    agent: &mut Agent,
-    batch: &Batch,
-    acting: &mut Acting<'_>,
-    rng: &mut Rng,
-    device: Device,
-) -> Result<[f64; 5]> {
+/// mean over `steps`).
+fn time_round(rig: &mut Rig, steps: usize, device: Device) -> Result<[f64; 5]> {
     let mut starts = None;
     let wm = time(device, || {
-        starts = Some(agent.train_world_model(batch, rng)?.starts);
+        starts = Some(
+            rig.agent
+                .train_world_model(&rig.batch, &mut rig.rng)?
+                .starts,
+        );
         Ok(())
     })?;
     let starts = starts.context("world-model step returned no states")?;
     let ac = time(device, || {
-        agent.train_behavior(&starts, rng)?;
+        rig.agent.train_behavior(&starts, &mut rig.rng)?;
         Ok(())
     })?;
-    let up = time(device, || Ok(agent.update(batch, rng).map(|_| ())?))?;
-    let steps = acting.steps;
-    let act = time(device, || {
-        for _ in 0..steps {
-            let (action, c) = agent.act(acting.frame, &[false], Some(acting.carry), true, rng);
-            // The trainer reads every action back to the host; so does the benchmark.
-            let _ = Vec::<f32>::try_from(action.flatten(0, -1).to_device(Device::Cpu))?;
-            *acting.carry = c;
-        }
-        Ok(())
-    })?;
+    let up = rig.time_update(device)?;
+    let act = rig.time_act(device, steps)?;
     let policy = time(device, || {
         for _ in 0..steps {
-            acting.policy.act(acting.frame_bytes)?;
+            rig.policy.act(&rig.frame_bytes)?;
         }
         Ok(())
     })?;
-    Ok([wm, ac, up, act / steps as f64, policy / steps as f64])
+    Ok([wm, ac, up, act, policy / steps as f64])
 }
 
 /// The report as a few readable lines.

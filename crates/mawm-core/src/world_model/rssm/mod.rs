@@ -74,15 +74,6 @@ impl RssmState {
         Tensor::cat(&[&self.stoch, &self.deter], -1)
     }
 
-    /// Rows `start..start + len` of the batch (views; gradients still flow).
-    pub fn rows(&self, start: i64, len: i64) -> Self {
-        Self {
-            deter: self.deter.narrow(0, start, len),
-            stoch: self.stoch.narrow(0, start, len),
-            logits: self.logits.narrow(0, start, len),
-        }
-    }
-
     /// The same state with gradients stopped.
     pub fn detach(&self) -> Self {
         Self {
