@@ -9,7 +9,7 @@ use std::path::PathBuf;
 mod kernel_cache;
 
 /// Every file in `csrc/`: the sources of both libraries and the headers they include.
-const CSRC: [&str; 18] = [
+const CSRC: [&str; 20] = [
     "glue.h",
     "kernels_glue.cpp",
     "channel_norm_silu.cpp",
@@ -23,6 +23,8 @@ const CSRC: [&str; 18] = [
     "deconv_out_kernels.cpp",
     "deconv_mid.cpp",
     "deconv_mid_kernels.cpp",
+    "video_loss.cpp",
+    "video_loss_kernels.cpp",
     "focal_loss.cpp",
     "focal_loss_kernels.cpp",
     "inference_mode.cpp",
@@ -101,6 +103,7 @@ fn main() {
         .file("csrc/deconv_out_kernels.cpp")
         .file("csrc/deconv_mid_kernels.cpp")
         .file("csrc/conv_s2_kernels.cpp")
+        .file("csrc/video_loss_kernels.cpp")
         .file("csrc/focal_loss_kernels.cpp");
     kernel_cache::compile(&k, "mawm_kernels_simd", &sources, &[]);
 }

@@ -1,5 +1,5 @@
 // What the autograd glue files (channel_norm_silu.cpp, cbam_gate.cpp, deconv_out.cpp,
-// conv_in.cpp, …) share. They are compiled as one translation unit
+// conv_in.cpp, video_loss.cpp) share. They are compiled as one translation unit
 // (kernels_glue.cpp), so the libtorch headers are parsed once per build instead of once per
 // kernel.
 

@@ -11,6 +11,7 @@
 #include "deconv_mid.cpp"
 #include "conv_in.cpp"
 #include "conv_s2.cpp"
+#include "video_loss.cpp"
 #include "focal_loss.cpp"
 #include "inference_mode.cpp"
 #include "two_cores.cpp"

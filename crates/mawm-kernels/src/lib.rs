@@ -18,6 +18,7 @@
 //! - [`deconv_mid`]: the decoders' middle transposed convolutions (to a multiple of 8 channels).
 //! - [`PackedWeight::conv`]: the encoder's stride-2 convolutions when acting and evaluating (no
 //!   gradient, a few frames), without ATen's per-call overhead.
+//! - [`video_loss`]: the motion-aware video loss of eq. 8 against the u8 frames.
 //! - [`motion_loss`]: the motion predictor's focal loss (eqs. 4 and 6), per frame.
 
 #[cfg(mawm_kernels)]
@@ -39,6 +40,7 @@ pub mod inference;
 #[doc(hidden)]
 pub mod reference;
 pub mod two_cores;
+mod video_loss;
 
 pub use cbam_gate::cbam_gate;
 pub use channel_norm::channel_norm_silu;
@@ -47,6 +49,7 @@ pub use conv_s2::PackedWeight;
 pub use deconv_mid::deconv_mid;
 pub use deconv_out::deconv_out;
 pub use focal_loss::{motion_loss, motion_loss_applies};
+pub use video_loss::{video_loss, video_loss_applies};
 
 #[cfg(mawm_kernels)]
 extern "C" {

@@ -74,6 +74,18 @@ mod present {
             .then(|| mawm_kernels::motion_loss(l, m, g, a, gamma))
             .flatten()
     }
+    /// [`mawm_kernels::video_loss`], where its path is on.
+    pub(crate) fn video_loss(
+        p: &Tensor,
+        f: &Tensor,
+        m: &Tensor,
+        g: &Tensor,
+        w: f64,
+    ) -> Option<Tensor> {
+        is_on(SpeedPath::VideoLoss)
+            .then(|| mawm_kernels::video_loss(p, f, m, g, w))
+            .flatten()
+    }
 }
 
 #[cfg(not(feature = "cpu-kernels"))]
@@ -131,6 +143,16 @@ mod absent {
         _g: &Tensor,
         _a: f64,
         _gamma: f64,
+    ) -> Option<Tensor> {
+        None
+    }
+    /// Never applies.
+    pub(crate) fn video_loss(
+        _p: &Tensor,
+        _f: &Tensor,
+        _m: &Tensor,
+        _g: &Tensor,
+        _w: f64,
     ) -> Option<Tensor> {
         None
     }

@@ -25,6 +25,8 @@ pub enum SpeedPath {
     DeconvMid,
     /// Fused kernel: the encoder's stride-2 convolutions when acting (packed weights).
     ConvS2,
+    /// Fused kernel: the motion-aware video loss (eq. 8).
+    VideoLoss,
     /// Fused kernel: the motion predictor's focal loss (eqs. 4, 6).
     FocalLoss,
     /// AdamW's step in place on the CPU (fewer passes than the guarded step).
@@ -44,13 +46,14 @@ pub enum SpeedPath {
 
 impl SpeedPath {
     /// Every path, in the order of the measurement table.
-    pub const ALL: [SpeedPath; 13] = [
+    pub const ALL: [SpeedPath; 14] = [
         SpeedPath::ChannelNorm,
         SpeedPath::CbamGate,
         SpeedPath::DeconvOut,
         SpeedPath::ConvIn,
         SpeedPath::DeconvMid,
         SpeedPath::ConvS2,
+        SpeedPath::VideoLoss,
         SpeedPath::FocalLoss,
         SpeedPath::AdamwInPlace,
         SpeedPath::InferenceMode,
@@ -69,6 +72,7 @@ impl SpeedPath {
             SpeedPath::ConvIn => "conv-in",
             SpeedPath::DeconvMid => "deconv-mid",
             SpeedPath::ConvS2 => "conv-s2",
+            SpeedPath::VideoLoss => "video-loss",
             SpeedPath::FocalLoss => "focal-loss",
             SpeedPath::AdamwInPlace => "adamw-in-place",
             SpeedPath::InferenceMode => "inference-mode",

@@ -177,7 +177,10 @@ impl WorldModel {
         let lc = &self.cfg.loss;
         let omega = lc.motion_weight;
         let (masks, gate) = (&w.masks, &w.gate);
-        let l_o = video_loss(video, &Self::preprocess(&batch.frames), masks, gate, omega);
+        let l_o = crate::nn::kernels::video_loss(video, &batch.frames, masks, gate, omega)
+            .unwrap_or_else(|| {
+                video_loss(video, &Self::preprocess(&batch.frames), masks, gate, omega)
+            });
         let all_frames =
             lc.first_frame_prediction || self.cfg.video_target == VideoTarget::Reconstruction;
         if all_frames {

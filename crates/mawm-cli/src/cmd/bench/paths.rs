@@ -5,7 +5,10 @@
 //! alternates from round to round), on one agent at the preset's sizes. A path's gain is the
 //! median over rounds of these paired ratios (off ÷ on: above 1 means the path is faster), with
 //! a 95 % bootstrap interval over the rounds. Pairs seconds apart cancel the slow drift of a
-//! shared machine that separate benchmark processes minutes apart cannot.
+//! shared machine that separate benchmark processes minutes apart cannot. The pairs share one
+//! process's allocator, so a path whose gain is in memory (a smaller peak, fewer fresh pages)
+//! shows less here than in a process that never runs it: confirm such a path with `bench
+//! update --without` in separate processes.
 
 use anyhow::{Context, Result};
 use mawm_core::config::Mode;
