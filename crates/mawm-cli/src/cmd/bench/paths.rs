@@ -17,7 +17,7 @@ use mawm_core::runtime::SpeedPath;
 use mawm_core::stats::{Aggregate, Bootstrap, Interval, Scores};
 use serde::Serialize;
 
-use super::update::{Plan, Rig};
+use super::update::{Plan, Rig, Timing};
 
 /// The gain a path must show at some preset to earn its place (docs/speed.md).
 pub const KEEP_RATIO: f64 = 1.03;
@@ -67,9 +67,6 @@ impl Samples {
             .zip(&self.on[k])
             .map(|(off, on)| off / on)
             .collect();
-        let median = |v: &[f64]| -> Result<f64> {
-            Ok(Aggregate::RunMedian.of(&Scores::new(vec![v.to_vec()])?))
-        };
         let scores = Scores::new(vec![ratios])?;
         let boot = Bootstrap {
             reps: 10_000,
@@ -77,8 +74,8 @@ impl Samples {
         };
         let ratio = boot.intervals(&scores, &[Aggregate::RunMedian])?[0];
         Ok(Paired {
-            on_median_s: median(&self.on[k])?,
-            off_median_s: median(&self.off[k])?,
+            on_median_s: Timing::of(self.on[k].clone()).median_s,
+            off_median_s: Timing::of(self.off[k].clone()).median_s,
             ratio,
         })
     }

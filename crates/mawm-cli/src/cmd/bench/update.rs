@@ -42,7 +42,8 @@ pub struct Timing {
 }
 
 impl Timing {
-    fn of(mut v: Vec<f64>) -> Self {
+    /// The median and minimum of `v` (non-empty).
+    pub(crate) fn of(mut v: Vec<f64>) -> Self {
         v.sort_by(|a, b| a.total_cmp(b));
         let n = v.len();
         let median_s = if n % 2 == 1 {
