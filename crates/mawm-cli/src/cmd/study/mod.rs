@@ -103,8 +103,8 @@ pub fn main(a: StudyArgs) -> Result<ExitCode> {
 fn run(a: RunArgs) -> Result<ExitCode> {
     // Resolve first: the study file, the output directory and the slots, before any run starts.
     let plan = Plan::load(&a.study, a.out.as_deref())?;
-    plan.check_datasets()?;
     let selected = select(&plan, &a.envs, &a.variants)?;
+    plan.check_datasets(&selected)?;
     let python = executor_python(&a)?;
     record_plan(&plan, &a.study)?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());

@@ -259,13 +259,19 @@ impl Plan {
         })
     }
 
-    /// An offline study's datasets all exist (checked before `study run` starts anything, not
-    /// when a plan is read: a report needs no datasets).
-    pub fn check_datasets(&self) -> Result<()> {
+    /// An offline study's datasets all exist for the environments of the selected runs (checked
+    /// before `study run` starts anything, not when a plan is read: a report needs no datasets).
+    pub fn check_datasets(&self, selected: &[bool]) -> Result<()> {
         let Some(o) = &self.offline else {
             return Ok(());
         };
-        for env in &self.envs {
+        let wanted = |env: &String| {
+            self.runs
+                .iter()
+                .enumerate()
+                .any(|(i, r)| &r.env == env && selected.get(i).copied().unwrap_or(true))
+        };
+        for env in self.envs.iter().filter(|e| wanted(e)) {
             let mut sets = vec![(env.clone(), o.data_of(env))];
             sets.extend(o.heldout_of(env).map(|d| (env.clone(), d)));
             for (shift, d) in o.shifted_heldouts_of(env) {
@@ -531,6 +537,23 @@ mod tests {
     }
 
     #[test]
+    fn only_the_selected_environments_need_their_datasets() {
+        let tmp = tempfile::tempdir().unwrap();
+        let data = tmp.path().join("dot");
+        std::fs::create_dir_all(&data).unwrap();
+        std::fs::write(data.join(mawm_core::data::MANIFEST), "{}").unwrap();
+        let text = format!(
+            "{MINI}\n[offline]\ndata = \"{}/{{env}}\"\nupdates = 5\n",
+            tmp.path().display()
+        );
+        let p = Plan::resolve(file(&text), Path::new("/o")).unwrap();
+        let only_dot: Vec<bool> = p.runs.iter().map(|r| r.env == "dot").collect();
+        p.check_datasets(&only_dot).unwrap();
+        let e = p.check_datasets(&[]).unwrap_err();
+        assert!(format!("{e:#}").contains("for dot-scroll"), "{e:#}");
+    }
+
+    #[test]
     fn bad_studies_are_refused_with_the_reason() {
         let bad = [
             (
@@ -555,7 +578,7 @@ mod tests {
         ];
         for (text, needle) in bad {
             let e = Plan::resolve(file(&text), Path::new("/o"))
-                .and_then(|p| p.check_datasets())
+                .and_then(|p| p.check_datasets(&[]))
                 .unwrap_err();
             assert!(format!("{e:#}").contains(needle), "{needle}: {e:#}");
         }
