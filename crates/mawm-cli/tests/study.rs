@@ -349,4 +349,32 @@ mode = "dreamerv3"
         md.contains("World model, open loop") && md.contains("mawm ÷ dreamerv3"),
         "{md}"
     );
+    // The error at every horizon 1..=15 for each variant, over both seeds.
+    let curve = report["world_model_curves"].as_array().unwrap();
+    assert_eq!(curve.len(), 2 * 15, "{curve:?}");
+    assert!(curve
+        .iter()
+        .all(|c| c["runs"] == 2 && c["step"].as_u64() >= Some(1)));
+    let font = std::path::Path::new("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf").exists();
+    if font {
+        let svg = std::fs::read_to_string(out.join("world-model.svg")).expect("world-model.svg");
+        assert!(svg.contains("mawm") && svg.contains("dreamerv3") && svg.contains("horizon"));
+        // The same window from both variants' seed-0 runs: recorded, two predictions, two
+        // errors, the GMM mask and MAWM's predicted mask (DreamerV3 has no motion predictor),
+        // four horizons wide.
+        let png = std::fs::read(out.join("windows-dot.png")).expect("windows-dot.png");
+        let img = png_size(&png);
+        assert_eq!(img, (200 + 4 * 132, 56 + 7 * 132), "7 bands of 4 tiles");
+        assert!(
+            md.contains("](world-model.png)") && md.contains("](windows-dot.png)"),
+            "{md}"
+        );
+    }
+}
+
+/// Width and height from a PNG's header.
+fn png_size(png: &[u8]) -> (u32, u32) {
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let be = |b: &[u8]| u32::from_be_bytes([b[0], b[1], b[2], b[3]]);
+    (be(&png[16..20]), be(&png[20..24]))
 }

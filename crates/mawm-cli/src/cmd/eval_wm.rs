@@ -236,6 +236,28 @@ fn name_of(p: &Path) -> String {
         .map_or("data".into(), |n| n.to_string_lossy().to_string())
 }
 
+/// Where the evaluation of `run` on the dataset at `data` goes: `RUN/eval-wm/DATASET/`.
+pub(crate) fn out_dir_of(run: &Path, data: &Path) -> PathBuf {
+    run.join("eval-wm").join(name_of(data))
+}
+
+/// The horizons of the pictures' columns, up to `horizon`.
+pub(crate) fn picture_horizons(horizon: i64) -> Vec<i64> {
+    [1, 5, 10, 15, 20, 30]
+        .into_iter()
+        .filter(|&k| k <= horizon)
+        .collect()
+}
+
+/// The rows of each picture, top to bottom (each a 128-pixel band: a 64 × 64 frame at 2 × 2).
+pub(crate) const PICTURE_ROWS: [&str; 5] = [
+    "recorded",
+    "prediction",
+    "|error|",
+    "GMM mask",
+    "predicted mask",
+];
+
 /// What an open-loop evaluation is asked for (the flags of `mawm eval-wm`).
 #[derive(Debug, Clone)]
 pub(crate) struct Options {
@@ -281,11 +303,8 @@ pub(crate) fn evaluate(
     })?;
     let wm = agent.world_model();
     let len = o.context + o.horizon;
-    let cols: Vec<i64> = [1, 5, 10, 15, 20, 30]
-        .into_iter()
-        .filter(|&k| k <= o.horizon)
-        .collect();
-    let out_dir = run.join("eval-wm").join(name_of(data));
+    let cols = picture_horizons(o.horizon);
+    let out_dir = out_dir_of(run, data);
     let mut m = OpenLoopMetrics::new(o.horizon as usize);
     let mut rng = Rng::new(o.seed);
     let (mut done, mut pictures) = (0usize, Vec::new());

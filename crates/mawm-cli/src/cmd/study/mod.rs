@@ -5,6 +5,7 @@ pub mod plan;
 pub mod plot;
 pub mod ray;
 pub mod report;
+pub mod windows;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -368,11 +369,25 @@ fn report(a: ReportArgs) -> Result<ExitCode> {
         (false, true) => md += "\n![final score per seed](seeds.png)\n\n(also `seeds.svg`)\n",
         (false, false) => {}
     }
+    let wm = plot::draw_wm(&r, &a.dir.join("world-model"))?;
+    if wm.png.is_some() {
+        md += "\n![moving-pixel error against the open-loop horizon](world-model.png)\n\n\
+               (also `world-model.svg`)\n";
+    }
+    let windows = windows::draw(&plan, &a.dir)?;
+    md += &windows::markdown(&windows, &a.dir);
     write_atomic(&a.dir.join("report.md"), &md)?;
-    for (what, w) in [
-        ("learning curves", &drawn),
-        ("final score per seed", &seeds),
-    ] {
+    let mut pictures = vec![
+        ("learning curves".to_string(), &drawn),
+        ("final score per seed".to_string(), &seeds),
+        ("world-model error per horizon".to_string(), &wm),
+    ];
+    pictures.extend(
+        windows
+            .iter()
+            .map(|(env, w)| (format!("{env}: one held-out window"), w)),
+    );
+    for (what, w) in pictures {
         for p in w.svg.iter().chain(&w.png) {
             eprintln!("{what}: {}", p.display());
         }

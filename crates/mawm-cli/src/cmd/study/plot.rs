@@ -208,7 +208,7 @@ where
     Ok(())
 }
 
-fn write_png(path: &Path, (w, h): (u32, u32), rgb: &[u8]) -> Result<()> {
+pub(super) fn write_png(path: &Path, (w, h): (u32, u32), rgb: &[u8]) -> Result<()> {
     let file =
         std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
@@ -236,7 +236,7 @@ fn first_seen<'a>(items: impl Iterator<Item = &'a String>) -> Vec<String> {
     v
 }
 
-fn register_font() -> Result<(), String> {
+pub(super) fn register_font() -> Result<(), String> {
     static DONE: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
     DONE.get_or_init(|| {
         let candidates: Vec<PathBuf> = std::env::var_os("MAWM_FONT")
@@ -271,64 +271,144 @@ where
     let panels = root.split_evenly((1, envs.len()));
     let variants = first_seen(r.curves.iter().map(|c| &c.variant));
     for (area, env) in panels.iter().zip(envs) {
-        draw_panel(area, r, env, &variants)?;
+        let panel = Panel {
+            caption: format!("{env} ({} study)", r.study),
+            points: r.curves.iter().filter(|c| &c.env == env).collect(),
+            refs: reference_lines(env),
+            x_desc: "agent steps",
+            y_desc: "evaluation return (mean, 95 % CI)",
+            y_digits: 0,
+        };
+        draw_panel(area, &panel, &variants)?;
+    }
+    Ok(())
+}
+
+/// Draws an offline study's moving-pixel error against the open-loop horizon to `stem.svg`
+/// and `stem.png`, a panel per environment; nothing without world-model evaluations.
+pub fn draw_wm(r: &Report, stem: &Path) -> Result<Written> {
+    if r.world_model_curves.is_empty() {
+        return Ok(Written::default());
+    }
+    let envs = first_seen(r.world_model_curves.iter().map(|c| &c.env));
+    let cols = envs.len().min(3);
+    let rows = envs.len().div_ceil(cols);
+    let size = (440 * cols as u32, 340 * rows as u32);
+    render(
+        stem,
+        size,
+        |a| draw_wm_on(a, r, &envs, (rows, cols)),
+        |a| draw_wm_on(a, r, &envs, (rows, cols)),
+    )
+}
+
+fn draw_wm_on<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    r: &Report,
+    envs: &[String],
+    grid: (usize, usize),
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let variants = first_seen(r.world_model_curves.iter().map(|c| &c.variant));
+    for (area, env) in root.split_evenly(grid).iter().zip(envs) {
+        let panel = Panel {
+            caption: env.clone(),
+            points: r
+                .world_model_curves
+                .iter()
+                .filter(|c| &c.env == env)
+                .collect(),
+            refs: Vec::new(),
+            x_desc: "open-loop horizon k",
+            y_desc: "moving-pixel MSE (mean, 95 % CI)",
+            y_digits: 3,
+        };
+        draw_panel(area, &panel, &variants)?;
     }
     Ok(())
 }
 
 type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
-/// One environment's panel: each variant's mean curve in its 95 % band, over the dashed
-/// reference lines of its normalisation.
+/// What one panel shows: each variant's mean curve over x in its 95 % band.
+struct Panel<'a> {
+    caption: String,
+    points: Vec<&'a CurvePoint>,
+    /// Dashed horizontal lines, labelled.
+    refs: Vec<(String, f64)>,
+    x_desc: &'static str,
+    y_desc: &'static str,
+    /// Decimals of the y labels.
+    y_digits: usize,
+}
+
+/// One panel: each variant's mean curve in its 95 % band, over the dashed reference lines.
 fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
-    r: &Report,
-    env: &str,
+    p: &Panel,
     variants: &[String],
 ) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
-    let pts: Vec<&CurvePoint> = r.curves.iter().filter(|c| c.env == env).collect();
+    let pts = &p.points;
     let x_max = pts.iter().map(|c| c.step).max().unwrap_or(1).max(1) as f64;
-    let refs = reference_lines(env);
+    let x_min = if pts.iter().all(|c| c.step >= 1) && x_max < 100.0 {
+        1.0
+    } else {
+        0.0
+    };
     let lo = pts
         .iter()
         .map(|c| c.mean.lo)
-        .chain(refs.iter().map(|r| r.1))
+        .chain(p.refs.iter().map(|r| r.1))
         .fold(f64::INFINITY, f64::min);
     let hi = pts
         .iter()
         .map(|c| c.mean.hi)
-        .chain(refs.iter().map(|r| r.1))
+        .chain(p.refs.iter().map(|r| r.1))
         .fold(f64::NEG_INFINITY, f64::max);
-    let pad = ((hi - lo).abs() * 0.05).max(0.5);
+    let span = (hi - lo).abs();
+    let pad = if p.y_digits == 0 {
+        (span * 0.05).max(0.5)
+    } else {
+        (span * 0.08).max(hi.abs() * 0.02).max(1e-6)
+    };
+    let (y_lo, y_hi) = if p.y_digits == 0 {
+        (lo - pad, hi + pad)
+    } else {
+        ((lo - pad).max(0.0), hi + pad)
+    };
     let mut chart = ChartBuilder::on(area)
-        .caption(format!("{env} ({} study)", r.study), ("sans-serif", 18))
+        .caption(&p.caption, ("sans-serif", 18))
         .margin(10)
         .margin_right(24)
         .x_label_area_size(36)
-        .y_label_area_size(48)
-        .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))?;
+        .y_label_area_size(56)
+        .build_cartesian_2d(x_min..x_max, y_lo..y_hi)?;
+    let digits = p.y_digits;
     chart
         .configure_mesh()
-        .x_desc("agent steps")
-        .y_desc("evaluation return (mean, 95 % CI)")
+        .x_desc(p.x_desc)
+        .y_desc(p.y_desc)
         .label_style(("sans-serif", 12))
         .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_label_formatter(&|y| format!("{y:.0}"))
+        .y_label_formatter(&|y| format!("{y:.digits$}"))
         .draw()?;
-    for (k, (label, y)) in refs.iter().enumerate() {
+    for (k, (label, y)) in p.refs.iter().enumerate() {
         let color = if k == 0 {
             RGBColor(150, 150, 150)
         } else {
             RGBColor(60, 60, 60)
         };
         // Dashed: short segments along the line.
-        let dash = x_max / 60.0;
+        let dash = (x_max - x_min) / 60.0;
         chart
             .draw_series((0..60).step_by(2).map(|j| {
-                let x0 = j as f64 * dash;
+                let x0 = x_min + j as f64 * dash;
                 PathElement::new(vec![(x0, *y), (x0 + dash, *y)], color.stroke_width(1))
             }))?
             .label(label.clone())

@@ -162,6 +162,9 @@ pub struct Report {
     pub curves: Vec<CurvePoint>,
     /// The world models' moving-pixel error, variant ÷ baseline (offline studies).
     pub world_model: Vec<WmRow>,
+    /// Each variant's moving-pixel error at every horizon of the open-loop evaluation, the mean
+    /// over its runs with an interval (offline studies; `step` is the horizon k).
+    pub world_model_curves: Vec<CurvePoint>,
     /// Returns under the study's visual shifts against clean.
     pub shifts: Vec<ShiftRow>,
     /// The world models' moving-pixel error under each shift against clean (offline studies).
@@ -248,10 +251,7 @@ fn read_run(dir: &Path, r: &RunSpec, heldout: Option<&Path>) -> Result<RunResult
 /// The run's open-loop metrics on `heldout`, if it was evaluated on it.
 fn read_wm(dir: &Path, heldout: Option<&Path>) -> Result<Option<Vec<HorizonMetrics>>> {
     let Some(h) = heldout else { return Ok(None) };
-    let name = h
-        .file_name()
-        .map_or("data".into(), |n| n.to_string_lossy().to_string());
-    let p = dir.join("eval-wm").join(name).join("metrics.json");
+    let p = crate::cmd::eval_wm::out_dir_of(dir, h).join("metrics.json");
     if !p.exists() {
         return Ok(None);
     }
@@ -346,6 +346,7 @@ pub fn build(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Repo
         improvement: improvement_rows(plan, results, boot)?,
         curves: curve_points(plan, results, boot)?,
         world_model: wm_rows(plan, results, boot)?,
+        world_model_curves: wm_curve_points(plan, results, boot)?,
         shifts: shifts::shift_rows(plan, results, boot)?,
         world_model_shifts: shifts::wm_shift_rows(plan, results, boot)?,
         missing,
@@ -502,8 +503,32 @@ fn improvement_rows(
 }
 
 /// The learning curves: at each evaluated step, the mean over the runs evaluated there with
-/// its interval (fewer bootstrap replicates per point, as there are many points).
+/// its interval.
 fn curve_points(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Vec<CurvePoint>> {
+    points_of(plan, results, boot, |r| r.curve.clone())
+}
+
+/// Moving-pixel MSE against the horizon: at each k ≥ 1 the mean over the runs of each variant
+/// on each environment with its interval (`step` is k).
+fn wm_curve_points(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<Vec<CurvePoint>> {
+    points_of(plan, results, boot, |r| {
+        r.wm.iter()
+            .flatten()
+            .filter(|h| h.horizon >= 1)
+            .map(|h| (h.horizon as u64, h.moving_mse))
+            .collect()
+    })
+}
+
+/// Each environment × variant's mean over its runs of the (x, value) pairs `of` gives each
+/// run, at each x, with its interval (fewer bootstrap replicates per point, as there are many
+/// points).
+fn points_of(
+    plan: &Plan,
+    results: &[RunResult],
+    boot: Bootstrap,
+    of: impl Fn(&RunResult) -> Vec<(u64, f64)>,
+) -> Result<Vec<CurvePoint>> {
     let curve_boot = Bootstrap {
         reps: boot.reps.min(2_000),
         ..boot
@@ -516,7 +541,7 @@ fn curve_points(plan: &Plan, results: &[RunResult], boot: Bootstrap) -> Result<V
                 .iter()
                 .filter(|r| &r.env == env && r.variant == v.name)
             {
-                for &(s, m) in &r.curve {
+                for (s, m) in of(r) {
                     if m.is_finite() {
                         by_step.entry(s).or_default().push(m);
                     }
