@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The datasets of studies/wm-real.toml: for each environment a random-policy training set of
 # 20,000 agent steps (seed 0) in data/<env> and a held-out set of 5,000 (seed 1) in
-# data/<env>-heldout; then the same held-out trajectories recorded under each visual shift the
-# environment takes (same seed, same actions and states, other pixels) in
+# data/<env>-heldout; then the same held-out trajectories recorded under the visual shifts of
+# the study (same seed, same actions and states, other pixels) in
 # data/<env>-<shift>-heldout. Interrupted, it continues where it stopped (`mawm data record`
 # resumes).
 set -euo pipefail
@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 cargo build --release -q -p mawm-cli
 mawm=target/release/mawm
 atari_shifts="palette"
-dmc_shifts="color_easy color_hard moving_bg_easy moving_bg_hard color_moving_bg_easy color_moving_bg_hard"
+dmc_shifts="color_easy color_hard moving_bg_hard color_moving_bg_hard"
 for env in atari:pong atari:breakout atari:boxing atari:freeway dmc:cartpole_swingup dmc:finger_spin; do
   dir="data/${env//:/-}"
   "$mawm" data record --env "$env" --steps 20000 --seed 0 --out "$dir"
