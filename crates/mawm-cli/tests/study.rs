@@ -270,13 +270,17 @@ fn a_bad_study_file_starts_nothing() {
 fn an_offline_study_reports_its_world_models_against_the_baseline() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path();
-    for (name, steps, seed) in [("dot", "300", "0"), ("dot-heldout", "200", "1")] {
+    for (env, name, steps, seed) in [
+        ("dot", "dot", "300", "0"),
+        ("dot", "dot-heldout", "200", "1"),
+        ("dot@palette", "dot-palette-heldout", "200", "1"),
+    ] {
         let out = root.join("data").join(name);
         common::run_ok(&[
             "data",
             "record",
             "--env",
-            "dot",
+            env,
             "--steps",
             steps,
             "--seed",
@@ -299,6 +303,7 @@ set = ["train.batch_size=4", "train.batch_length=16"]
 data = "data/{env}"
 heldout = "data/{env}-heldout"
 updates = 6
+shifts = ["palette"]
 [[variants]]
 name = "mawm"
 [[variants]]
@@ -369,6 +374,11 @@ mode = "dreamerv3"
             md.contains("](world-model.png)") && md.contains("](windows-dot.png)"),
             "{md}"
         );
+        // Under the shift: a row per held-out set (clean, palette), the recorded frames and
+        // each variant's prediction at k = 1, 5, 15.
+        let png = std::fs::read(out.join("shifts-dot.png")).expect("shifts-dot.png");
+        assert_eq!(png_size(&png), (200 + 9 * 132, 56 + 2 * 132));
+        assert!(md.contains("](shifts-dot.png)"), "{md}");
     }
 }
 

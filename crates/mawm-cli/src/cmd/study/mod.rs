@@ -382,11 +382,7 @@ fn report(a: ReportArgs) -> Result<ExitCode> {
         ("final score per seed".to_string(), &seeds),
         ("world-model error per horizon".to_string(), &wm),
     ];
-    pictures.extend(
-        windows
-            .iter()
-            .map(|(env, w)| (format!("{env}: one held-out window"), w)),
-    );
+    pictures.extend(windows.iter().map(|(what, w)| (what.clone(), w)));
     for (what, w) in pictures {
         for p in w.svg.iter().chain(&w.png) {
             eprintln!("{what}: {}", p.display());
