@@ -140,11 +140,11 @@ fn score(
     preds
 }
 
-/// A picture of window `i` of the batch: rows truth, prediction, |error|, GMM mask, predicted
-/// mask; a column per horizon in `cols`.
+/// A picture of window `i` of the batch: the rows of [`PICTURE_ROWS`], a column per horizon in
+/// `cols`.
 fn picture(w: &Windows, preds: &[Predicted], i: i64, context: i64, cols: &[i64]) -> Image {
     let grey = |t: Tensor| t.unsqueeze(0).expand([3, 64, 64], false);
-    let mut tiles: Vec<Vec<Tensor>> = (0..5).map(|_| Vec::new()).collect();
+    let mut tiles: Vec<Vec<Tensor>> = PICTURE_ROWS.iter().map(|_| Vec::new()).collect();
     for &k in cols {
         let truth = w.frames.get(i).get(context - 1 + k).to_kind(Kind::Float) / 255.0;
         let p = &preds[k as usize];
@@ -373,8 +373,14 @@ pub(crate) fn eval_wm(a: EvalWmArgs) -> Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_table(&report);
+        let cols: Vec<String> = picture_horizons(o.horizon)
+            .iter()
+            .map(i64::to_string)
+            .collect();
         println!(
-            "pictures (rows: truth, prediction, |error|, GMM mask, predicted mask; columns: horizons 1, 5, 10, 15) and metrics.json in {}",
+            "pictures (rows: {}; columns: horizons {}) and metrics.json in {}",
+            PICTURE_ROWS.join(", "),
+            cols.join(", "),
             out_dir.display()
         );
     }

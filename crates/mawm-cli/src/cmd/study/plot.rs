@@ -275,9 +275,11 @@ where
             caption: format!("{env} ({} study)", r.study),
             points: r.curves.iter().filter(|c| &c.env == env).collect(),
             refs: reference_lines(env),
+            x_min: 0.0,
             x_desc: "agent steps",
             y_desc: "evaluation return (mean, 95 % CI)",
             y_digits: 0,
+            y_range: return_range,
         };
         draw_panel(area, &panel, &variants)?;
     }
@@ -322,9 +324,11 @@ where
                 .filter(|c| &c.env == env)
                 .collect(),
             refs: Vec::new(),
+            x_min: 1.0,
             x_desc: "open-loop horizon k",
             y_desc: "moving-pixel MSE (mean, 95 % CI)",
             y_digits: 3,
+            y_range: error_range,
         };
         draw_panel(area, &panel, &variants)?;
     }
@@ -339,10 +343,26 @@ struct Panel<'a> {
     points: Vec<&'a CurvePoint>,
     /// Dashed horizontal lines, labelled.
     refs: Vec<(String, f64)>,
+    /// Where the x axis starts (it ends at the last point).
+    x_min: f64,
     x_desc: &'static str,
     y_desc: &'static str,
     /// Decimals of the y labels.
     y_digits: usize,
+    /// The y axis from the lowest and highest value drawn.
+    y_range: fn(f64, f64) -> (f64, f64),
+}
+
+/// Returns: 5 % of the span (at least 0.5) on either side.
+fn return_range(lo: f64, hi: f64) -> (f64, f64) {
+    let pad = ((hi - lo).abs() * 0.05).max(0.5);
+    (lo - pad, hi + pad)
+}
+
+/// An error: 8 % of the span (at least 2 % of the top) on either side, never below 0.
+fn error_range(lo: f64, hi: f64) -> (f64, f64) {
+    let pad = ((hi - lo).abs() * 0.08).max(hi.abs() * 0.02).max(1e-6);
+    ((lo - pad).max(0.0), hi + pad)
 }
 
 /// One panel: each variant's mean curve in its 95 % band, over the dashed reference lines.
@@ -356,11 +376,7 @@ where
 {
     let pts = &p.points;
     let x_max = pts.iter().map(|c| c.step).max().unwrap_or(1).max(1) as f64;
-    let x_min = if pts.iter().all(|c| c.step >= 1) && x_max < 100.0 {
-        1.0
-    } else {
-        0.0
-    };
+    let x_min = p.x_min;
     let lo = pts
         .iter()
         .map(|c| c.mean.lo)
@@ -371,23 +387,15 @@ where
         .map(|c| c.mean.hi)
         .chain(p.refs.iter().map(|r| r.1))
         .fold(f64::NEG_INFINITY, f64::max);
-    let span = (hi - lo).abs();
-    let pad = if p.y_digits == 0 {
-        (span * 0.05).max(0.5)
-    } else {
-        (span * 0.08).max(hi.abs() * 0.02).max(1e-6)
-    };
-    let (y_lo, y_hi) = if p.y_digits == 0 {
-        (lo - pad, hi + pad)
-    } else {
-        ((lo - pad).max(0.0), hi + pad)
-    };
+    let (y_lo, y_hi) = (p.y_range)(lo, hi);
+    // Labels with decimals need a wider column.
+    let label_w = if p.y_digits == 0 { 48 } else { 56 };
     let mut chart = ChartBuilder::on(area)
         .caption(&p.caption, ("sans-serif", 18))
         .margin(10)
         .margin_right(24)
         .x_label_area_size(36)
-        .y_label_area_size(56)
+        .y_label_area_size(label_w)
         .build_cartesian_2d(x_min..x_max, y_lo..y_hi)?;
     let digits = p.y_digits;
     chart

@@ -32,6 +32,8 @@ const SHIFT_HORIZONS: [i64; 3] = [1, 5, 15];
 struct RunPicture {
     variant: String,
     image: Image,
+    /// Whether the variant has a motion predictor (else its predicted-mask band is empty).
+    predicts_masks: bool,
 }
 
 /// The pictures of one seed's runs on one dataset, one per variant, and the evaluation's window.
@@ -134,6 +136,7 @@ fn first_complete_seed(
             runs.push(RunPicture {
                 variant: v.name.clone(),
                 image,
+                predicts_masks: v.config(env)?.wm.motion_predictor,
             });
         }
         if !runs.is_empty() {
@@ -146,17 +149,6 @@ fn first_complete_seed(
         }
     }
     Ok(None)
-}
-
-/// Whether band `band` of `image` has any pixel that is not black (a run without a motion
-/// predictor leaves its predicted-mask band black).
-fn band_is_drawn(image: &Image, band: u32) -> bool {
-    let stride = (image.width * image.channels) as usize;
-    let (a, b) = ((band * TILE) as usize, ((band + 1) * TILE) as usize);
-    image
-        .data
-        .get(a * stride..b.min(image.height as usize) * stride)
-        .is_some_and(|d| d.iter().any(|&x| x > 0))
 }
 
 /// The columns of a picture `width` pixels wide that show horizons up to `horizon`.
@@ -183,7 +175,7 @@ fn window_grid<'a>(env: &str, w: &'a Window) -> Option<Grid<'a>> {
         }
     }
     rows.push((PICTURE_ROWS[3].to_string(), row(first, 3)));
-    for r in w.runs.iter().filter(|r| band_is_drawn(&r.image, 4)) {
+    for r in w.runs.iter().filter(|r| r.predicts_masks) {
         rows.push((
             format!("{}: {}", r.variant, PICTURE_ROWS[4]),
             row(&r.image, 4),
